@@ -1,0 +1,183 @@
+"""Frozen vessel parameter sets; the WAM-V 16 preset as VRX models it.
+
+Every value below is sourced from VRX's ``wamv_base.urdf.xacro``, ``usv_gazebo_dynamics_plugin``
+and ``wamv_gazebo_thruster_config.xacro`` (Gazebo Classic, 1.x releases), except where marked
+*choice*, with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from c3d_asv.errors import ScenarioError
+
+__all__ = ["GLFCurve", "ThrustCurve", "VesselParams", "wamv16", "PRESETS"]
+
+
+@dataclass(frozen=True)
+class GLFCurve:
+    """One branch of VRX's generalised logistic thrust mapping (``mappingType`` 1).
+
+    .. math:: T(x) = A + \\frac{K - A}{(C + e^{-B (x - M)})^{1/\\nu}}
+    """
+
+    a: float
+    k: float
+    b: float
+    nu: float
+    c: float
+    m: float
+
+    def __call__(self, x: np.ndarray | float) -> np.ndarray | float:
+        return self.a + (self.k - self.a) / (self.c + np.exp(-self.b * (x - self.m))) ** (1.0 / self.nu)
+
+
+@dataclass(frozen=True)
+class ThrustCurve:
+    """Static map from a thruster command in [-1, 1] to thrust, N.
+
+    Parameters
+    ----------
+    forward, reverse : GLFCurve
+        Branches used for ``cmd > 0.01`` and ``cmd <= 0.01``.
+    max_forward_n, max_reverse_n : float
+        Saturation, N (VRX: 250 and -100).
+    """
+
+    forward: GLFCurve = GLFCurve(0.01, 59.82, 5.0, 0.38, 0.56, 0.28)
+    reverse: GLFCurve = GLFCurve(-199.13, -0.09, 8.84, 5.34, 0.99, -0.57)
+    max_forward_n: float = 250.0
+    max_reverse_n: float = -100.0
+
+    def thrust(self, cmd: np.ndarray | float) -> np.ndarray:
+        """Thrust for a command (clipped to [-1, 1]), N."""
+        x = np.clip(np.asarray(cmd, dtype=float), -1.0, 1.0)
+        fwd = np.minimum(self.forward(x), self.max_forward_n)
+        rev = np.maximum(self.reverse(x), self.max_reverse_n)
+        return np.where(x > 0.01, fwd, rev)
+
+    def as_array(self) -> np.ndarray:
+        """Coefficients packed for the compiled integrator (14 floats)."""
+        f, r = self.forward, self.reverse
+        return np.array(
+            [f.a, f.k, f.b, f.nu, f.c, f.m, r.a, r.k, r.b, r.nu, r.c, r.m,
+             self.max_forward_n, self.max_reverse_n],
+            dtype=float,
+        )
+
+
+@dataclass(frozen=True)
+class VesselParams:
+    """3-DOF rigid-body, damping and propulsion parameters of a twin-thruster vessel.
+
+    Body frame: x forward, y to port, z up (right-handed, as VRX); yaw rate r counter-clockwise.
+
+    Parameters
+    ----------
+    name : str
+        Preset name.
+    mass : float
+        Rigid-body mass m, kg.
+    izz : float
+        Yaw moment of inertia about the body origin, kg m^2 (Fossen's :math:`I_z` in M_RB).
+    xg, yg : float
+        Centre of gravity in the body frame, m.
+    x_u, x_uu, y_v, y_vv, n_r, n_rr : float
+        Linear (N s/m, N m s) and quadratic (N s^2/m^2, N m s^2) damping coefficients, entered
+        positive: :math:`D(\\nu) = diag(x_u + x_{uu}|u|, y_v + y_{vv}|v|, n_r + n_{rr}|r|)`.
+    engine_x, engine_y : float
+        Engine (steering) joint of the port thruster, m; the starboard one is at
+        ``(engine_x, -engine_y)``.
+    propeller_offset : float
+        Distance from the engine joint aft to the propeller, where thrust acts, m.
+    curve : ThrustCurve
+        Command-to-thrust map.
+    input_delay_s : float
+        Transport delay between a command and the start of its thrust, s.
+    thrust_lag_s : float
+        Time constant of the first-order thrust lag (motor spin-up), s.
+    hull_y : float
+        Lateral position of each hull's centreline, m (used by the trim change).
+    wind_cx, wind_cy, wind_cn : float
+        VRX wind coefficients: :math:`X = c_x V_x |V_x|`, :math:`Y = c_y V_y|V_y|`,
+        :math:`N = -2 c_n V_x V_y` (N per (m/s)^2).
+    waterline_length : float
+        Length used by the wave-drift force, m.
+    """
+
+    name: str = "custom"
+    mass: float = 258.0
+    izz: float = 704.1
+    xg: float = -0.286
+    yg: float = 0.0
+    x_u: float = 51.3
+    x_uu: float = 72.4
+    y_v: float = 40.0
+    y_vv: float = 0.0
+    n_r: float = 400.0
+    n_rr: float = 0.0
+    engine_x: float = -2.373776
+    engine_y: float = 1.027135
+    propeller_offset: float = 0.278156
+    curve: ThrustCurve = field(default_factory=ThrustCurve)
+    input_delay_s: float = 0.4
+    thrust_lag_s: float = 0.25
+    hull_y: float = 1.027135
+    wind_cx: float = 0.5
+    wind_cy: float = 0.5
+    wind_cn: float = 0.33
+    waterline_length: float = 4.9
+
+    def __post_init__(self) -> None:
+        positive = ("mass", "izz", "waterline_length")
+        nonneg = ("x_u", "x_uu", "y_v", "y_vv", "n_r", "n_rr", "input_delay_s", "thrust_lag_s",
+                  "propeller_offset", "hull_y", "wind_cx", "wind_cy", "wind_cn")
+        for name in positive + nonneg:
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ScenarioError(f"vessel.{name}: must be a finite number, got {value!r}")
+            if name in positive and value <= 0:
+                raise ScenarioError(f"vessel.{name}: must be > 0, got {value!r}")
+            if name in nonneg and value < 0:
+                raise ScenarioError(f"vessel.{name}: must be >= 0, got {value!r}")
+        for name in ("xg", "yg", "engine_x", "engine_y"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ScenarioError(f"vessel.{name}: must be a finite number, got {value!r}")
+        # M_RB must be positive definite: Iz > m (xg^2 + yg^2) (Iz about the origin).
+        if self.izz <= self.mass * (self.xg**2 + self.yg**2):
+            raise ScenarioError(
+                "vessel.izz: must exceed mass * (xg^2 + yg^2) (inertia about the body origin)"
+            )
+
+    def with_overrides(self, **values: float) -> "VesselParams":
+        """A copy with some fields replaced (unknown names raise ScenarioError)."""
+        known = set(self.__dataclass_fields__)
+        for key in values:
+            if key not in known or key in ("curve",):
+                raise ScenarioError(f"vessel.overrides.{key}: unknown parameter; allowed: "
+                                    + ", ".join(sorted(known - {'curve', 'name'})))
+        return replace(self, **values)
+
+
+def wamv16() -> VesselParams:
+    """The WAM-V 16 in VRX's "H" thruster configuration.
+
+    Mass and inertia (*choice*): Gazebo moves the hull, batteries, engines and propellers as
+    one rigid assembly, so the preset uses the whole H-configuration: m = 258 kg,
+    CoG at x = -0.286 m, Iz about the CoG 683 kg m^2, hence about the body origin
+    683 + 258 * 0.286^2 = 704.1 kg m^2. Added mass is zero in VRX. Drag terms are VRX 1.x's.
+
+    Thrust lag (*choice*): VRX has no motor dynamics, but the C3D paper identified a second
+    (thruster) pole on the real boat. A trolling motor spins up in a few tenths of a second;
+    0.25 s puts the pole at 0.64 Hz, above the vessel's surge pole (about 0.05-0.1 Hz) and
+    below the 5 Hz Nyquist rate of the 10 Hz loop, as in the paper's Bode plot.
+    Input delay: 0.4 s, the paper's measured value.
+    """
+    return VesselParams(name="wamv16")
+
+
+PRESETS = {"wamv16": wamv16}
