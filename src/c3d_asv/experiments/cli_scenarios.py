@@ -1,0 +1,46 @@
+"""``c3d scenarios list | show NAME | validate FILE``."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from c3d_asv.experiments.scenario import builtin_names, builtin_text, load_scenario
+
+__all__ = ["register"]
+
+
+def _list(args: argparse.Namespace) -> int:
+    for name in builtin_names():
+        s = load_scenario(name)
+        print(f"{name:26s} {s.description}")
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    if args.name in builtin_names():
+        print(builtin_text(args.name), end="")
+    else:
+        with open(args.name, encoding="utf-8") as fh:
+            print(fh.read(), end="")
+    return 0
+
+
+def _validate(args: argparse.Namespace) -> int:
+    s = load_scenario(args.file)
+    goal = f"({s.goal[0]:g} m, {s.goal[1]:g} m, {math.degrees(s.goal[2]):g} deg)"
+    print(f"{args.file}: ok: {s.name!r}, {s.duration_s:g} s, goal {goal}, "
+          f"{len(s.changes)} change(s), {len(s.faults)} fault(s)")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scenarios", help="list, show and validate scenario files")
+    ssub = p.add_subparsers(dest="scenarios_command", required=True, metavar="ACTION")
+    ssub.add_parser("list", help="list the built-in scenarios").set_defaults(func=_list)
+    show = ssub.add_parser("show", help="print a scenario's TOML")
+    show.add_argument("name", help="built-in name or path")
+    show.set_defaults(func=_show)
+    val = ssub.add_parser("validate", help="validate a scenario file")
+    val.add_argument("file", help="path to a TOML scenario")
+    val.set_defaults(func=_validate)

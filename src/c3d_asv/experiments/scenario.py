@@ -1,0 +1,407 @@
+"""Scenario files (TOML): the vessel, where it starts, where it must hold station, for how long,
+in what environment, with which sensors, timed changes and faults.
+
+Files are validated on load; every error is a :class:`~c3d_asv.errors.ScenarioError` whose
+message is one line naming the field and the allowed values. Built-in scenarios live in
+``c3d_asv/experiments/scenarios/*.toml``; :func:`load_scenario` accepts a built-in name or a path.
+
+Example file::
+
+    name = "motor"
+    duration_s = 200.0
+    [vessel]
+    preset = "wamv16"            # or plant = "package.module:Class" with [vessel.plant_kwargs]
+    [initial]
+    x_m = 0.0
+    y_m = 0.0
+    heading_deg = 0.0
+    [goal]
+    x_m = 12.0
+    y_m = 9.0
+    heading_deg = 60.0
+    [[changes]]
+    kind = "motor_efficiency"    # motor_efficiency | thruster_angle | added_load | engine_trim
+    time_s = 2.0
+    side = "starboard"
+    factor = 0.8
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from c3d_asv.errors import ScenarioError
+from c3d_asv.vessel import (
+    CHANGE_KINDS,
+    PRESETS,
+    Current,
+    Environment,
+    SensorConfig,
+    SensorFault,
+    Simulator,
+    TimedChange,
+    VesselParams,
+    WaveDrift,
+    Wind,
+)
+from c3d_asv.vessel.sensors import CHANNELS, FAULT_KINDS
+
+__all__ = ["Scenario", "load_scenario", "builtin_names", "scenario_from_dict", "MetricSettings"]
+
+_Finite = Field(allow_inf_nan=False)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False, frozen=True)
+
+
+class _Vessel(_Strict):
+    preset: Literal[tuple(PRESETS)] = "wamv16"  # type: ignore[valid-type]
+    plant: str | None = None
+    plant_kwargs: dict[str, Any] = {}
+    overrides: dict[str, float] = {}
+
+    @field_validator("plant")
+    @classmethod
+    def _plant_path(cls, v: str | None) -> str | None:
+        if v is not None and (v.count(":") != 1 or not all(v.split(":"))):
+            raise ValueError("must be 'package.module:Class'")
+        return v
+
+
+class _Simulation(_Strict):
+    physics_dt_s: float = Field(0.01, gt=0.0, le=0.1, allow_inf_nan=False)
+    control_dt_s: float = Field(0.1, gt=0.0, le=2.0, allow_inf_nan=False)
+
+
+class _Pose(_Strict):
+    x_m: float = Field(0.0, ge=-1e5, le=1e5, allow_inf_nan=False)
+    y_m: float = Field(0.0, ge=-1e5, le=1e5, allow_inf_nan=False)
+    heading_deg: float = Field(0.0, ge=-360.0, le=360.0, allow_inf_nan=False)
+
+
+class _Wind(_Strict):
+    speed_mps: float = Field(0.0, ge=0.0, le=60.0, allow_inf_nan=False)
+    direction_deg: float = Field(0.0, ge=-360.0, le=360.0, allow_inf_nan=False)
+    gust_std_mps: float = Field(0.0, ge=0.0, le=30.0, allow_inf_nan=False)
+    gust_tau_s: float = Field(2.0, gt=0.0, le=1e4, allow_inf_nan=False)
+
+
+class _Waves(_Strict):
+    enabled: bool = False
+    amplitude_m: float = Field(0.0, ge=0.0, le=5.0, allow_inf_nan=False)
+    direction_deg: float = Field(0.0, ge=-360.0, le=360.0, allow_inf_nan=False)
+    drift_coefficient: float = Field(0.2, ge=0.0, le=1.0, allow_inf_nan=False)
+
+
+class _Current(_Strict):
+    speed_mps: float = Field(0.0, ge=0.0, le=5.0, allow_inf_nan=False)
+    direction_deg: float = Field(0.0, ge=-360.0, le=360.0, allow_inf_nan=False)
+    variation_std_mps: float = Field(0.0, ge=0.0, le=5.0, allow_inf_nan=False)
+    variation_tau_s: float = Field(60.0, gt=0.0, le=1e6, allow_inf_nan=False)
+
+
+class _Environment(_Strict):
+    wind: _Wind = _Wind()
+    waves: _Waves = _Waves()
+    current: _Current = _Current()
+
+
+class _Sensors(_Strict):
+    position_std_m: float = Field(0.180, ge=0.0, le=100.0, allow_inf_nan=False)
+    heading_std_rad: float = Field(0.008, ge=0.0, le=math.pi, allow_inf_nan=False)
+    velocity_std_mps: float = Field(0.013, ge=0.0, le=10.0, allow_inf_nan=False)
+    yaw_rate_std_radps: float = Field(0.008, ge=0.0, le=10.0, allow_inf_nan=False)
+    pose_rate_hz: float | None = Field(None, gt=0.0, le=1e4, allow_inf_nan=False)
+    velocity_rate_hz: float | None = Field(None, gt=0.0, le=1e4, allow_inf_nan=False)
+
+
+_Side = Literal["port", "starboard", "left", "right"]
+
+
+class _Change(_Strict):
+    kind: Literal[tuple(CHANGE_KINDS)]  # type: ignore[valid-type]
+    time_s: float = Field(ge=0.0, le=1e6, allow_inf_nan=False)
+    side: _Side | None = None
+    factor: float | None = Field(None, ge=0.0, le=2.0, allow_inf_nan=False)
+    angle_deg: float | None = Field(None, ge=-90.0, le=90.0, allow_inf_nan=False)
+    trim_deg: float | None = Field(None, ge=0.0, le=90.0, allow_inf_nan=False)
+    mass_kg: float | None = Field(None, ge=0.0, le=1e5, allow_inf_nan=False)
+    x_m: float | None = Field(None, ge=-50.0, le=50.0, allow_inf_nan=False)
+    y_m: float | None = Field(None, ge=-50.0, le=50.0, allow_inf_nan=False)
+
+
+_CHANGE_FIELDS = {
+    "motor_efficiency": (("side", "factor"), ()),
+    "thruster_angle": (("side", "angle_deg"), ()),
+    "engine_trim": (("side", "trim_deg"), ()),
+    "added_load": (("mass_kg",), ("x_m", "y_m")),
+}
+
+
+class _Fault(_Strict):
+    kind: Literal[FAULT_KINDS]  # type: ignore[valid-type]
+    channel: Literal[CHANNELS] = "all"  # type: ignore[valid-type]
+    start_s: float = Field(0.0, ge=0.0, le=1e7, allow_inf_nan=False)
+    duration_s: float = Field(1.0, ge=0.0, le=1e7, allow_inf_nan=False)
+    magnitude: float = Field(10.0, ge=-1e4, le=1e4, allow_inf_nan=False)
+
+
+class _Metrics(_Strict):
+    reach_radius_m: float = Field(2.0, gt=0.0, le=1e3, allow_inf_nan=False)
+    window_s: float = Field(60.0, gt=0.0, le=1e5, allow_inf_nan=False)
+
+
+class _Supervisor(_Strict):
+    manual_retrain_s: list[float] = []
+
+    @field_validator("manual_retrain_s")
+    @classmethod
+    def _times(cls, v: list[float]) -> list[float]:
+        for t in v:
+            if not math.isfinite(t) or t < 0:
+                raise ValueError("times must be finite and >= 0")
+        return v
+
+
+class _ScenarioFile(_Strict):
+    name: str = Field(min_length=1, max_length=200)
+    description: str = ""
+    duration_s: float = Field(gt=0.0, le=1e6, allow_inf_nan=False)
+    seed: int = Field(0, ge=0, le=2**32 - 1)
+    vessel: _Vessel = _Vessel()
+    simulation: _Simulation = _Simulation()
+    initial: _Pose = _Pose()
+    goal: _Pose
+    environment: _Environment = _Environment()
+    sensors: _Sensors = _Sensors()
+    changes: list[_Change] = []
+    faults: list[_Fault] = []
+    metrics: _Metrics = _Metrics()
+    supervisor: _Supervisor = _Supervisor()
+
+
+@dataclass(frozen=True)
+class MetricSettings:
+    """How runs are scored.
+
+    Attributes
+    ----------
+    reach_radius_m : float
+        Errors are recorded from the first time the vessel is within this distance, m.
+    window_s : float
+        ... over this many seconds.
+    """
+
+    reach_radius_m: float = 2.0
+    window_s: float = 60.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario.
+
+    Attributes
+    ----------
+    name, description : str
+    duration_s : float
+        Run length, s.
+    seed : int
+        Default seed.
+    initial_pose, goal : tuple[float, float, float]
+        ``(x m, y m, psi rad)``.
+    params : VesselParams
+        The vessel (preset plus overrides), when the built-in simulator is the plant.
+    plant_path : str or None
+        ``"package.module:Class"`` of an external plant, with ``plant_kwargs``.
+    changes, faults : tuple
+        Timed changes and sensor faults.
+    manual_retrain_s : tuple[float, ...]
+        Times at which the supervisor is told to retrain (the paper's lake tests).
+    """
+
+    name: str
+    description: str
+    duration_s: float
+    seed: int
+    initial_pose: tuple[float, float, float]
+    goal: tuple[float, float, float]
+    params: VesselParams
+    physics_dt: float
+    control_dt: float
+    environment: Environment
+    sensors: SensorConfig
+    changes: tuple[TimedChange, ...] = ()
+    faults: tuple[SensorFault, ...] = ()
+    metrics: MetricSettings = field(default_factory=MetricSettings)
+    manual_retrain_s: tuple[float, ...] = ()
+    plant_path: str | None = None
+    plant_kwargs: dict[str, Any] = field(default_factory=dict)
+    source: str = "<dict>"
+
+    def make_plant(self, *, changes: bool = True, faults: bool = True):
+        """Build the plant (the simulator, or the external class named by ``vessel.plant``).
+
+        Parameters
+        ----------
+        changes, faults : bool
+            Include the timed changes / sensor faults (off to get the nominal vessel).
+        """
+        if self.plant_path is not None:
+            return _import_plant(self.plant_path, self.plant_kwargs)
+        return Simulator(
+            params=self.params,
+            physics_dt=self.physics_dt,
+            control_dt=self.control_dt,
+            environment=self.environment,
+            sensors=self.sensors,
+            changes=self.changes if changes else (),
+            faults=self.faults if faults else (),
+        )
+
+    @property
+    def change_times_s(self) -> list[float]:
+        """Times of the timed changes, s (sorted, unique)."""
+        return sorted({c.time_s for c in self.changes})
+
+
+def _import_plant(path: str, kwargs: dict[str, Any]):
+    module_name, _, cls_name = path.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), cls_name)
+    except (ImportError, AttributeError) as exc:
+        raise ScenarioError(f"vessel.plant: cannot import {path!r} ({type(exc).__name__}: {exc})") from None
+    try:
+        plant = cls(**kwargs)
+    except TypeError as exc:
+        raise ScenarioError(f"vessel.plant_kwargs: {path} rejected them ({exc})") from None
+    for attr in ("reset", "step", "truth", "control_dt"):
+        if not hasattr(plant, attr):
+            raise ScenarioError(f"vessel.plant: {path} does not follow the Plant contract (no {attr!r})")
+    return plant
+
+
+def _format(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "<root>"
+    msg = first["msg"]
+    ctx = first.get("ctx") or {}
+    if first["type"] == "literal_error" and "expected" in ctx:
+        msg = f"must be one of {ctx['expected']}"
+    elif first["type"] == "extra_forbidden":
+        msg = "unknown field"
+    more = len(err.errors()) - 1
+    tail = f" (and {more} more error{'s' if more > 1 else ''})" if more else ""
+    return f"{source}: {loc}: {msg}{tail}"
+
+
+def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scenario:
+    """Validate a parsed scenario and build a :class:`Scenario`."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: <root>: must be a table")
+    try:
+        f = _ScenarioFile.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_format(exc, source)) from None
+    try:
+        params = PRESETS[f.vessel.preset]()
+        if f.vessel.overrides:
+            params = params.with_overrides(**f.vessel.overrides)
+        changes = []
+        for i, c in enumerate(f.changes):
+            required, optional = _CHANGE_FIELDS[c.kind]
+            values = c.model_dump(exclude_none=True)
+            for key in required:
+                if key not in values:
+                    raise ScenarioError(f"changes.{i}.{key}: required for kind {c.kind!r}")
+            allowed = {"kind", "time_s", *required, *optional}
+            for key in values:
+                if key not in allowed:
+                    raise ScenarioError(
+                        f"changes.{i}.{key}: not a field of kind {c.kind!r}; allowed: {', '.join(sorted(allowed))}"
+                    )
+            values.pop("kind")
+            changes.append(CHANGE_KINDS[c.kind](**values))
+        faults = tuple(SensorFault(**x.model_dump()) for x in f.faults)
+        sim = f.simulation
+        n = sim.control_dt_s / sim.physics_dt_s
+        if abs(n - round(n)) > 1e-6:
+            raise ScenarioError("simulation.control_dt_s: must be a whole multiple of physics_dt_s")
+        env = Environment(
+            wind=Wind(**f.environment.wind.model_dump()),
+            waves=WaveDrift(**f.environment.waves.model_dump()),
+            current=Current(**f.environment.current.model_dump()),
+        )
+        sensors = SensorConfig(**f.sensors.model_dump())
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    return Scenario(
+        name=f.name,
+        description=f.description,
+        duration_s=f.duration_s,
+        seed=f.seed,
+        initial_pose=(f.initial.x_m, f.initial.y_m, math.radians(f.initial.heading_deg)),
+        goal=(f.goal.x_m, f.goal.y_m, math.radians(f.goal.heading_deg)),
+        params=params,
+        physics_dt=sim.physics_dt_s,
+        control_dt=sim.control_dt_s,
+        environment=env,
+        sensors=sensors,
+        changes=tuple(changes),
+        faults=faults,
+        metrics=MetricSettings(**f.metrics.model_dump()),
+        manual_retrain_s=tuple(f.supervisor.manual_retrain_s),
+        plant_path=f.vessel.plant,
+        plant_kwargs=dict(f.vessel.plant_kwargs),
+        source=source,
+    )
+
+
+def _builtin_dir():
+    return resources.files("c3d_asv.experiments") / "scenarios"
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios."""
+    return sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_text(name: str) -> str:
+    """The TOML text of a built-in scenario."""
+    path = _builtin_dir() / f"{name}.toml"
+    if not path.is_file():
+        raise ScenarioError(f"scenario: unknown built-in {name!r}; known: {', '.join(builtin_names())}")
+    return path.read_text(encoding="utf-8")
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the file, the field and the allowed values.
+    """
+    text_path = Path(name_or_path)
+    if text_path.suffix == ".toml" or text_path.exists():
+        source = str(text_path)
+        try:
+            text = text_path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{source}: cannot read ({type(exc).__name__})") from None
+    else:
+        source = f"builtin:{name_or_path}"
+        text = builtin_text(str(name_or_path))
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML ({str(exc).splitlines()[0]})") from None
+    return scenario_from_dict(data, source=source)
