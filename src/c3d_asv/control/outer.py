@@ -1,0 +1,394 @@
+"""The switched Lyapunov outer loop of the cascade (paper section II.B.3, eqs. (outer1), (outer2)).
+
+The outer loop turns the pose error into a reference surge speed and yaw rate
+``(u_ref, r_ref)`` for the inner loop, using only the kinematics
+
+.. math:: \\dot x = u\\cos\\psi - v\\sin\\psi,\\quad \\dot y = u\\sin\\psi + v\\cos\\psi,
+          \\quad \\dot\\psi = r
+
+(paper eq. (1) in this project's frames: world ENU, heading counter-clockwise from east,
+body y to port). Far from the goal (:math:`d_g \\ge \\bar d_g`) it drives the distance and the
+bearing error to zero (Lyapunov function :math:`V_1`); near the goal it drives the along-track
+distance :math:`l` to the virtual line through the goal perpendicular to the heading, and the
+heading error to the goal heading (:math:`V_2`).
+
+Notation: :math:`e_x = x - x_g`, :math:`e_y = y - y_g`, :math:`d_g = \\sqrt{e_x^2 + e_y^2}`,
+and the body-frame components of the offset from the goal
+
+.. math:: a_u = e_x\\cos\\psi + e_y\\sin\\psi, \\qquad a_v = -e_x\\sin\\psi + e_y\\cos\\psi,
+
+so that :math:`\\tfrac{d}{dt}\\tfrac12 d_g^2 = a_u u + a_v v`.
+
+Corrections to the paper's formulas (all needed for :math:`\\dot V < 0` to hold; each is
+checked by ``tests/test_outer.py``):
+
+1. *Kinematics.* The paper's expansions of :math:`\\dot V_1` and :math:`\\dot V_2` are written
+   with two different, mutually inconsistent rotation conventions (and, in the expansion of
+   :math:`\\dot V_2`, with :math:`\\rho_u` and :math:`\\rho_v` swapped in two places and one sign
+   flipped). Everything here is derived again from the kinematics above.
+2. *Bearing* :math:`\\psi_c`. The paper defines :math:`\\psi_c = \\arctan((y - y_g)/(x - x_g))`,
+   which points from the goal to the vessel, while the text calls it "the direction of the
+   target position from the vehicle". Both make :math:`\\dot V_1 < 0` (with the former the
+   vessel turns its stern to the goal and reverses onto it); the text's meaning is used,
+   :math:`\\psi_c = \\operatorname{atan2}(y_g - y, x_g - x)`, so the vessel approaches bow first
+   where its thrusters are strongest. The rate of the bearing is
+   :math:`\\dot\\psi_c = \\rho_u u + \\rho_v v` with :math:`\\rho_u = -a_v/d_g^2`,
+   :math:`\\rho_v = a_u/d_g^2` (either choice of :math:`\\psi_c`).
+3. *Bearing rate in V1.* The paper's :math:`\\dot V_1` omits the :math:`-(\\psi - \\psi_c)\\dot\\psi_c`
+   term (it differentiates :math:`\\psi_c` in :math:`V_2` but not in :math:`V_1`). With
+   ``heading_feedforward=True`` (default) the law adds :math:`\\dot\\psi_c` to :math:`r_d` so that
+   :math:`\\dot V_1 = -k_x d_g^2 - k_\\psi (\\psi - \\psi_c)^2` holds exactly; with ``False`` it is
+   the paper's literal :math:`r_d = -k_\\psi(\\psi - \\psi_c)`.
+4. *Along-track distance.* The paper's printed
+   :math:`l = e_x\\cos(\\psi - \\psi_c) + e_y\\sin(\\psi - \\psi_c)` equals
+   :math:`d_g\\cos(2\\psi_c - \\psi)`, not the distance to the virtual line it describes. The
+   distance to that line is :math:`l = a_u = d_g\\cos(\\psi - \\psi_c')` with
+   :math:`\\psi_c' = \\operatorname{atan2}(e_y, e_x)`, used here. Differentiating it with the
+   paper's own polar route gives :math:`\\dot l = D u + N` with
+
+   .. math:: D = \\tfrac{a_u}{d_g}\\cos(\\psi - \\psi_c') + d_g \\sin(\\psi - \\psi_c')\\rho_u,
+   .. math:: N = v\\,[\\tfrac{a_v}{d_g}\\cos(\\psi - \\psi_c') + d_g\\sin(\\psi - \\psi_c')\\rho_v]
+             - r\\, d_g\\sin(\\psi - \\psi_c'),
+
+   which reduce identically to :math:`D = 1`, :math:`N = a_v r` (:func:`near_terms` evaluates
+   the expanded form; the tests check the identity). The law uses the reduced form, so it has
+   no singularity at :math:`d_g \\to 0`, and :math:`u_d = -k_x l - N/D = -k_x l - a_v r_d`.
+
+Guards at singular points:
+
+- V1 divides by :math:`a_u`, which vanishes when the goal is abeam. The division is
+  regularised, :math:`1/a_u \\to a_u / (a_u^2 + (\\epsilon d_g)^2)` with
+  ``epsilon = singular_eps``, so the surge demand fades to zero abeam (the vessel turns on the
+  spot) instead of jumping between the speed limits. Outside the band
+  :math:`|\\cos(\\psi - \\psi_c)| \\lesssim \\epsilon` the law is the paper's to within a relative
+  :math:`\\epsilon^2 / \\cos^2(\\psi - \\psi_c)`.
+- V1 needs the bearing, undefined at :math:`d_g = 0`; :func:`far_law` returns zero surge and the
+  V2 heading law below ``d_eps`` (the switched loop never reaches this: it is in the near
+  mode there).
+- Terms that use the commanded rate or speed (the feedforward :math:`\\dot\\psi_c` in V1, the
+  :math:`a_v r_d` term in V2) use the *saturated* value, the one the vessel is asked to follow;
+  when no limit is active this is the exact law.
+
+The switch has a hysteresis band: the loop enters the near mode when :math:`d_g < \\bar d_g`
+and returns to the far mode only when :math:`d_g \\ge \\bar d_g + h`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from c3d_asv.errors import ScenarioError
+
+__all__ = [
+    "OuterLoopParams",
+    "LyapunovOuterLoop",
+    "far_law",
+    "near_law",
+    "near_terms",
+    "lyapunov_v1",
+    "lyapunov_v2",
+    "lyapunov_v1_dot",
+    "lyapunov_v2_dot",
+    "wrap_angle",
+    "FAR",
+    "NEAR",
+]
+
+FAR = "far"
+NEAR = "near"
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle to (-pi, pi], rad."""
+    a = math.fmod(angle + math.pi, _TWO_PI)
+    if a <= 0.0:
+        a += _TWO_PI
+    return a - math.pi
+
+
+@dataclass(frozen=True)
+class OuterLoopParams:
+    """Gains and limits of the switched outer loop.
+
+    Parameters
+    ----------
+    k_x : float
+        Position gain :math:`k_x` of eqs. (outer1)/(outer2), 1/s (V1: m^-1 s^-1 on
+        :math:`d_g^2`, equivalently 1/s on the distance).
+    k_psi : float
+        Heading gain :math:`k_\\psi`, 1/s.
+    d_bar : float
+        Switching distance :math:`\\bar d_g`, m.
+    hysteresis : float
+        Width h of the hysteresis band, m: near mode is entered below ``d_bar`` and left at
+        ``d_bar + hysteresis``.
+    u_min, u_max : float
+        Saturation of the reference surge speed, m/s (``u_min < 0 < u_max``).
+    r_min, r_max : float
+        Saturation of the reference yaw rate, rad/s (``r_min < 0 < r_max``).
+    heading_feedforward : bool
+        Add the bearing rate to the far-mode yaw demand (correction 3 in the module notes).
+    singular_eps : float
+        Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
+    d_eps : float
+        Distance below which the bearing is treated as undefined, m.
+    """
+
+    k_x: float = 0.25
+    k_psi: float = 0.6
+    d_bar: float = 3.0
+    hysteresis: float = 1.0
+    u_min: float = -0.6
+    u_max: float = 1.5
+    r_min: float = -0.35
+    r_max: float = 0.35
+    heading_feedforward: bool = True
+    singular_eps: float = 0.05
+    d_eps: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
+                     "singular_eps", "d_eps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+                raise ScenarioError(f"outer.{name}: must be a number, got {value!r}")
+        for name in ("k_x", "k_psi", "d_bar", "singular_eps", "d_eps"):
+            value = getattr(self, name)
+            if not (0.0 < value < math.inf):
+                raise ScenarioError(f"outer.{name}: must be finite and > 0, got {value!r}")
+        if not (0.0 <= self.hysteresis < math.inf):
+            raise ScenarioError(f"outer.hysteresis: must be finite and >= 0, got {self.hysteresis!r}")
+        for name, sign in (("u_min", -1.0), ("u_max", 1.0), ("r_min", -1.0), ("r_max", 1.0)):
+            value = getattr(self, name)
+            if not value * sign > 0.0:
+                rel = "< 0" if sign < 0 else "> 0"
+                raise ScenarioError(f"outer.{name}: must be {rel}, got {value!r}")
+        if self.d_eps >= self.d_bar:
+            raise ScenarioError("outer.d_eps: must be smaller than outer.d_bar")
+        if not isinstance(self.heading_feedforward, bool):
+            raise ScenarioError("outer.heading_feedforward: must be true or false")
+
+
+def _offsets(eta, goal) -> tuple[float, float, float, float, float, float]:
+    """``ex, ey, d_g, a_u, a_v, psi`` for a pose and a goal."""
+    x, y, psi = float(eta[0]), float(eta[1]), float(eta[2])
+    ex = x - float(goal[0])
+    ey = y - float(goal[1])
+    c = math.cos(psi)
+    s = math.sin(psi)
+    return ex, ey, math.hypot(ex, ey), ex * c + ey * s, -ex * s + ey * c, psi
+
+
+def _clip(value: float, lo: float, hi: float) -> float:
+    return lo if value < lo else hi if value > hi else value
+
+
+def far_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
+    """Far-mode law (outer1), before the final saturation.
+
+    .. math::
+        u_d = \\frac{-k_x d_g^2 - a_v v}{a_u}, \\qquad
+        r_d = -k_\\psi\\,\\mathrm{wrap}(\\psi - \\psi_c) + \\dot\\psi_c(u_{ref}, v)
+
+    with the bearing feedforward only if ``params.heading_feedforward`` and the division by
+    :math:`a_u` regularised (see the module notes).
+
+    Parameters
+    ----------
+    eta : array_like (3,)
+        Pose ``(x, y, psi)``, m, m, rad.
+    nu : array_like (3,)
+        Body velocity ``(u, v, r)``, m/s, m/s, rad/s (only the sway ``v`` is used).
+    goal : array_like (3,)
+        Goal pose ``(x_g, y_g, psi_g)``, m, m, rad.
+    params : OuterLoopParams
+        Gains and limits.
+
+    Returns
+    -------
+    (u_d, r_d) : tuple of float
+        Desired surge speed (m/s, unsaturated) and yaw rate (rad/s, unsaturated).
+    """
+    ex, ey, d, a_u, a_v, psi = _offsets(eta, goal)
+    v = float(nu[1])
+    if d < params.d_eps:
+        return 0.0, -params.k_psi * wrap_angle(psi - float(goal[2]))
+    psi_c = math.atan2(-ey, -ex)
+    e_c = wrap_angle(psi - psi_c)
+    reg = (params.singular_eps * d) ** 2
+    u_d = (-params.k_x * d * d - a_v * v) * a_u / (a_u * a_u + reg)
+    r_d = -params.k_psi * e_c
+    if params.heading_feedforward:
+        u_s = _clip(u_d, params.u_min, params.u_max)
+        d2 = d * d
+        r_d += (-a_v * u_s + a_u * v) / d2
+    return u_d, r_d
+
+
+def near_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
+    """Near-mode law (outer2), before the final saturation.
+
+    .. math::
+        r_d = -k_\\psi\\,\\mathrm{wrap}(\\psi - \\psi_g), \\qquad
+        u_d = -k_x l - N/D = -k_x l - a_v r_{ref}
+
+    with :math:`l = a_u` and :math:`D = 1`, :math:`N = a_v r` (module notes, correction 4).
+
+    Parameters
+    ----------
+    eta, nu, goal : array_like (3,)
+        Pose (m, m, rad), body velocity (m/s, m/s, rad/s; unused: N depends on the commanded
+        yaw rate only) and goal pose (m, m, rad).
+    params : OuterLoopParams
+        Gains and limits.
+
+    Returns
+    -------
+    (u_d, r_d) : tuple of float
+        Desired surge speed, m/s, and yaw rate, rad/s (unsaturated).
+    """
+    del nu  # N/D reduces to a_v r: the sway terms cancel exactly
+    _, _, _, a_u, a_v, psi = _offsets(eta, goal)
+    r_d = -params.k_psi * wrap_angle(psi - float(goal[2]))
+    r_s = _clip(r_d, params.r_min, params.r_max)
+    u_d = -params.k_x * a_u - a_v * r_s
+    return u_d, r_d
+
+
+def near_terms(*, eta, nu, goal) -> dict[str, float]:
+    """The paper's near-mode quantities in their expanded (polar) form.
+
+    Returns ``l`` (m), ``rho_u`` (rad/m), ``rho_v`` (rad/m), ``N`` (m/s), ``D`` (-) with
+    :math:`\\dot l = D u + N` along the kinematics and :math:`\\dot\\psi_c = \\rho_u u + \\rho_v v`.
+    Undefined (NaN) at :math:`d_g = 0`, where the law uses the reduced form ``D = 1``,
+    ``N = a_v r``.
+
+    Parameters
+    ----------
+    eta, nu, goal : array_like (3,)
+        Pose (m, m, rad), body velocity (m/s, m/s, rad/s), goal pose (m, m, rad).
+    """
+    ex, ey, d, a_u, a_v, psi = _offsets(eta, goal)
+    v, r = float(nu[1]), float(nu[2])
+    if d == 0.0:
+        nan = float("nan")
+        return {"l": 0.0, "rho_u": nan, "rho_v": nan, "N": nan, "D": nan}
+    psi_cp = math.atan2(ey, ex)
+    cd = math.cos(psi - psi_cp)
+    sd = math.sin(psi - psi_cp)
+    d2 = d * d
+    rho_u = -a_v / d2
+    rho_v = a_u / d2
+    D = (a_u / d) * cd + d * sd * rho_u
+    N = v * ((a_v / d) * cd + d * sd * rho_v) - r * d * sd
+    return {"l": d * cd, "rho_u": rho_u, "rho_v": rho_v, "N": N, "D": D}
+
+
+def lyapunov_v1(*, eta, goal) -> float:
+    """:math:`V_1 = \\tfrac12(d_g^2 + \\mathrm{wrap}(\\psi - \\psi_c)^2)`, m^2 (+ rad^2)."""
+    ex, ey, d, _, _, psi = _offsets(eta, goal)
+    e_c = wrap_angle(psi - math.atan2(-ey, -ex))
+    return 0.5 * (d * d + e_c * e_c)
+
+
+def lyapunov_v2(*, eta, goal) -> float:
+    """:math:`V_2 = \\tfrac12(l^2 + \\mathrm{wrap}(\\psi - \\psi_g)^2)`, m^2 (+ rad^2)."""
+    _, _, _, a_u, _, psi = _offsets(eta, goal)
+    e_g = wrap_angle(psi - float(goal[2]))
+    return 0.5 * (a_u * a_u + e_g * e_g)
+
+
+def lyapunov_v1_dot(*, eta, nu, goal) -> float:
+    """Time derivative of :math:`V_1` along :math:`\\dot\\eta = R(\\psi)\\nu`.
+
+    .. math:: \\dot V_1 = a_u u + a_v v + \\mathrm{wrap}(\\psi - \\psi_c)(r - \\rho_u u - \\rho_v v)
+    """
+    ex, ey, d, a_u, a_v, psi = _offsets(eta, goal)
+    u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
+    e_c = wrap_angle(psi - math.atan2(-ey, -ex))
+    psi_c_dot = (-a_v * u + a_u * v) / (d * d)
+    return a_u * u + a_v * v + e_c * (r - psi_c_dot)
+
+
+def lyapunov_v2_dot(*, eta, nu, goal) -> float:
+    """Time derivative of :math:`V_2` along :math:`\\dot\\eta = R(\\psi)\\nu`.
+
+    .. math:: \\dot V_2 = l(u + a_v r) + \\mathrm{wrap}(\\psi - \\psi_g) r
+    """
+    _, _, _, a_u, a_v, psi = _offsets(eta, goal)
+    u, r = float(nu[0]), float(nu[2])
+    e_g = wrap_angle(psi - float(goal[2]))
+    return a_u * (u + a_v * r) + e_g * r
+
+
+class LyapunovOuterLoop:
+    """The switched, saturated outer loop (eqs. (outer1), (outer2) and the saturation).
+
+    Parameters
+    ----------
+    params : OuterLoopParams
+        Gains, switching distance, hysteresis and limits.
+
+    Examples
+    --------
+    >>> loop = LyapunovOuterLoop(params=OuterLoopParams())
+    >>> u_ref, r_ref = loop.reference(eta=(-10.0, -10.0, 0.0), nu=(0.0, 0.0, 0.0),
+    ...                               goal=(0.0, 0.0, 0.0))
+    >>> loop.mode, round(u_ref, 3), round(r_ref, 3)
+    ('far', 1.5, 0.35)
+    """
+
+    def __init__(self, *, params: OuterLoopParams = OuterLoopParams()) -> None:
+        if not isinstance(params, OuterLoopParams):
+            raise ScenarioError(f"outer: expected OuterLoopParams, got {type(params).__name__}")
+        self.params = params
+        self._mode: str | None = None
+        self.last: dict[str, float | str] = {}
+
+    @property
+    def mode(self) -> str | None:
+        """``"far"``, ``"near"``, or None before the first call."""
+        return self._mode
+
+    def reset(self) -> None:
+        """Forget the switching mode (the next call decides it from the distance)."""
+        self._mode = None
+        self.last = {}
+
+    def reference(self, *, eta, nu, goal) -> tuple[float, float]:
+        """Reference surge speed and yaw rate for the inner loop.
+
+        Parameters
+        ----------
+        eta : array_like (3,)
+            Pose ``(x, y, psi)``, m, m, rad (finite).
+        nu : array_like (3,)
+            Body velocity ``(u, v, r)``, m/s, m/s, rad/s (finite).
+        goal : array_like (3,)
+            Goal pose ``(x_g, y_g, psi_g)``, m, m, rad.
+
+        Returns
+        -------
+        (u_ref, r_ref) : tuple of float
+            Saturated references, m/s and rad/s.
+        """
+        p = self.params
+        d = math.hypot(float(eta[0]) - float(goal[0]), float(eta[1]) - float(goal[1]))
+        if self._mode is None:
+            self._mode = NEAR if d < p.d_bar else FAR
+        elif self._mode == FAR and d < p.d_bar:
+            self._mode = NEAR
+        elif self._mode == NEAR and d >= p.d_bar + p.hysteresis:
+            self._mode = FAR
+        if self._mode == NEAR:
+            u_d, r_d = near_law(eta=eta, nu=nu, goal=goal, params=p)
+        else:
+            u_d, r_d = far_law(eta=eta, nu=nu, goal=goal, params=p)
+        u_ref = _clip(u_d, p.u_min, p.u_max)
+        r_ref = _clip(r_d, p.r_min, p.r_max)
+        self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode}
+        return u_ref, r_ref
+

@@ -1,0 +1,256 @@
+"""The switched Lyapunov outer loop: hand-computed values, dV/dt < 0 under exact tracking,
+hysteresis, saturation and guards."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from c3d_asv.control.outer import (
+    FAR,
+    NEAR,
+    LyapunovOuterLoop,
+    OuterLoopParams,
+    far_law,
+    lyapunov_v1,
+    lyapunov_v1_dot,
+    lyapunov_v2,
+    lyapunov_v2_dot,
+    near_law,
+    near_terms,
+    wrap_angle,
+)
+from c3d_asv.errors import C3DInputError, ScenarioError
+
+# limits so wide that saturation never acts: the laws are then exactly the paper's (corrected)
+WIDE = dict(u_min=-1e9, u_max=1e9, r_min=-1e9, r_max=1e9)
+
+
+def _random_states(rng, n, d_lo, d_hi):
+    for _ in range(n):
+        bearing = rng.uniform(-math.pi, math.pi)
+        d = rng.uniform(d_lo, d_hi)
+        goal = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-math.pi, math.pi)])
+        eta = np.array([goal[0] + d * math.cos(bearing), goal[1] + d * math.sin(bearing),
+                        rng.uniform(-math.pi, math.pi)])
+        nu = np.array([rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-1, 1)])
+        yield eta, nu, goal
+
+
+def _kinematics(eta, nu):
+    c, s = math.cos(eta[2]), math.sin(eta[2])
+    return np.array([c * nu[0] - s * nu[1], s * nu[0] + c * nu[1], nu[2]])
+
+
+def test_wrap_angle():
+    assert wrap_angle(math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(-math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert wrap_angle(-7.0) == pytest.approx(-7.0 + 2 * math.pi)
+    assert wrap_angle(0.3) == pytest.approx(0.3)
+
+
+def test_far_law_hand_computed():
+    # vessel at (3, 4) heading east, goal at the origin, sway 0.2 m/s:
+    # ex=3, ey=4, d=5, a_u = 3, a_v = 4; bearing to the goal psi_c = atan2(-4, -3)
+    # literal law: u_d = (-k_x d^2 - a_v v)/a_u = (-0.25*25 - 4*0.2)/3 = -2.35
+    #              r_d = -k_psi (0 - psi_c) = -0.6 * 2.214297 = -1.328578
+    p = OuterLoopParams(k_x=0.25, k_psi=0.6, singular_eps=1e-9, heading_feedforward=False)
+    u_d, r_d = far_law(eta=(3.0, 4.0, 0.0), nu=(0.0, 0.2, 0.0), goal=(0.0, 0.0, 0.0), params=p)
+    assert u_d == pytest.approx(-2.35, rel=1e-9)
+    assert r_d == pytest.approx(-0.6 * (math.pi - math.atan(4.0 / 3.0)), rel=1e-9)
+    assert r_d == pytest.approx(-1.328578, abs=1e-6)
+    # with the bearing-rate feedforward, evaluated at the saturated speed u_min = -0.6:
+    # psi_c_dot = (-a_v u + a_u v)/d^2 = (2.4 + 0.6)/25 = 0.12
+    p_ff = OuterLoopParams(k_x=0.25, k_psi=0.6, singular_eps=1e-9, u_min=-0.6)
+    u_d, r_d_ff = far_law(eta=(3.0, 4.0, 0.0), nu=(0.0, 0.2, 0.0), goal=(0.0, 0.0, 0.0), params=p_ff)
+    assert u_d == pytest.approx(-2.35, rel=1e-9)
+    assert r_d_ff == pytest.approx(-1.328578 + 0.12, abs=1e-6)
+    # the regularisation changes u_d by the factor a_u^2/(a_u^2 + (eps d)^2) = 9/9.0625
+    p_reg = OuterLoopParams(k_x=0.25, k_psi=0.6, singular_eps=0.05)
+    u_reg, _ = far_law(eta=(3.0, 4.0, 0.0), nu=(0.0, 0.2, 0.0), goal=(0.0, 0.0, 0.0), params=p_reg)
+    assert u_reg == pytest.approx(-2.35 * 9.0 / 9.0625, rel=1e-9)
+
+
+def test_near_law_hand_computed():
+    # vessel (1, 2) heading 0.5 rad, goal (0, 0) heading 0.2 rad
+    # a_u = cos .5 + 2 sin .5 = 1.836435, a_v = -sin .5 + 2 cos .5 = 1.275739
+    # r_d = -0.6 * 0.3 = -0.18; u_d = -k_x a_u - a_v r_d = -0.459109 + 0.229633 = -0.229476
+    p = OuterLoopParams(k_x=0.25, k_psi=0.6)
+    u_d, r_d = near_law(eta=(1.0, 2.0, 0.5), nu=(0.3, 0.1, 0.0), goal=(0.0, 0.0, 0.2), params=p)
+    assert r_d == pytest.approx(-0.18, rel=1e-12)
+    assert u_d == pytest.approx(-0.229476, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "eta, expected",
+    [((1.0, 1.0, 0.0), 1.0),               # heading east: line x = 0, 1 m ahead of it
+     ((1.0, 1.0, math.pi / 2), 1.0),       # heading north: line y = 0
+     ((1.0, 1.0, math.pi / 4), math.sqrt(2.0)),
+     ((1.0, -1.0, math.pi / 4), 0.0),      # on the line
+     ((-2.0, 0.5, 0.0), -2.0)],            # behind the line
+)
+def test_along_track_distance_is_distance_to_the_virtual_line(eta, expected):
+    assert near_terms(eta=eta, nu=(0, 0, 0), goal=(0, 0, 0))["l"] == pytest.approx(expected, abs=1e-12)
+
+
+def test_expanded_N_and_D_reduce_to_the_closed_form():
+    rng = np.random.default_rng(1)
+    for eta, nu, goal in _random_states(rng, 300, 0.05, 10.0):
+        t = near_terms(eta=eta, nu=nu, goal=goal)
+        c, s = math.cos(eta[2]), math.sin(eta[2])
+        a_v = -(eta[0] - goal[0]) * s + (eta[1] - goal[1]) * c
+        assert t["D"] == pytest.approx(1.0, abs=1e-9)
+        assert t["N"] == pytest.approx(a_v * nu[2], abs=1e-9)
+
+
+def test_bearing_rate_terms_match_finite_differences():
+    rng = np.random.default_rng(2)
+    h = 1e-6
+    for eta, nu, goal in _random_states(rng, 100, 1.0, 20.0):
+        t = near_terms(eta=eta, nu=nu, goal=goal)
+        eta2 = eta + h * _kinematics(eta, nu)
+        bearing = lambda e: math.atan2(goal[1] - e[1], goal[0] - e[0])  # noqa: E731
+        psi_c_dot = wrap_angle(bearing(eta2) - bearing(eta)) / h
+        assert t["rho_u"] * nu[0] + t["rho_v"] * nu[1] == pytest.approx(psi_c_dot, rel=1e-4, abs=1e-7)
+        l2 = near_terms(eta=eta2, nu=nu, goal=goal)["l"]
+        assert t["D"] * nu[0] + t["N"] == pytest.approx((l2 - t["l"]) / h, rel=1e-4, abs=1e-6)
+
+
+def test_lyapunov_derivatives_match_finite_differences():
+    rng = np.random.default_rng(3)
+    h = 1e-5
+    for eta, nu, goal in _random_states(rng, 100, 1.0, 20.0):
+        eta2 = eta + h * _kinematics(eta, nu)
+        eta0 = eta - h * _kinematics(eta, nu)
+        fd1 = (lyapunov_v1(eta=eta2, goal=goal) - lyapunov_v1(eta=eta0, goal=goal)) / (2 * h)
+        fd2 = (lyapunov_v2(eta=eta2, goal=goal) - lyapunov_v2(eta=eta0, goal=goal)) / (2 * h)
+        if abs(abs(wrap_angle(eta[2] - math.atan2(goal[1] - eta[1], goal[0] - eta[0]))) - math.pi) > 1e-3:
+            assert lyapunov_v1_dot(eta=eta, nu=nu, goal=goal) == pytest.approx(fd1, rel=1e-5, abs=1e-6)
+        if abs(abs(wrap_angle(eta[2] - goal[2])) - math.pi) > 1e-3:
+            assert lyapunov_v2_dot(eta=eta, nu=nu, goal=goal) == pytest.approx(fd2, rel=1e-5, abs=1e-6)
+
+
+def test_v1_decreases_under_exact_tracking():
+    p = OuterLoopParams(k_x=0.3, k_psi=0.7, d_bar=2.0, singular_eps=1e-3, **WIDE)
+    rng = np.random.default_rng(4)
+    checked = 0
+    for eta, nu, goal in _random_states(rng, 2000, p.d_bar, 60.0):
+        ex, ey = eta[0] - goal[0], eta[1] - goal[1]
+        d = math.hypot(ex, ey)
+        a_u = ex * math.cos(eta[2]) + ey * math.sin(eta[2])
+        if abs(a_u) < 20 * p.singular_eps * d:   # the documented guard band
+            continue
+        u_d, r_d = far_law(eta=eta, nu=nu, goal=goal, params=p)
+        vdot = lyapunov_v1_dot(eta=eta, nu=(u_d, nu[1], r_d), goal=goal)
+        e_c = wrap_angle(eta[2] - math.atan2(-ey, -ex))
+        expected = -p.k_x * d * d - p.k_psi * e_c * e_c
+        assert vdot < 0.0
+        assert vdot == pytest.approx(expected, rel=5e-3)
+        checked += 1
+    assert checked > 1800
+
+
+def test_paper_literal_v1_law_misses_the_bearing_rate_term():
+    # without the feedforward, dV1/dt = -k_x d^2 - k_psi e^2 - e * psi_c_dot (module note 3)
+    p = OuterLoopParams(k_x=0.3, k_psi=0.7, singular_eps=1e-9, heading_feedforward=False, **WIDE)
+    rng = np.random.default_rng(5)
+    for eta, nu, goal in _random_states(rng, 200, 3.0, 30.0):
+        ex, ey = eta[0] - goal[0], eta[1] - goal[1]
+        d = math.hypot(ex, ey)
+        c, s = math.cos(eta[2]), math.sin(eta[2])
+        a_u, a_v = ex * c + ey * s, -ex * s + ey * c
+        if abs(a_u) < 0.05 * d:
+            continue
+        u_d, r_d = far_law(eta=eta, nu=nu, goal=goal, params=p)
+        e_c = wrap_angle(eta[2] - math.atan2(-ey, -ex))
+        psi_c_dot = (-a_v * u_d + a_u * nu[1]) / (d * d)
+        vdot = lyapunov_v1_dot(eta=eta, nu=(u_d, nu[1], r_d), goal=goal)
+        assert vdot == pytest.approx(-p.k_x * d * d - p.k_psi * e_c**2 - e_c * psi_c_dot, rel=1e-6, abs=1e-9)
+
+
+def test_v2_decreases_under_exact_tracking():
+    p = OuterLoopParams(k_x=0.4, k_psi=0.5, d_bar=3.0, **WIDE)
+    rng = np.random.default_rng(6)
+    for eta, nu, goal in _random_states(rng, 2000, 0.0, p.d_bar):
+        u_d, r_d = near_law(eta=eta, nu=nu, goal=goal, params=p)
+        vdot = lyapunov_v2_dot(eta=eta, nu=(u_d, nu[1], r_d), goal=goal)
+        l = near_terms(eta=eta, nu=nu, goal=goal)["l"]
+        e_g = wrap_angle(eta[2] - goal[2])
+        assert vdot == pytest.approx(-p.k_x * l * l - p.k_psi * e_g * e_g, rel=1e-9, abs=1e-12)
+        assert vdot < 0.0
+
+
+def test_approach_is_bow_first_and_turns_the_right_way():
+    loop = LyapunovOuterLoop(params=OuterLoopParams())
+    # heading straight at a goal 20 m east: full speed ahead, no turn
+    u, r = loop.reference(eta=(-20.0, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 1.0))
+    assert u == loop.params.u_max and abs(r) < 1e-12
+    # goal to the north (left of an east heading): turn counter-clockwise, r > 0
+    loop.reset()
+    u, r = loop.reference(eta=(0.0, -20.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 0))
+    assert r > 0.0
+    assert abs(u) < 1e-9 + 0.02 * loop.params.u_max   # abeam: surge fades out (guard)
+    # goal to the south: clockwise
+    loop.reset()
+    _, r = loop.reference(eta=(0.0, 20.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 0))
+    assert r < 0.0
+
+
+def test_hysteresis_band():
+    p = OuterLoopParams(d_bar=3.0, hysteresis=1.0)
+    loop = LyapunovOuterLoop(params=p)
+    modes = []
+    for d in (5.0, 2.9, 3.5, 3.99, 4.0, 3.5, 3.0, 2.99):
+        loop.reference(eta=(d, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 0))
+        modes.append(loop.mode)
+    assert modes == [FAR, NEAR, NEAR, NEAR, FAR, FAR, FAR, NEAR]
+    loop.reset()
+    assert loop.mode is None
+    loop.reference(eta=(3.5, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 0))
+    assert loop.mode == FAR
+
+
+def test_outputs_saturated_and_finite_everywhere():
+    p = OuterLoopParams()
+    loop = LyapunovOuterLoop(params=p)
+    rng = np.random.default_rng(7)
+    cases = list(_random_states(rng, 500, 0.0, 30.0))
+    # singular points: on the goal, abeam of it, exactly on the switching distance
+    cases += [(np.array([0.0, 0.0, 0.3]), np.zeros(3), np.zeros(3)),
+              (np.array([0.0, 5.0, 0.0]), np.array([0.0, 0.5, 0.0]), np.zeros(3)),
+              (np.array([p.d_bar, 0.0, math.pi / 2]), np.zeros(3), np.zeros(3))]
+    for eta, nu, goal in cases:
+        u, r = loop.reference(eta=eta, nu=nu, goal=goal)
+        assert math.isfinite(u) and math.isfinite(r)
+        assert p.u_min <= u <= p.u_max and p.r_min <= r <= p.r_max
+    u, r = far_law(eta=(0.0, 0.0, 0.5), nu=(0, 0, 0), goal=(0.0, 0.0, 0.0), params=p)
+    assert u == 0.0 and r == pytest.approx(-p.k_psi * 0.5)
+
+
+def test_kinematic_closed_loop_reaches_goal_under_exact_tracking():
+    # the switched law with a perfectly tracking inner loop (unicycle, no sway)
+    p = OuterLoopParams(k_x=1.0, k_psi=0.3, d_bar=1.5, hysteresis=0.5)
+    rng = np.random.default_rng(8)
+    for _ in range(6):
+        b = rng.uniform(-math.pi, math.pi)
+        eta = np.array([25 * math.cos(b), 25 * math.sin(b), rng.uniform(-math.pi, math.pi)])
+        goal = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
+        loop = LyapunovOuterLoop(params=p)
+        for _ in range(1500):
+            u, r = loop.reference(eta=eta, nu=(0, 0, 0), goal=goal)
+            eta = eta + 0.1 * _kinematics(eta, (u, 0.0, r))
+        assert loop.mode == NEAR
+        assert math.hypot(eta[0], eta[1]) < 0.6      # lateral offset left by the V2 law
+        assert abs(wrap_angle(eta[2] - goal[2])) < math.radians(0.5)
+
+
+@pytest.mark.parametrize("field, value", [("k_x", 0.0), ("k_psi", -1.0), ("d_bar", float("nan")),
+                                          ("u_min", 0.1), ("r_max", -0.1), ("hysteresis", -1.0),
+                                          ("singular_eps", 0.0), ("heading_feedforward", 1)])
+def test_invalid_params_raise_scenario_error(field, value):
+    with pytest.raises(ScenarioError, match=f"outer.{field}"):
+        OuterLoopParams(**{field: value})
+    assert issubclass(ScenarioError, C3DInputError)
