@@ -273,12 +273,16 @@ class Scenario:
         return sorted({c.time_s for c in self.changes})
 
 
-def _import_plant(path: str, kwargs: dict[str, Any]):
+def _plant_class(path: str) -> type:
     module_name, _, cls_name = path.partition(":")
     try:
-        cls = getattr(importlib.import_module(module_name), cls_name)
+        return getattr(importlib.import_module(module_name), cls_name)
     except (ImportError, AttributeError) as exc:
         raise ScenarioError(f"vessel.plant: cannot import {path!r} ({type(exc).__name__}: {exc})") from None
+
+
+def _import_plant(path: str, kwargs: dict[str, Any]):
+    cls = _plant_class(path)
     try:
         plant = cls(**kwargs)
     except TypeError as exc:
@@ -341,6 +345,8 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
             current=Current(**f.environment.current.model_dump()),
         )
         sensors = SensorConfig(**f.sensors.model_dump())
+        if f.vessel.plant is not None:
+            _plant_class(f.vessel.plant)
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     return Scenario(
