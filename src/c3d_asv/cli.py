@@ -44,6 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except C3DInputError as exc:
         print(f"c3d: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        return 0
     except KeyboardInterrupt:
         print("c3d: interrupted", file=sys.stderr)
         return 130
