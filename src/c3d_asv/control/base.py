@@ -21,8 +21,17 @@ class Event:
     t : float
         Time of the event, s.
     kind : str
-        E.g. ``"detection"``, ``"excitation_start"``, ``"retrain_start"``, ``"model_swap"``,
-        ``"retrain_rejected"``, ``"riccati_failed"``, ``"failsafe"``, ``"resume"``.
+        The vocabulary the run log and metrics understand:
+
+        - ``"detection"``: the change point detector alarmed (detail: which test, statistic);
+        - ``"manual_trigger"``: a retrain was requested by hand;
+        - ``"excitation_start"`` / ``"excitation_end"``: random-walk excitation;
+        - ``"retrain_start"``: background retraining began;
+        - ``"retrain_done"``: it ended; detail ``start_s``, ``end_s`` (simulated s), ``wall_s``,
+          ``accepted`` (bool), ``reason`` (why rejected, if so);
+        - ``"model_swap"``: the new model is in use (detail: ``version``);
+        - ``"riccati_failed"``: no stabilising LQR gain, previous gain kept;
+        - ``"failsafe"`` / ``"resume"``: invalid sensor data -> zero thrust, and back.
     detail : dict
         JSON-serialisable detail.
     """
