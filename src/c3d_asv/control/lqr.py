@@ -1,0 +1,397 @@
+"""LQR with an integrator on a lifted linear (Koopman) model: the cascade's inner loop.
+
+Paper section II.B.3. The lifted model (eqs. (eqq1)-(eqq2))
+
+.. math:: z_{k+1} = A z_k + B a_k, \\qquad \\hat\\nu_k = C z_k, \\qquad z_k = g(\\nu_k)
+
+is augmented with the integrator :math:`i_{k+1} = i_k + C_i\\hat\\nu_k - \\nu^{ref}_k`, where
+:math:`C_i` selects surge speed and yaw rate, giving (eq. (aug_sys))
+
+.. math::
+    \\tilde z_{k+1} = \\tilde A\\tilde z_k + \\tilde B a_k - \\tilde B^{ref}\\nu^{ref}_k,\\quad
+    \\tilde A = \\begin{bmatrix} I & C_i C \\\\ 0 & A\\end{bmatrix},\\;
+    \\tilde B = \\begin{bmatrix} 0 \\\\ B\\end{bmatrix},\\;
+    \\tilde B^{ref} = \\begin{bmatrix} I \\\\ 0\\end{bmatrix}.
+
+With :math:`\\tilde Q = \\mathrm{blkdiag}(Q_i, C^T Q C)` the discrete algebraic Riccati
+equation is solved (``scipy.linalg.solve_discrete_are``) for
+:math:`K = (R + \\tilde B^T P\\tilde B)^{-1}\\tilde B^T P\\tilde A` and the command is
+:math:`a_k = -K\\tilde z_k` (eq. (outerloop)), saturated to ``[a_min, a_max]``.
+
+Choices (documented here because the paper leaves them open):
+
+- *Timing.* At step k the command uses :math:`i_k`; the integrator is then advanced with the
+  error of step k, exactly as the recursion is written.
+- *Anti-windup: conditional integration.* While a command channel is saturated, the
+  integrator increment is skipped if it would drive that channel further into saturation
+  (its effect on the command, :math:`-K_i\\,\\Delta i`, has the sign of the violated limit).
+  The integrator is also clamped to ``±integrator_limit`` per channel. ``anti_windup="none"``
+  integrates unconditionally (the paper's literal law).
+- *Equilibrium.* The lifted model is used as learned: no reference feedforward and no shift
+  of the origin. The integrator supplies the steady command for any constant reference
+  (zero steady-state error whenever the closed loop is stable), so a lifting with a
+  non-zero :math:`g(0)` or a thrust-curve offset is absorbed by :math:`i`.
+- *Stabilising solution.* A solution is accepted only if it is finite and the closed loop
+  :math:`\\tilde A - \\tilde B K` has spectral radius below ``1 - stability_margin``;
+  otherwise :class:`~c3d_asv.errors.RiccatiError` is raised and the controller keeps its
+  previous model and gain.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import scipy.linalg
+
+from c3d_asv.errors import C3DInputError, RiccatiError, ScenarioError
+
+__all__ = [
+    "LiftedLinearModel",
+    "LinearLiftedModel",
+    "KoopmanLQRParams",
+    "KoopmanLQR",
+    "augment",
+    "solve_gain",
+    "C_I",
+]
+
+#: The projection :math:`C_i` selecting surge speed and yaw rate from :math:`\nu = (u, v, r)`.
+C_I = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+@runtime_checkable
+class LiftedLinearModel(Protocol):
+    """What the inner loop needs from a model: ``A (r, r)``, ``B (r, 2)``, ``C (3, r)``, ``lift``."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+
+    def lift(self, nu: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True, eq=False)
+class LinearLiftedModel:
+    """A lifted linear model with a fixed linear (affine) lifting ``z = L nu + z0``.
+
+    Useful for linear plants, tests and the oracle.
+
+    Parameters
+    ----------
+    A : numpy.ndarray (r, r)
+        Lifted state transition per control period.
+    B : numpy.ndarray (r, 2)
+        Input matrix, lifted units per unit command.
+    C : numpy.ndarray (3, r)
+        Output matrix, ``nu = C z``.
+    L : numpy.ndarray (r, 3), optional
+        Lifting matrix; default the first three lifted states are ``nu`` and the rest 0.
+    z0 : numpy.ndarray (r,), optional
+        Lifting offset; default 0.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    L: np.ndarray | None = None
+    z0: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        A, B, C = _check_model_shapes(self.A, self.B, self.C)
+        r = A.shape[0]
+        L = np.eye(r, 3) if self.L is None else np.asarray(self.L, dtype=float)
+        z0 = np.zeros(r) if self.z0 is None else np.asarray(self.z0, dtype=float).reshape(-1)
+        if L.shape != (r, 3):
+            raise C3DInputError(f"Incompatible dimensions of L; expected ({r}, 3) but found {L.shape}")
+        if z0.shape != (r,):
+            raise C3DInputError(f"Incompatible dimensions of z0; expected ({r},) but found {z0.shape}")
+        for name, value in (("A", A), ("B", B), ("C", C), ("L", L), ("z0", z0)):
+            object.__setattr__(self, name, value)
+
+    def lift(self, nu: np.ndarray) -> np.ndarray:
+        """Lifted state ``L nu + z0``."""
+        return self.L @ np.asarray(nu, dtype=float) + self.z0
+
+
+def _matrix(name: str, value, n: int) -> np.ndarray:
+    """A weight from a diagonal (n values) or a full (n, n) nested sequence."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (n,):
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise ScenarioError(f"lqr.{name}: expected {n} diagonal values or an ({n}, {n}) matrix, "
+                            f"got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"lqr.{name}: must be finite")
+    if not np.allclose(arr, arr.T, atol=1e-12):
+        raise ScenarioError(f"lqr.{name}: must be symmetric")
+    return arr
+
+
+@dataclass(frozen=True)
+class KoopmanLQRParams:
+    """Weights and limits of the inner loop.
+
+    Parameters
+    ----------
+    q_i : sequence of 2 floats or 2x2
+        :math:`Q_i`, weight of the integrator states (surge, yaw rate), positive definite.
+    q : sequence of 3 floats or 3x3
+        :math:`Q`, weight of :math:`\\hat\\nu = (u, v, r)`, positive semi-definite
+        (enters :math:`\\tilde Q` as :math:`C^T Q C`).
+    r : sequence of 2 floats or 2x2
+        :math:`R`, weight of the commands (port, starboard), positive definite.
+    a_min, a_max : float
+        Command saturation (the thruster range is [-1, 1]).
+    anti_windup : {"conditional", "none"}
+        Integrator handling while saturated (see the module notes).
+    integrator_limit : float
+        Clamp on each integrator state (units of the integrated error, m/s and rad/s summed
+        per control period); ``inf`` disables it.
+    stability_margin : float
+        The closed loop must have spectral radius below ``1 - stability_margin``.
+    """
+
+    q_i: tuple = (0.5, 2.0)
+    q: tuple = (2.0, 0.0, 20.0)
+    r: tuple = (1.0, 1.0)
+    a_min: float = -1.0
+    a_max: float = 1.0
+    anti_windup: str = "conditional"
+    integrator_limit: float = 50.0
+    stability_margin: float = 1e-9
+
+    def __post_init__(self) -> None:
+        qi = _matrix("q_i", self.q_i, 2)
+        q = _matrix("q", self.q, 3)
+        r = _matrix("r", self.r, 2)
+        if np.linalg.eigvalsh(qi).min() <= 0.0:
+            raise ScenarioError("lqr.q_i: must be positive definite")
+        if np.linalg.eigvalsh(q).min() < -1e-12:
+            raise ScenarioError("lqr.q: must be positive semi-definite")
+        if np.linalg.eigvalsh(r).min() <= 0.0:
+            raise ScenarioError("lqr.r: must be positive definite")
+        for name in ("a_min", "a_max", "integrator_limit", "stability_margin"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+                raise ScenarioError(f"lqr.{name}: must be a number, got {value!r}")
+        if not (math.isfinite(self.a_min) and math.isfinite(self.a_max) and self.a_min < self.a_max):
+            raise ScenarioError(f"lqr.a_min/a_max: need finite a_min < a_max, got "
+                                f"{self.a_min!r}, {self.a_max!r}")
+        if not self.integrator_limit > 0.0:
+            raise ScenarioError(f"lqr.integrator_limit: must be > 0, got {self.integrator_limit!r}")
+        if not (0.0 <= self.stability_margin < 1.0):
+            raise ScenarioError(f"lqr.stability_margin: must be in [0, 1), got {self.stability_margin!r}")
+        if self.anti_windup not in ("conditional", "none"):
+            raise ScenarioError(f"lqr.anti_windup: must be 'conditional' or 'none', got {self.anti_windup!r}")
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Q_i, Q, R)`` as arrays."""
+        return _matrix("q_i", self.q_i, 2), _matrix("q", self.q, 3), _matrix("r", self.r, 2)
+
+
+def _check_model_shapes(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    C = np.asarray(C, dtype=float)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise C3DInputError(f"Incompatible dimensions of A; expected (r, r) but found {A.shape}")
+    r = A.shape[0]
+    if B.shape != (r, 2):
+        raise C3DInputError(f"Incompatible dimensions of B; expected ({r}, 2) but found {B.shape}")
+    if C.shape != (3, r):
+        raise C3DInputError(f"Incompatible dimensions of C; expected (3, {r}) but found {C.shape}")
+    for name, m in (("A", A), ("B", B), ("C", C)):
+        if not np.all(np.isfinite(m)):
+            raise C3DInputError(f"model matrix {name} holds NaN or inf")
+    return A, B, C
+
+
+def augment(*, A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The augmented system of eq. (aug_sys).
+
+    Returns
+    -------
+    (A_tilde, B_tilde, B_ref) : tuple of numpy.ndarray
+        Shapes ``(2 + r, 2 + r)``, ``(2 + r, 2)`` and ``(2 + r, 2)``.
+    """
+    A, B, C = _check_model_shapes(A, B, C)
+    r = A.shape[0]
+    At = np.zeros((2 + r, 2 + r))
+    At[:2, :2] = np.eye(2)
+    At[:2, 2:] = C_I @ C
+    At[2:, 2:] = A
+    Bt = np.zeros((2 + r, 2))
+    Bt[2:, :] = B
+    Bref = np.zeros((2 + r, 2))
+    Bref[:2, :] = np.eye(2)
+    return At, Bt, Bref
+
+
+def solve_gain(*, A, B, C, params: KoopmanLQRParams) -> tuple[np.ndarray, np.ndarray]:
+    """Solve the DARE for the augmented system and return ``(K, P)``.
+
+    Parameters
+    ----------
+    A, B, C : array_like
+        Lifted model, shapes ``(r, r)``, ``(r, 2)``, ``(3, r)``.
+    params : KoopmanLQRParams
+        Weights.
+
+    Returns
+    -------
+    K : numpy.ndarray (2, 2 + r)
+        Feedback gain on :math:`\\tilde z = (i, z)`.
+    P : numpy.ndarray (2 + r, 2 + r)
+        Riccati solution.
+
+    Raises
+    ------
+    RiccatiError
+        No finite stabilising solution exists (e.g. an unstable mode that the thrusters
+        cannot reach), or the closed loop is not strictly stable.
+    """
+    A, B, C = _check_model_shapes(A, B, C)
+    At, Bt, _ = augment(A=A, B=B, C=C)
+    Qi, Q, R = params.matrices()
+    r = A.shape[0]
+    Qt = np.zeros((2 + r, 2 + r))
+    Qt[:2, :2] = Qi
+    Qt[2:, 2:] = C.T @ Q @ C
+    try:
+        P = scipy.linalg.solve_discrete_are(At, Bt, Qt, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise RiccatiError(f"discrete Riccati equation has no stabilising solution: {exc}") from exc
+    if not np.all(np.isfinite(P)):
+        raise RiccatiError("discrete Riccati equation solution is not finite")
+    P = 0.5 * (P + P.T)
+    K = np.linalg.solve(R + Bt.T @ P @ Bt, Bt.T @ P @ At)
+    rho = float(np.max(np.abs(np.linalg.eigvals(At - Bt @ K))))
+    if not math.isfinite(rho) or rho >= 1.0 - params.stability_margin:
+        raise RiccatiError(f"LQR closed loop is not stable (spectral radius {rho:.6f})")
+    return K, P
+
+
+class KoopmanLQR:
+    """The inner loop: LQR with integrator on a lifted linear model.
+
+    Parameters
+    ----------
+    model : LiftedLinearModel
+        Any object with ``A (r, r)``, ``B (r, 2)``, ``C (3, r)`` and ``lift(nu) -> (r,)``.
+    params : KoopmanLQRParams
+        Weights and limits.
+
+    Raises
+    ------
+    RiccatiError
+        The first model has no stabilising LQR (there is no previous gain to keep).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> plant = LinearLiftedModel(A=np.diag([0.9, 0.8, 0.85]),
+    ...                           B=np.array([[0.1, 0.1], [0.0, 0.0], [-0.05, 0.05]]),
+    ...                           C=np.eye(3))
+    >>> lqr = KoopmanLQR(model=plant, params=KoopmanLQRParams())
+    >>> lqr.K.shape
+    (2, 5)
+    >>> a0 = lqr.step(nu=np.zeros(3), nu_ref=np.array([0.5, 0.0]))
+    >>> bool(np.all(a0 == 0.0))  # the integrator starts at zero: no command yet
+    True
+    >>> a1 = lqr.step(nu=np.zeros(3), nu_ref=np.array([0.5, 0.0]))
+    >>> bool(a1[0] > 0.0 and a1[1] > 0.0)  # then both thrusters push forward
+    True
+    """
+
+    def __init__(self, *, model: LiftedLinearModel, params: KoopmanLQRParams = KoopmanLQRParams()) -> None:
+        if not isinstance(params, KoopmanLQRParams):
+            raise ScenarioError(f"lqr: expected KoopmanLQRParams, got {type(params).__name__}")
+        self.params = params
+        self._lo = float(params.a_min)
+        self._hi = float(params.a_max)
+        self._limit = float(params.integrator_limit)
+        self._conditional = params.anti_windup == "conditional"
+        self.integrator = np.zeros(2)
+        self.last_unsaturated = np.zeros(2)
+        self._bundle: tuple | None = None
+        self.set_model(model)
+
+    # -- model management ---------------------------------------------------------------
+    def set_model(self, model: LiftedLinearModel) -> None:
+        """Re-solve the Riccati equation for a new model and swap it in atomically.
+
+        Raises
+        ------
+        RiccatiError
+            No stabilising solution; the previous model and gain stay in use.
+        """
+        A, B, C = _check_model_shapes(model.A, model.B, model.C)
+        K, P = solve_gain(A=A, B=B, C=C, params=self.params)
+        Ki = np.ascontiguousarray(K[:, :2])
+        Kz = np.ascontiguousarray(K[:, 2:])
+        CiC = np.ascontiguousarray(C_I @ C)
+        # one assignment: a concurrent reader sees either the old or the new bundle
+        self._bundle = (model, K, P, Ki, Kz, CiC)
+
+    @property
+    def model(self) -> LiftedLinearModel:
+        """The model in use."""
+        return self._bundle[0]
+
+    @property
+    def K(self) -> np.ndarray:
+        """Feedback gain (2, 2 + r) on :math:`(i, z)`."""
+        return self._bundle[1]
+
+    @property
+    def P(self) -> np.ndarray:
+        """Riccati solution."""
+        return self._bundle[2]
+
+    def reset(self) -> None:
+        """Zero the integrator (``i_0 = 0``)."""
+        self.integrator = np.zeros(2)
+        self.last_unsaturated = np.zeros(2)
+
+    # -- control ------------------------------------------------------------------------
+    def step(self, *, nu: np.ndarray, nu_ref: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
+        """One control period: command from the current state, then integrator update.
+
+        Parameters
+        ----------
+        nu : numpy.ndarray (3,)
+            Measured body velocity ``(u, v, r)``, m/s, m/s, rad/s.
+        nu_ref : numpy.ndarray (2,)
+            Reference ``(u_ref, r_ref)``, m/s and rad/s.
+        z : numpy.ndarray (r,), optional
+            Lifted state if already computed (``model.lift(nu)`` otherwise).
+
+        Returns
+        -------
+        numpy.ndarray (2,)
+            Saturated command ``(a_port, a_starboard)``.
+        """
+        model, _, _, Ki, Kz, CiC = self._bundle
+        if z is None:
+            z = model.lift(nu)
+        i = self.integrator
+        a_raw = -(Ki @ i) - (Kz @ z)
+        a = np.minimum(np.maximum(a_raw, self._lo), self._hi)
+        e = CiC @ z - np.asarray(nu_ref, dtype=float)
+        if self._conditional:
+            hi = a_raw > self._hi
+            lo = a_raw < self._lo
+            if hi.any() or lo.any():
+                push = -(Ki @ e)
+                if np.any(hi & (push > 0.0)) or np.any(lo & (push < 0.0)):
+                    e = np.zeros(2)
+        i_new = i + e
+        if self._limit < math.inf:
+            i_new = np.minimum(np.maximum(i_new, -self._limit), self._limit)
+        self.integrator = i_new
+        self.last_unsaturated = a_raw
+        return a
