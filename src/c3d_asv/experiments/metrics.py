@@ -1,0 +1,139 @@
+"""Run metrics, as the paper defines them, computed from the *true* trajectory.
+
+- distance error :math:`e_d = \\sqrt{(x - x_g)^2 + (y - y_g)^2}`, m;
+- heading error :math:`e_h = |\\mathrm{wrap}(\\psi - \\psi_g)|`, deg;
+- both recorded from the first time the vessel is within ``reach_radius_m`` (2 m) of the goal,
+  over the next ``window_s`` (60 s); for a controller that swaps models (C3D), from the first
+  time within 2 m *after the last model swap* (the paper's "C3D after retraining");
+- ``vrx_pose_error``: VRX's station-keeping score, the mean over the run of
+  :math:`E = d + 0.75^d e_h` (heading error in rad).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from c3d_asv.control.base import Event
+
+__all__ = ["compute_metrics", "heading_error"]
+
+
+def heading_error(psi: np.ndarray, psi_goal: float) -> np.ndarray:
+    """Absolute wrapped heading error, rad, in [0, pi]."""
+    d = np.asarray(psi) - psi_goal
+    return np.abs(np.arctan2(np.sin(d), np.cos(d)))
+
+
+def compute_metrics(
+    *,
+    t: np.ndarray,
+    eta: np.ndarray,
+    goal: Sequence[float],
+    events: Sequence[Event],
+    change_times_s: Sequence[float],
+    reach_radius_m: float = 2.0,
+    window_s: float = 60.0,
+    count_after_last_swap: bool = True,
+) -> dict:
+    """Metrics of one run.
+
+    Parameters
+    ----------
+    t : ndarray (K,)
+        Times, s.
+    eta : ndarray (K, 3)
+        True poses (x m, y m, psi rad).
+    goal : (x_g, y_g, psi_g)
+        Goal pose, m, m, rad.
+    events : sequence of Event
+        The controller's events (detections, retrains, swaps).
+    change_times_s : sequence of float
+        When the vessel changed, s.
+    reach_radius_m, window_s : float
+        Scoring window (see module docstring).
+    count_after_last_swap : bool
+        Start the window after the last ``model_swap`` event.
+
+    Returns
+    -------
+    dict
+        JSON-ready; errors are ``None`` with a ``reason`` when the vessel never got within
+        ``reach_radius_m``.
+    """
+    t = np.asarray(t, dtype=float)
+    eta = np.asarray(eta, dtype=float)
+    gx, gy, gpsi = goal
+    d = np.hypot(eta[:, 0] - gx, eta[:, 1] - gy)
+    eh = heading_error(eta[:, 2], gpsi)
+    swaps = [e.t for e in events if e.kind == "model_swap"]
+    start_after = max(swaps) if (swaps and count_after_last_swap) else -math.inf
+    detections = sorted(e.t for e in events if e.kind == "detection")
+    retrains = [
+        {
+            "start_s": e.detail.get("start_s"),
+            "end_s": e.detail.get("end_s", e.t),
+            "wall_s": e.detail.get("wall_s"),
+            "accepted": bool(e.detail.get("accepted", False)),
+            "reason": e.detail.get("reason"),
+        }
+        for e in events
+        if e.kind == "retrain_done"
+    ]
+    changes = sorted(float(c) for c in change_times_s)
+    # A detection is true if a change happened after the last model swap before it and was
+    # not already claimed by an earlier detection; otherwise it is a false alarm.
+    false_alarms = 0
+    delays = []
+    claimed: set[float] = set()
+    for td in detections:
+        anchor = max((s for s in swaps if s < td), default=-math.inf)
+        real = [c for c in changes if anchor < c <= td + 1e-9 and c not in claimed]
+        if real:
+            delays.append(td - max(real))
+            claimed.update(real)
+        else:
+            false_alarms += 1
+    out = {
+        "mean_distance_error_m": None,
+        "std_distance_error_m": None,
+        "mean_heading_error_deg": None,
+        "std_heading_error_deg": None,
+        "reached_at_s": None,
+        "window_start_s": None,
+        "window_s": None,
+        "reason": None,
+        "vrx_pose_error": float(np.mean(d + 0.75**d * eh)) if len(d) else None,
+        "final_distance_m": float(d[-1]) if len(d) else None,
+        "change_times_s": changes,
+        "detection_times_s": detections,
+        "detection_delay_s": delays[0] if delays else None,
+        "retrains": retrains,
+        "model_swaps_s": swaps,
+        "false_alarms": false_alarms,
+    }
+    within = np.flatnonzero(d <= reach_radius_m)
+    if within.size:
+        out["reached_at_s"] = float(t[within[0]])
+    eligible = within[t[within] >= start_after] if within.size else within
+    if not eligible.size:
+        if not within.size:
+            out["reason"] = f"never within {reach_radius_m:g} m of the goal (closest {d.min():.2f} m)"
+        else:
+            out["reason"] = f"never within {reach_radius_m:g} m after the last model swap at {start_after:.1f} s"
+        return out
+    t0 = float(t[eligible[0]])
+    sel = (t >= t0) & (t <= t0 + window_s + 1e-9)
+    out.update(
+        mean_distance_error_m=float(d[sel].mean()),
+        std_distance_error_m=float(d[sel].std()),
+        mean_heading_error_deg=float(np.degrees(eh[sel]).mean()),
+        std_heading_error_deg=float(np.degrees(eh[sel]).std()),
+        window_start_s=t0,
+        window_s=float(min(window_s, t[sel][-1] - t0)),
+    )
+    if t[-1] < t0 + window_s - 1e-6:
+        out["reason"] = f"run ended {t0 + window_s - t[-1]:.1f} s before the {window_s:g} s window closed"
+    return out

@@ -1,0 +1,200 @@
+"""One station-keeping run: a scenario, a controller, a seed -> metrics, log and figure.
+
+The loop closes on the plant (the simulator or an external Plant), never on a learned model:
+
+    obs = plant.reset(seed, initial_pose); controller.reset(goal)
+    repeat: a = controller.command(obs); obs = plant.step(a)
+
+A command that is not finite is replaced by zero thrust and counted in
+``metrics["invalid_commands"]`` (the contract says it never happens; the count shows it).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from c3d_asv.control.base import Controller, Event
+from c3d_asv.experiments.metrics import compute_metrics
+from c3d_asv.experiments.scenario import Scenario
+from c3d_asv.io import atomic_savefig, atomic_write_json, atomic_write_text
+
+__all__ = ["RunResult", "run_scenario", "write_run", "plot_trajectory"]
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced.
+
+    Attributes
+    ----------
+    metrics : dict
+        See :func:`~c3d_asv.experiments.metrics.compute_metrics`, plus run facts.
+    t : ndarray (K,)
+        Times, s.
+    true_eta, true_nu, meas_eta, meas_nu : ndarray (K, 3)
+        True and measured pose and velocity.
+    commands : ndarray (K, 2)
+        Thruster commands applied from each time.
+    status : list of dict
+        The controller's status at each step.
+    events : list of Event
+    """
+
+    metrics: dict
+    t: np.ndarray
+    true_eta: np.ndarray
+    true_nu: np.ndarray
+    meas_eta: np.ndarray
+    meas_nu: np.ndarray
+    commands: np.ndarray
+    status: list[dict[str, Any]] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+
+
+def run_scenario(
+    scenario: Scenario,
+    controller: Controller,
+    *,
+    seed: int,
+    duration_s: float | None = None,
+    plant=None,
+) -> RunResult:
+    """Run ``controller`` on ``scenario`` with ``seed`` and score it.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : Controller
+    seed : int
+        Seeds the plant's noise (the controller seeds itself).
+    duration_s : float, optional
+        Override of the scenario's duration, s (e.g. a quick mode).
+    plant : Plant, optional
+        A plant to use instead of ``scenario.make_plant()``.
+    """
+    plant = plant if plant is not None else scenario.make_plant()
+    duration = scenario.duration_s if duration_s is None else float(duration_s)
+    n = int(round(duration / plant.control_dt))
+    obs = plant.reset(seed=seed, initial_pose=scenario.initial_pose)
+    controller.reset(goal=scenario.goal)
+    manual = sorted(scenario.manual_retrain_s)
+    t = np.empty(n + 1)
+    te = np.empty((n + 1, 3))
+    tn = np.empty((n + 1, 3))
+    me = np.empty((n + 1, 3))
+    mn = np.empty((n + 1, 3))
+    cmds = np.zeros((n + 1, 2))
+    status: list[dict[str, Any]] = []
+    invalid = 0
+    wall0 = time.perf_counter()
+    for k in range(n + 1):
+        truth = plant.truth
+        t[k], te[k], tn[k], me[k], mn[k] = obs.t, truth.eta, truth.nu, obs.eta, obs.nu
+        while manual and manual[0] <= obs.t + 1e-9:
+            manual.pop(0)
+            trigger = getattr(controller, "trigger_retrain", None)
+            if trigger is not None:
+                trigger(reason="manual")
+        a = np.asarray(controller.command(obs), dtype=float)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            invalid += 1
+            a = np.zeros(2)
+        cmds[k] = a
+        status.append(controller.status())
+        if k < n:
+            obs = plant.step(a)
+    wall = time.perf_counter() - wall0
+    close = getattr(controller, "close", None)
+    if close is not None:
+        close()
+    events = list(controller.events)
+    change_times = [c.time_s for c in scenario.changes]
+    metrics = compute_metrics(
+        t=t, eta=te, goal=scenario.goal, events=events, change_times_s=change_times,
+        reach_radius_m=scenario.metrics.reach_radius_m, window_s=scenario.metrics.window_s,
+    )
+    metrics.update(
+        scenario=scenario.name,
+        controller=controller.name,
+        seed=int(seed),
+        duration_s=duration,
+        wall_s=wall,
+        invalid_commands=invalid,
+        events=[{"t": e.t, "kind": e.kind, "detail": e.detail} for e in events],
+    )
+    return RunResult(metrics, t, te, tn, me, mn, cmds, status, events)
+
+
+def _log_csv(result: RunResult) -> str:
+    keys: list[str] = []
+    for s in result.status:
+        for key in s:
+            if key not in keys:
+                keys.append(key)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["t", "x", "y", "psi", "u", "v", "r", "x_meas", "y_meas", "psi_meas", "u_meas", "v_meas",
+                "r_meas", "a_port", "a_starboard", *keys])
+    for k in range(len(result.t)):
+        row = [result.t[k], *result.true_eta[k], *result.true_nu[k], *result.meas_eta[k], *result.meas_nu[k],
+               *result.commands[k]]
+        st = result.status[k] if k < len(result.status) else {}
+        row += [st.get(key, "") for key in keys]
+        w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+    return buf.getvalue()
+
+
+def plot_trajectory(result: RunResult, *, goal, path: str | Path, title: str | None = None) -> Path:
+    """Path, goal, the 2 m and 4 m circles, and change / detection / swap marks."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    x, y = result.true_eta[:, 0], result.true_eta[:, 1]
+    ax.plot(x, y, color="tab:blue", lw=1.2, label="path (true)")
+    gx, gy, gpsi = goal
+    for radius, colour in ((2.0, "tab:red"), (4.0, "tab:green")):
+        ax.add_patch(plt.Circle((gx, gy), radius, fill=False, color=colour, ls="--", label=f"{radius:g} m"))
+    ax.plot([gx], [gy], marker="*", color="k", ms=12, ls="none", label="goal")
+    ax.arrow(gx, gy, 1.5 * math.cos(gpsi), 1.5 * math.sin(gpsi), width=0.05, color="k")
+    ax.plot([x[0]], [y[0]], "ko", ms=5, label="start")
+
+    def mark(times, marker, colour, label):
+        idx = [int(np.searchsorted(result.t, tt)) for tt in times if tt <= result.t[-1]]
+        idx = [min(i, len(x) - 1) for i in idx]
+        if idx:
+            ax.plot(x[idx], y[idx], marker, color=colour, ms=9, ls="none", label=label)
+
+    mark(result.metrics.get("change_times_s", []), "X", "tab:orange", "change")
+    mark(result.metrics.get("detection_times_s", []), "^", "tab:purple", "detection")
+    mark(result.metrics.get("model_swaps_s", []), "s", "tab:brown", "model swap")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(title or f"{result.metrics.get('scenario')} / {result.metrics.get('controller')}")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def write_run(result: RunResult, *, out_dir: str | Path, goal) -> Path:
+    """Write ``metrics.json``, ``log.csv`` and ``trajectory.png`` into ``out_dir`` (atomically)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "log.csv", _log_csv(result))
+    plot_trajectory(result, goal=goal, path=out / "trajectory.png")
+    atomic_write_json(out / "metrics.json", result.metrics)
+    return out

@@ -1,0 +1,81 @@
+"""Metrics follow the paper's definitions; runs write their files."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from c3d_asv.control.base import Event
+from c3d_asv.experiments.metrics import compute_metrics
+from c3d_asv.experiments.run import run_scenario, write_run
+from c3d_asv.experiments.scenario import load_scenario
+
+
+def straight_line(speed=0.5, n=2001, dt=0.1, goal_x=20.0):
+    t = np.arange(n) * dt
+    x = np.minimum(speed * t, goal_x + 0.5)
+    eta = np.c_[x, np.zeros(n), np.full(n, math.radians(10.0))]
+    return t, eta
+
+
+def test_window_starts_within_two_metres_and_lasts_sixty_seconds():
+    t, eta = straight_line()
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=[], change_times_s=[])
+    assert m["reached_at_s"] == pytest.approx(36.0)
+    # from 36 s to 41 s the distance falls 2 -> -0.5 ... then stays 0.5 m past the goal
+    sel = (t >= 36.0) & (t <= 96.0 + 1e-9)
+    d = np.abs(eta[sel, 0] - 20.0)
+    assert m["mean_distance_error_m"] == pytest.approx(d.mean())
+    assert m["mean_heading_error_deg"] == pytest.approx(10.0)
+    assert m["std_heading_error_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert m["reason"] is None
+
+
+def test_c3d_counts_after_the_last_swap_and_classifies_alarms():
+    t, eta = straight_line()
+    events = [Event(1.0, "detection"), Event(5.0, "detection"), Event(50.0, "model_swap"),
+              Event(60.0, "detection")]
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=events, change_times_s=[2.0])
+    assert m["window_start_s"] == pytest.approx(50.0)
+    assert m["false_alarms"] == 2  # 1.0 s (before the change) and 60 s (no new change)
+    assert m["detection_delay_s"] == pytest.approx(3.0)
+
+
+def test_never_reaching_gives_null_errors_and_a_reason():
+    t, eta = straight_line(speed=0.01)
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=[], change_times_s=[])
+    assert m["mean_distance_error_m"] is None and "never within 2 m" in m["reason"]
+
+
+class ConstantThrust:
+    """Drives straight at the goal heading (0 deg) with equal thrust; for file tests only."""
+
+    name = "constant"
+
+    def __init__(self):
+        self.events = []
+
+    def reset(self, *, goal):
+        self.goal = goal
+
+    def command(self, obs):
+        return np.array([0.3, 0.3]) if obs.t < 3.0 else np.array([np.nan, 0.0])
+
+    def status(self):
+        return {"mode": "constant"}
+
+
+def test_run_writes_metrics_log_and_figure(tmp_path):
+    scen = load_scenario("nominal")
+    res = run_scenario(scen, ConstantThrust(), seed=1, duration_s=5.0)
+    assert res.metrics["invalid_commands"] == 21  # NaN commands from 3 s on replaced by zero
+    assert np.all(res.commands[30:] == 0.0) and np.all(res.commands[:30] == 0.3)
+    out = write_run(res, out_dir=tmp_path / "run", goal=scen.goal)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["reason"].startswith("never within")
+    lines = (out / "log.csv").read_text().splitlines()
+    assert len(lines) == 1 + 51 and lines[0].startswith("t,x,y,psi")
+    assert (out / "trajectory.png").stat().st_size > 1000
