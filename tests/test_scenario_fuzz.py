@@ -51,7 +51,13 @@ NUMERIC = [
     (("metrics", "window_s"), "window_s"),
 ]
 # values invalid for every numeric field above (all have bounds; none accepts these)
-BAD_NUMBERS = st.sampled_from([math.nan, math.inf, -math.inf, -1e9, 1e12, "ten", True, [1.0], {"a": 1}])
+BAD_NUMBERS = st.one_of(
+    st.sampled_from([math.nan, math.inf, -math.inf, True, False, [1.0], {"a": 1}]),
+    st.floats(min_value=1e8, max_value=1e300),
+    st.floats(min_value=-1e300, max_value=-1e8),
+    st.integers(min_value=10**9, max_value=10**15),
+    st.text(alphabet="abcxyz -_0123456789.", max_size=12),
+)
 BAD_CHOICES = [
     (("vessel", "preset"), "preset", st.sampled_from(["wamv18", "", "WAMV16", 3])),
     (("vessel", "plant"), "plant", st.sampled_from(["no_module_here:Boat", "nocolon", "os:NoSuchClass", ":x"])),
@@ -132,7 +138,7 @@ def malformed(draw):
         _del(doc, path)
     else:
         table = draw(st.sampled_from([(), ("vessel",), ("environment", "wind"), ("sensors",), ("changes", 0)]))
-        field = draw(st.sampled_from(["colour", "speed", "massKg", "extra_field"]))
+        field = draw(st.from_regex(r"zz[a-z_]{1,10}", fullmatch=True))
         target = doc
         for p in table:
             target = target[p]
