@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["derivative", "advance", "advance_batch", "glf_thrust", "STATE_SIZE"]
+__all__ = ["derivative", "advance", "advance_packed", "advance_batch", "measure", "glf_thrust", "STATE_SIZE"]
 
 STATE_SIZE = 9
 
@@ -185,6 +185,32 @@ def advance(s, ring, ring_pos, delay_steps, cmd_port, cmd_stbd, n_sub, dt, p, g,
             s[6] = tcp
             s[7] = tcs
     return ring_pos
+
+
+@njit(cache=True, fastmath=False)
+def advance_packed(s, ring, ipar, cmd, p, g, env, gust_noise):
+    """:func:`advance` with its scalars packed, for a cheap call from Python.
+
+    ``ipar`` = (ring_pos, delay_steps, n_sub) as int64 (ring_pos updated in place);
+    ``env`` = (dt, wind_mean, wind_dir, gust_k, gust_tau, env_x, env_y, cur_e, cur_n).
+    """
+    ipar[0] = advance(s, ring, ipar[0], ipar[1], cmd[0], cmd[1], ipar[2], env[0], p, g,
+                      env[1], env[2], env[3], env[4], gust_noise, env[5], env[6], env[7], env[8])
+
+
+@njit(cache=True, fastmath=False)
+def measure(s, noise, std, out):
+    """Noisy measurement of pose and velocity into ``out`` (6,); heading wrapped to (-pi, pi].
+
+    ``std`` = (position, heading, velocity, yaw rate) standard deviations.
+    """
+    out[0] = s[0] + std[0] * noise[0]
+    out[1] = s[1] + std[0] * noise[1]
+    h = s[2] + std[1] * noise[2]
+    out[2] = math.atan2(math.sin(h), math.cos(h))
+    out[3] = s[3] + std[2] * noise[3]
+    out[4] = s[4] + std[2] * noise[4]
+    out[5] = s[5] + std[3] * noise[5]
 
 
 @njit(cache=True, parallel=True)

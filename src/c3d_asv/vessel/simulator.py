@@ -19,7 +19,7 @@ import numpy as np
 
 from c3d_asv.errors import CommandError, ScenarioError
 from c3d_asv.vessel.changes import Configuration, TimedChange, pack
-from c3d_asv.vessel.dynamics import STATE_SIZE, advance, advance_batch
+from c3d_asv.vessel.dynamics import STATE_SIZE, advance_batch, advance_packed, measure
 from c3d_asv.vessel.environment import Environment
 from c3d_asv.vessel.observation import Observation, Truth
 from c3d_asv.vessel.params import VesselParams, wamv16
@@ -143,7 +143,7 @@ class Simulator(Plant):
         self._state[0:3] = pose
         self._state[3:6] = vel
         self._ring = np.zeros((self.delay_steps + 1, 2))
-        self._ring_pos = 0
+        self._ipar = np.array([0, self.delay_steps, self.n_sub], dtype=np.int64)
         self._t = 0.0
         self._k = 0
         self._config = Configuration()
@@ -156,7 +156,11 @@ class Simulator(Plant):
         self._current = self._current_mean.copy()
         self._block_i = _BLOCK
         w = self.environment.wind
-        self._wind = (w.speed_mps, math.radians(w.direction_deg), w.gust_std_mps, w.gust_tau_s)
+        self._env = np.array([self.physics_dt, w.speed_mps, math.radians(w.direction_deg), w.gust_std_mps,
+                              w.gust_tau_s, self._wave[0], self._wave[1], *self._current])
+        sc = self.sensors
+        self._std = np.array([sc.position_std_m, sc.heading_std_rad, sc.velocity_std_mps, sc.yaw_rate_std_radps])
+        self._every_step = sc.pose_rate_hz is None and sc.velocity_rate_hz is None and not self.faults
         self._last_eta = np.full(3, np.nan)
         self._last_nu = np.full(3, np.nan)
         self._pose_stamp = -math.inf
@@ -175,7 +179,7 @@ class Simulator(Plant):
         CommandError
             If the command is not two finite numbers. Finite values outside [-1, 1] are clipped.
         """
-        a = np.asarray(command, dtype=float)
+        a = np.array(command, dtype=float)
         if a.shape != (2,):
             raise CommandError(f"command: expected (a_port, a_starboard), got shape {a.shape}")
         if not (math.isfinite(a[0]) and math.isfinite(a[1])):
@@ -194,14 +198,13 @@ class Simulator(Plant):
             phi = math.exp(-self.control_dt / cur.variation_tau_s)
             self._current_var = phi * self._current_var + cur.variation_std_mps * math.sqrt(1 - phi * phi) * self._cur_noise[i]
             self._current = self._current_mean + self._current_var
-        wm, wd, wk, wt = self._wind
-        self._ring_pos = advance(
-            self._state, self._ring, self._ring_pos, self.delay_steps,
-            min(max(a[0], -1.0), 1.0), min(max(a[1], -1.0), 1.0),
-            self.n_sub, self.physics_dt, self._packed, self._g,
-            wm, wd, wk, wt, self._gust_noise[i], self._wave[0], self._wave[1],
-            self._current[0], self._current[1],
-        )
+        env = self._env
+        if cur.variation_std_mps > 0.0:
+            env[7], env[8] = self._current
+        a[0] = min(max(a[0], -1.0), 1.0)
+        a[1] = min(max(a[1], -1.0), 1.0)
+        advance_packed(self._state, self._ring, self._ipar, a, self._packed, self._g, env,
+                       self._gust_noise[i])
         self._k += 1
         self._t = self._k * self.control_dt
         self._obs = self._measure()
@@ -260,6 +263,10 @@ class Simulator(Plant):
         if self._block_i >= _BLOCK:
             self._draw_block()
         n = self._sensor_noise[self._block_i]
+        if self._every_step:
+            out = np.empty(6)
+            measure(s, n, self._std, out)
+            return Observation(t, out[0:3], out[3:6], t, t)
         eps = 1e-9
         if sc.pose_rate_hz is None or t + eps >= self._next_pose:
             self._last_eta = np.array([
