@@ -1,0 +1,182 @@
+"""What every lifted linear model shares: the contract, closed-form least squares, rank checks.
+
+A lifted linear model (eqs. (3)-(4)) is
+
+.. math:: z_k = g(\\nu_k), \\qquad z_{k+1} = A z_k + B a_k, \\qquad \\nu_k = C z_k,
+
+and the inner-loop LQR needs exactly ``A`` (r, r), ``B`` (r, 2), ``C`` (3, r) and ``lift(nu)``.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from c3d_asv.errors import C3DInputError, DegenerateDataError, NotFittedError
+
+__all__ = ["LiftedLinearModel", "PredictorMixin", "closed_form_ab", "check_training_data", "check_lifted_rank",
+           "STATE_NAMES", "INPUT_NAMES"]
+
+STATE_NAMES = ("u", "v", "r")
+INPUT_NAMES = ("a_port", "a_stbd")
+
+#: Smallest acceptable ratio of the smallest to the largest singular value of a data
+#: matrix that must have full row rank (eqs. (12)-(13)).
+RANK_RTOL = 1e-9
+
+
+@runtime_checkable
+class LiftedLinearModel(Protocol):
+    """Anything the Koopman LQR inner loop can use."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+
+    def lift(self, nu: np.ndarray) -> np.ndarray: ...
+
+
+def closed_form_ab(g: np.ndarray, g_next: np.ndarray, u: np.ndarray, *, ridge: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """``[A, B] = Gbar [G; U]^+`` (eq. (12)), with an optional relative Tikhonov term.
+
+    Parameters
+    ----------
+    g, g_next : numpy.ndarray
+        (N, r) lifted states ``g(nu_k)`` and ``g(nu_{k+1})`` (rows are samples, the transpose
+        of the paper's column stacking).
+    u : numpy.ndarray
+        (N, m) inputs.
+    ridge : float
+        ``lambda``: solves ``(V^T V + lambda tr(V^T V)/(r+m) I) K = V^T Gbar`` with
+        ``V = [G, U]``; 0 gives the pseudo-inverse solution.
+
+    Returns
+    -------
+    A, B : numpy.ndarray
+        (r, r) and (r, m).
+    """
+    v = np.hstack([g, u])
+    r = g.shape[1]
+    if ridge > 0:
+        gram = v.T @ v
+        lam = ridge * np.trace(gram) / gram.shape[0]
+        k = np.linalg.solve(gram + lam * np.eye(gram.shape[0]), v.T @ g_next)
+    else:
+        k = np.linalg.lstsq(v, g_next, rcond=None)[0]
+    return k[:r].T.copy(), k[r:].T.copy()
+
+
+def _sv_ratio(m: np.ndarray) -> float:
+    s = np.linalg.svd(m, compute_uv=False)
+    return float(s[-1] / s[0]) if s.size and s[0] > 0 else 0.0
+
+
+def check_training_data(nu: np.ndarray, a: np.ndarray, *, r: int, what: str = "training data") -> None:
+    """Raise :class:`DegenerateDataError` if the data cannot satisfy eqs. (12)-(13)'s rank assumption.
+
+    Checks: at least ``r + m + 1`` transitions; every command channel and every velocity
+    component varied; ``[nu; a]`` has full row rank (relative singular-value tolerance
+    :data:`RANK_RTOL` after scaling each row to unit RMS).
+    """
+    n = nu.shape[0]
+    m = a.shape[1]
+    if n < r + m + 1:
+        raise DegenerateDataError(
+            f"{what}: too few transitions ({n}); a lifted model of dimension {r} with {m} inputs needs at"
+            f" least {r + m + 1} so that [G; U] can have full row rank (eqs. (12)-(13))"
+        )
+    for j, name in enumerate(INPUT_NAMES[:m]):
+        if np.std(a[:, j]) < 1e-6:
+            raise DegenerateDataError(
+                f"{what}: command {name} never moved (std {np.std(a[:, j]):.2g}); B cannot be identified"
+                " (the rows of U in eq. (12) are not linearly independent)"
+            )
+    for j, name in enumerate(STATE_NAMES[: nu.shape[1]]):
+        if np.std(nu[:, j]) < 1e-9:
+            raise DegenerateDataError(f"{what}: velocity {name} is constant; G cannot have full row rank")
+    stack = np.hstack([nu, a])
+    stack = stack / np.sqrt(np.mean(stack**2, axis=0))
+    ratio = _sv_ratio(stack)
+    if ratio < RANK_RTOL:
+        raise DegenerateDataError(
+            f"{what}: velocities and commands are linearly dependent (singular value ratio {ratio:.2g});"
+            " excite both thrusters independently"
+        )
+
+
+def check_lifted_rank(g: np.ndarray, u: np.ndarray, *, what: str = "lifted data") -> None:
+    """Raise :class:`DegenerateDataError` unless ``G`` and ``[G; U]`` have full row rank (eqs. (12)-(13))."""
+    for label, mat in (("G", g), ("[G; U]", np.hstack([g, u]))):
+        scale = np.sqrt(np.mean(mat**2, axis=0))
+        if np.any(scale == 0):
+            raise DegenerateDataError(f"{what}: {label} has an all-zero row (a lifted feature that is always 0)")
+        ratio = _sv_ratio(mat / scale)
+        if ratio < RANK_RTOL:
+            raise DegenerateDataError(
+                f"{what}: {label} is not of full row rank (singular value ratio {ratio:.2g} < {RANK_RTOL:g})"
+            )
+
+
+def as_nu(nu: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Velocity as (N, 3) and whether the input was a single (3,) vector."""
+    arr = np.asarray(nu, dtype=float)
+    if arr.ndim == 1:
+        if arr.shape != (3,):
+            raise C3DInputError(f"nu must have shape (3,) or (N, 3), got {arr.shape}")
+        return arr[None, :], True
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise C3DInputError(f"nu must have shape (3,) or (N, 3), got {arr.shape}")
+    return arr, False
+
+
+class PredictorMixin:
+    """``step``, ``predict`` and batched rollouts from ``A``, ``B``, ``C`` and ``lift``."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+
+    def _require_fitted(self) -> None:
+        if getattr(self, "_A", None) is None:
+            raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(data) first")
+
+    def step(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """One lifted step ``A z + B a`` (eq. (3))."""
+        return self.A @ z + self.B @ a
+
+    def predict(self, nu0: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Open-loop multi-step prediction (eqs. (3)-(4)).
+
+        Parameters
+        ----------
+        nu0 : numpy.ndarray
+            (3,) initial velocity ``(u, v, r)``.
+        actions : numpy.ndarray
+            (H, 2) commands ``a_0 .. a_{H-1}``.
+
+        Returns
+        -------
+        numpy.ndarray
+            (H, 3) predicted ``nu_1 .. nu_H``.
+        """
+        self._require_fitted()
+        acts = np.asarray(actions, dtype=float)
+        if acts.ndim != 2 or acts.shape[1] != 2:
+            raise C3DInputError(f"actions must have shape (H, 2), got {acts.shape}")
+        nu0 = np.asarray(nu0, dtype=float)
+        if nu0.shape != (3,):
+            raise C3DInputError(f"nu0 must have shape (3,), got {nu0.shape}")
+        return self.rollout(nu0[None, :], acts[None, :, :])[0]
+
+    def rollout(self, nu0: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Batched open-loop predictions: ``nu0`` (M, 3), ``actions`` (M, H, 2) -> (M, H, 3)."""
+        self._require_fitted()
+        a_mat, b_mat, c_mat = self.A, self.B, self.C
+        z = np.asarray(self.lift(np.asarray(nu0, dtype=float)), dtype=float).reshape(len(nu0), -1)
+        h = actions.shape[1]
+        out = np.empty((len(nu0), h, c_mat.shape[0]))
+        for j in range(h):
+            z = z @ a_mat.T + actions[:, j, :] @ b_mat.T
+            out[:, j, :] = z @ c_mat.T
+        return out

@@ -1,0 +1,628 @@
+"""The deep Koopman representation (DKR), paper section II.B.1, eqs. (3)-(13).
+
+Lifting
+    ``g(nu; theta) = [nu / s, f(nu; theta) - f(0; theta)]`` with ``f`` a small tanh MLP on
+    the normalised input ``(nu - mean) / s``.
+
+    * *The state is part of the lifted state* (``include_state=True``): then ``nu = C z`` holds
+      exactly with ``C = [diag(s), 0]``, so eq. (13) attains ``L2 = 0``, ``C`` is perfectly
+      conditioned, and the LQR's cost ``z^T C^T Q C z`` penalises exactly the velocity and
+      nothing the network happens to encode. Without it, ``C = X G^+`` (eq. (13)) is used and
+      its error ``L2`` enters the loss.
+    * *Anchored at the origin*: subtracting ``f(0)`` makes ``g(0) = 0``, so the equilibrium
+      ``nu = 0, a = 0`` of a vessel at rest stays an equilibrium of the lifted linear model
+      and no constant-like feature (an uncontrollable mode at eigenvalue 1, fatal to the
+      LQR's Riccati equation) can appear.
+    * ``mean`` and ``s`` (per-component mean and standard deviation of the training
+      velocities) are stored with the model.
+
+Closed form inside every step
+    For the current ``theta`` and the whole training batch, ``[A, B] = Gbar [G; U]^+``
+    (eq. (12), solved through the normal equations with a tiny relative Tikhonov term
+    ``ridge`` for numerical safety) and ``C`` by eq. (13). The lifted matrices are recomputed
+    from fresh network outputs at every step (never accumulated across epochs), and the
+    gradient flows through the closed form (variable projection).
+
+Loss
+    ``w L1 + (1 - w) L2`` exactly as eqs. (7)-(8) (in the compact forms (11)), *plus* a
+    documented addition: ``rollout_weight`` times the mean squared, normalised velocity error
+    of open-loop rollouts of ``rollout_horizon`` steps started from every training sample
+    (``z_{j+1} = A z_j + B a_j`` from ``z_0 = g(nu_k)``, ``nu_hat = C z``). One-step least
+    squares alone (the paper's ``L1``) fits the 0.1 s map; the control loop and the 10 s
+    benchmark need the model to stay right over many steps, and measurement noise biases a
+    one-step fit (errors in the regressors). Set ``rollout_weight=0`` for the paper's loss alone.
+
+Training
+    Full batch Adam, early stopping on held-out data (the last ``val_fraction`` of each
+    segment, in time order): every ``eval_every`` epochs, ``A, B, C`` fitted on the training
+    part are rolled out on the validation part; the best ``theta`` is kept and training
+    stops after ``patience`` epochs without improvement, at ``epochs``, or at ``max_wall_s``.
+    The final ``A, B, C`` are the closed form on all given data with the best ``theta``.
+    Deterministic for a seed (float64, one thread, full batch).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from c3d_asv.errors import C3DInputError, DataError, DegenerateDataError, ModelFileError
+from c3d_asv.koopman.base import PredictorMixin, as_nu, check_lifted_rank, check_training_data
+from c3d_asv.koopman.data import TransitionSet
+
+__all__ = ["DKRParams", "DeepKoopman", "TrainingHistory"]
+
+_FORMAT = "c3d-dkr-1"
+_ACTIVATIONS = ("tanh", "elu", "softplus")
+
+
+@dataclass(frozen=True)
+class DKRParams:
+    """Hyper-parameters of :class:`DeepKoopman`.
+
+    Parameters
+    ----------
+    hidden : tuple of int
+        Widths of the MLP's hidden layers.
+    n_lift : int
+        Number of learned features; the lifted dimension is ``r = n_lift + 3`` with
+        ``include_state`` (else ``n_lift``).
+    include_state : bool
+        Put ``nu / s`` itself into the lifted state (see the module docstring).
+    activation : str
+        ``"tanh"``, ``"elu"`` or ``"softplus"``.
+    w : float
+        Weight ``w`` of ``L1`` against ``L2`` in eq. (7), in (0, 1).
+    rollout_weight : float
+        Weight of the multi-step rollout loss (the documented addition; 0 disables it).
+    rollout_horizon : int
+        Length of the training rollouts, steps.
+    lr : float
+        Adam learning rate.
+    weight_decay : float
+        Adam weight decay.
+    epochs : int
+        Maximum number of full-batch epochs of :meth:`DeepKoopman.fit`.
+    retrain_epochs : int
+        Maximum number of epochs of :meth:`DeepKoopman.retrain` (warm start).
+    patience : int
+        Early stopping: epochs without validation improvement before stopping.
+    eval_every : int
+        Validation period, epochs.
+    val_fraction : float
+        Share of each segment (its end, in time) held out for early stopping.
+    val_horizon : int
+        Rollout length of the validation metric, steps.
+    ridge : float
+        Relative Tikhonov term in the closed-form eq. (12).
+    grad_clip : float
+        Maximum gradient norm (guards against exploding rollouts).
+    max_wall_s : float or None
+        Wall-clock limit of :meth:`fit`, s.
+    num_threads : int
+        Torch intra-op threads during training (restored afterwards).
+    seed : int
+        Seed of the weight initialisation.
+    """
+
+    hidden: tuple[int, ...] = (32, 32)
+    n_lift: int = 8
+    include_state: bool = True
+    activation: str = "tanh"
+    w: float = 0.5
+    rollout_weight: float = 1.0
+    rollout_horizon: int = 30
+    lr: float = 3e-3
+    weight_decay: float = 0.0
+    epochs: int = 400
+    retrain_epochs: int = 150
+    patience: int = 60
+    eval_every: int = 5
+    val_fraction: float = 0.2
+    val_horizon: int = 50
+    ridge: float = 1e-8
+    grad_clip: float = 10.0
+    max_wall_s: float | None = None
+    num_threads: int = 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        hidden = tuple(self.hidden)
+        if not hidden or not all(isinstance(h, int) and 1 <= h <= 1024 for h in hidden):
+            raise C3DInputError(f"DKRParams.hidden must be a non-empty tuple of widths in [1, 1024], got {self.hidden!r}")
+        object.__setattr__(self, "hidden", hidden)
+
+        def pos_int(name: str, low: int = 1) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise C3DInputError(f"DKRParams.{name} must be an integer >= {low}, got {v!r}")
+
+        for name in ("epochs", "patience", "eval_every", "rollout_horizon", "val_horizon", "num_threads"):
+            pos_int(name)
+        pos_int("n_lift", 0 if self.include_state else 1)
+        pos_int("retrain_epochs", 0)
+        pos_int("seed", 0)
+        if self.activation not in _ACTIVATIONS:
+            raise C3DInputError(f"DKRParams.activation must be one of {_ACTIVATIONS}, got {self.activation!r}")
+        if not (0.0 < self.w < 1.0):
+            raise C3DInputError(f"DKRParams.w must be in (0, 1) (eq. (7)), got {self.w!r}")
+        if not (0.0 < self.val_fraction < 0.9):
+            raise C3DInputError(f"DKRParams.val_fraction must be in (0, 0.9), got {self.val_fraction!r}")
+        for name in ("rollout_weight", "weight_decay", "ridge"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise C3DInputError(f"DKRParams.{name} must be a finite number >= 0, got {v!r}")
+        for name in ("lr", "grad_clip"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise C3DInputError(f"DKRParams.{name} must be a positive number, got {v!r}")
+        if self.max_wall_s is not None and not (self.max_wall_s > 0):
+            raise C3DInputError(f"DKRParams.max_wall_s must be positive or None, got {self.max_wall_s!r}")
+        if not isinstance(self.include_state, bool):
+            raise C3DInputError(f"DKRParams.include_state must be a bool, got {self.include_state!r}")
+
+    @property
+    def r(self) -> int:
+        """Lifted dimension."""
+        return self.n_lift + (3 if self.include_state else 0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (for model files)."""
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "DKRParams":
+        """Inverse of :meth:`to_dict`; unknown keys are rejected."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise C3DInputError(f"unknown DKRParams fields: {sorted(unknown)}")
+        d = dict(d)
+        if "hidden" in d:
+            d["hidden"] = tuple(int(h) for h in d["hidden"])
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class TrainingHistory:
+    """What happened during :meth:`DeepKoopman.fit` or :meth:`DeepKoopman.retrain`.
+
+    Attributes
+    ----------
+    train_loss : tuple of float
+        Total loss per epoch.
+    l1 : tuple of float
+        ``L1`` (eq. (8)) per epoch.
+    val_epochs, val_loss : tuple
+        Epochs at which the validation rollout error (normalised MSE) was measured, and it.
+    best_epoch : int
+        Epoch whose ``theta`` was kept.
+    stopped : str
+        ``"patience"``, ``"epochs"`` or ``"wall"``.
+    wall_s : float
+        Training wall-clock time, s.
+    """
+
+    train_loss: tuple[float, ...]
+    l1: tuple[float, ...]
+    val_epochs: tuple[int, ...]
+    val_loss: tuple[float, ...]
+    best_epoch: int
+    stopped: str
+    wall_s: float
+
+
+class _Lifting(torch.nn.Module):
+    def __init__(self, params: DKRParams) -> None:
+        super().__init__()
+        act = {"tanh": torch.nn.Tanh, "elu": torch.nn.ELU, "softplus": torch.nn.Softplus}[params.activation]
+        layers: list[torch.nn.Module] = []
+        width = 3
+        for h in params.hidden:
+            layers += [torch.nn.Linear(width, h), act()]
+            width = h
+        layers.append(torch.nn.Linear(width, params.n_lift))
+        self.net = torch.nn.Sequential(*layers)
+        self.include_state = params.include_state
+        self.n_lift = params.n_lift
+        self.register_buffer("mean", torch.zeros(3, dtype=torch.float64))
+        self.register_buffer("scale", torch.ones(3, dtype=torch.float64))
+
+    def forward(self, nu: torch.Tensor) -> torch.Tensor:
+        x = nu / self.scale
+        parts = [x] if self.include_state else []
+        if self.n_lift:
+            xin = torch.cat([(nu - self.mean) / self.scale, (-self.mean / self.scale)[None, :]], dim=0)
+            f = self.net(xin)
+            parts.append(f[:-1] - f[-1:])
+        return torch.cat(parts, dim=1)
+
+
+def _closed_form(g: torch.Tensor, g_next: torch.Tensor, u: torch.Tensor, ridge: float) -> tuple[torch.Tensor, torch.Tensor]:
+    v = torch.cat([g, u], dim=1)
+    gram = v.T @ v
+    lam = ridge * torch.trace(gram) / gram.shape[0]
+    k = torch.linalg.solve(gram + lam * torch.eye(gram.shape[0], dtype=gram.dtype), v.T @ g_next)
+    r = g.shape[1]
+    return k[:r].T, k[r:].T
+
+
+def _closed_form_c(x: torch.Tensor, g: torch.Tensor, ridge: float) -> torch.Tensor:
+    gram = g.T @ g
+    lam = max(ridge, 1e-12) * torch.trace(gram) / gram.shape[0]
+    return torch.linalg.solve(gram + lam * torch.eye(gram.shape[0], dtype=gram.dtype), g.T @ x).T
+
+
+def _windows(segments: list[tuple[int, int]], horizon: int) -> tuple[np.ndarray, int]:
+    """Start rows of every full window of ``horizon`` steps (shortened to the longest segment)."""
+    if not segments:
+        return np.zeros(0, dtype=np.int64), 0
+    longest = max(e - s for s, e in segments)
+    h = min(horizon, longest)
+    starts = [np.arange(s, e - h + 1) for s, e in segments if e - s >= h]
+    return (np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, dtype=np.int64)), h
+
+
+class _Batch:
+    """Tensors of one data set for training."""
+
+    def __init__(self, data: TransitionSet, horizon: int) -> None:
+        self.nu = torch.as_tensor(np.asarray(data.nu), dtype=torch.float64)
+        self.nu_next = torch.as_tensor(np.asarray(data.nu_next), dtype=torch.float64)
+        self.a = torch.as_tensor(np.asarray(data.a), dtype=torch.float64)
+        starts, h = _windows(data.segments(), horizon)
+        self.h = h
+        if h > 0 and starts.size:
+            idx = starts[:, None] + np.arange(h)[None, :]
+            self.starts = torch.as_tensor(starts)
+            self.win_a = self.a[torch.as_tensor(idx)]  # (M, h, 2)
+            self.win_nu = self.nu_next[torch.as_tensor(idx)]  # (M, h, 3)
+        else:
+            self.starts = None
+
+
+class DeepKoopman(PredictorMixin):
+    """Deep Koopman representation ``{g(.; theta), A, B, C}`` (eq. (5)), scikit-learn style.
+
+    Parameters
+    ----------
+    params : DKRParams, optional
+        Hyper-parameters.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from c3d_asv.koopman import DeepKoopman, DKRParams, collect
+    >>> from c3d_asv.koopman.toys import LinearToy
+    >>> data = collect(LinearToy(), np.random.default_rng(0).uniform(-1, 1, (300, 2)), seed=0)
+    >>> m = DeepKoopman(DKRParams(hidden=(8,), n_lift=2, epochs=20)).fit(data)
+    >>> m.A.shape, m.B.shape, m.C.shape, m.predict(np.zeros(3), np.zeros((5, 2))).shape
+    ((5, 5), (5, 2), (3, 5), (5, 3))
+    """
+
+    name = "dkr"
+
+    def __init__(self, params: DKRParams | None = None) -> None:
+        self.params = params if params is not None else DKRParams()
+        if not isinstance(self.params, DKRParams):
+            raise C3DInputError(f"params must be DKRParams, got {type(self.params).__name__}")
+        self._net: _Lifting | None = None
+        self._A = self._B = self._C = None
+        self.history: TrainingHistory | None = None
+        self.meta: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ matrices
+    @property
+    def A(self) -> np.ndarray:  # noqa: N802
+        """Lifted state matrix (r, r), eq. (3)."""
+        self._require_fitted()
+        return self._A
+
+    @property
+    def B(self) -> np.ndarray:  # noqa: N802
+        """Lifted input matrix (r, 2), eq. (3)."""
+        self._require_fitted()
+        return self._B
+
+    @property
+    def C(self) -> np.ndarray:  # noqa: N802
+        """Output matrix (3, r), eq. (4)."""
+        self._require_fitted()
+        return self._C
+
+    @property
+    def r(self) -> int:
+        """Lifted dimension."""
+        return self.params.r
+
+    @property
+    def normalisation(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean, s)`` of the velocity normalisation, (3,) each."""
+        self._require_fitted()
+        return self._net.mean.numpy().copy(), self._net.scale.numpy().copy()
+
+    # ------------------------------------------------------------------ lifting
+    def lift(self, nu: np.ndarray) -> np.ndarray:
+        """``g(nu; theta)``: (3,) -> (r,) or (N, 3) -> (N, r) (PyTorch, float64)."""
+        self._require_fitted()
+        arr, single = as_nu(nu)
+        with torch.no_grad():
+            z = self._net(torch.as_tensor(arr, dtype=torch.float64)).numpy()
+        return z[0] if single else z
+
+    def to_fast(self):
+        """The numpy-only copy for the control loop (:class:`~c3d_asv.koopman.fast.FastKoopman`)."""
+        from c3d_asv.koopman.fast import FastKoopman
+
+        self._require_fitted()
+        linears = [m for m in self._net.net if isinstance(m, torch.nn.Linear)]
+        weights = [lin.weight.detach().numpy().copy() for lin in linears]
+        biases = [lin.bias.detach().numpy().copy() for lin in linears]
+        mean, scale = self.normalisation
+        return FastKoopman.from_mlp(weights=weights, biases=biases, activation=self.params.activation,
+                                    mean=mean, scale=scale, include_state=self.params.include_state,
+                                    A=self._A, B=self._B, C=self._C)
+
+    # ------------------------------------------------------------------ training
+    def fit(self, data: TransitionSet, *, progress: bool = False) -> "DeepKoopman":
+        """Train ``theta`` and compute ``A, B, C`` on ``data`` (eqs. (7)-(13)); returns ``self``.
+
+        Raises
+        ------
+        DegenerateDataError
+            If the data violate the full-row-rank assumption (too few samples, a thruster
+            that never moved, constant velocities, or dependent lifted features).
+        """
+        data = self._check_data(data)
+        torch.manual_seed(self.params.seed)
+        net = _Lifting(self.params).double()
+        mean = np.mean(data.nu, axis=0)
+        scale = np.std(data.nu, axis=0)
+        scale = np.where(scale > 1e-9, scale, 1.0)
+        net.mean.copy_(torch.as_tensor(mean))
+        net.scale.copy_(torch.as_tensor(scale))
+        self._train(net, data, epochs=self.params.epochs, max_wall_s=self.params.max_wall_s, progress=progress)
+        return self
+
+    def retrain(self, data: TransitionSet, *, max_wall_s: float | None = None,
+                progress: bool = False) -> "DeepKoopman":
+        """Warm-start retraining from the current ``theta`` on new data (Algorithm 1).
+
+        The normalisation is kept (the weights are expressed in it); at most
+        ``params.retrain_epochs`` epochs with early stopping, or ``max_wall_s`` seconds.
+        Returns a **new** model; ``self`` is not modified.
+        """
+        self._require_fitted()
+        data = self._check_data(data)
+        new = DeepKoopman(self.params)
+        net = _Lifting(self.params).double()
+        net.load_state_dict(self._net.state_dict())
+        new._train(net, data, epochs=self.params.retrain_epochs, max_wall_s=max_wall_s, progress=progress)
+        new.meta["warm_start"] = True
+        return new
+
+    def _check_data(self, data: TransitionSet) -> TransitionSet:
+        if not isinstance(data, TransitionSet):
+            raise C3DInputError(f"fit takes a TransitionSet, got {type(data).__name__}")
+        check_training_data(data.nu, data.a, r=self.params.r)
+        return data
+
+    def _train(self, net: _Lifting, data: TransitionSet, *, epochs: int, max_wall_s: float | None,
+               progress: bool) -> None:
+        p = self.params
+        old_threads = torch.get_num_threads()
+        torch.set_num_threads(p.num_threads)
+        t0 = time.perf_counter()
+        try:
+            train_set, val_set = data.split(fraction=1.0 - p.val_fraction)
+            if len(train_set) < p.r + 3 or len(val_set) < 2:
+                train_set, val_set = data, None
+            tr = _Batch(train_set, p.rollout_horizon)
+            va = _Batch(val_set, p.val_horizon) if val_set is not None else None
+            if va is not None and va.starts is None:
+                va = None
+            opt = torch.optim.Adam(net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
+            inv_scale = 1.0 / net.scale
+            best_state = {k: v.clone() for k, v in net.state_dict().items()}
+            best_val, best_epoch, since_best = math.inf, 0, 0
+            losses: list[float] = []
+            l1s: list[float] = []
+            val_epochs: list[int] = []
+            val_losses: list[float] = []
+            stopped = "epochs"
+            bar = None
+            if progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=epochs, desc="DKR training", unit="epoch", leave=False)
+            for epoch in range(epochs):
+                opt.zero_grad(set_to_none=True)
+                loss, l1, a_m, b_m, c_m = self._loss(net, tr, inv_scale)
+                if not torch.isfinite(loss):
+                    raise DegenerateDataError(
+                        "DKR training diverged (non-finite loss); the data may be degenerate or the learning"
+                        " rate too high"
+                    )
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), p.grad_clip)
+                opt.step()
+                losses.append(float(loss))
+                l1s.append(float(l1))
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{float(loss):.3g}", val=f"{best_val:.3g}")
+                last = epoch == epochs - 1
+                out_of_time = max_wall_s is not None and time.perf_counter() - t0 > max_wall_s
+                if (epoch + 1) % p.eval_every == 0 or last or out_of_time:
+                    score = self._validate(net, tr, va, inv_scale) if va is not None else float(loss)
+                    val_epochs.append(epoch + 1)
+                    val_losses.append(score)
+                    if score < best_val:
+                        best_val, best_epoch, since_best = score, epoch + 1, 0
+                        best_state = {k: v.clone() for k, v in net.state_dict().items()}
+                    else:
+                        since_best += p.eval_every
+                    if since_best >= p.patience:
+                        stopped = "patience"
+                        break
+                if out_of_time:
+                    stopped = "wall"
+                    break
+            if bar is not None:
+                bar.close()
+            if epochs == 0:
+                val_epochs.append(0)
+                val_losses.append(self._validate(net, tr, va, inv_scale) if va is not None else math.nan)
+            net.load_state_dict(best_state)
+            self._net = net
+            self._finalise(data)
+            self.history = TrainingHistory(train_loss=tuple(losses), l1=tuple(l1s), val_epochs=tuple(val_epochs),
+                                           val_loss=tuple(val_losses), best_epoch=best_epoch, stopped=stopped,
+                                           wall_s=time.perf_counter() - t0)
+            self.meta.update({"n_transitions": len(data), "dt": data.dt, "best_val": best_val,
+                              "epochs_run": len(losses), "stopped": stopped})
+        finally:
+            torch.set_num_threads(old_threads)
+
+    def _matrices(self, net: _Lifting, b: _Batch) -> tuple[torch.Tensor, ...]:
+        p = self.params
+        g = net(b.nu)
+        gn = net(b.nu_next)
+        a_m, b_m = _closed_form(g, gn, b.a, p.ridge)
+        if p.include_state:
+            c_m = torch.cat([torch.diag(net.scale), torch.zeros(3, p.n_lift, dtype=torch.float64)], dim=1)
+        else:
+            c_m = _closed_form_c(b.nu, g, p.ridge)
+        return g, gn, a_m, b_m, c_m
+
+    def _rollout_loss(self, g: torch.Tensor, b: _Batch, a_m, b_m, c_m, inv_scale) -> torch.Tensor:
+        z = g[b.starts]
+        total = torch.zeros((), dtype=torch.float64)
+        for j in range(b.h):
+            z = z @ a_m.T + b.win_a[:, j, :] @ b_m.T
+            err = (z @ c_m.T - b.win_nu[:, j, :]) * inv_scale
+            total = total + (err * err).mean()
+        return total / b.h
+
+    def _loss(self, net: _Lifting, b: _Batch, inv_scale) -> tuple[torch.Tensor, ...]:
+        p = self.params
+        g, gn, a_m, b_m, c_m = self._matrices(net, b)
+        n = g.shape[0]
+        resid1 = gn - (g @ a_m.T + b.a @ b_m.T)
+        l1 = (resid1 * resid1).sum() / n  # eq. (11), first line
+        if p.include_state:
+            l2 = torch.zeros((), dtype=torch.float64)  # exact by construction, C = [diag(s), 0]
+        else:
+            resid2 = (b.nu - g @ c_m.T) * inv_scale
+            l2 = (resid2 * resid2).sum() / n  # eq. (11), second line (normalised units)
+        loss = p.w * l1 + (1.0 - p.w) * l2
+        if p.rollout_weight > 0 and b.starts is not None:
+            loss = loss + p.rollout_weight * self._rollout_loss(g, b, a_m, b_m, c_m, inv_scale)
+        return loss, l1, a_m, b_m, c_m
+
+    def _validate(self, net: _Lifting, tr: _Batch, va: _Batch, inv_scale) -> float:
+        with torch.no_grad():
+            _, _, a_m, b_m, c_m = self._matrices(net, tr)
+            g = net(va.nu)
+            return float(self._rollout_loss(g, va, a_m, b_m, c_m, inv_scale))
+
+    def _finalise(self, data: TransitionSet) -> None:
+        b = _Batch(data, 1)
+        with torch.no_grad():
+            g, gn, a_m, b_m, c_m = self._matrices(self._net, b)
+        g_np = g.numpy()
+        check_lifted_rank(g_np, data.a, what="DKR lifted training data")
+        self._A, self._B, self._C = a_m.numpy().copy(), b_m.numpy().copy(), c_m.numpy().copy()
+        if not (np.isfinite(self._A).all() and np.isfinite(self._B).all() and np.isfinite(self._C).all()):
+            raise DegenerateDataError("DKR closed-form A, B, C are not finite; the data are degenerate")
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write weights, ``A, B, C``, normalisation, parameters and metadata atomically.
+
+        The file is a ``torch.save`` archive of tensors and plain Python data only, readable
+        with ``torch.load(..., weights_only=True)``.
+        """
+        self._require_fitted()
+        path = Path(path)
+        h = self.history
+        payload = {
+            "format": _FORMAT,
+            "params": self.params.to_dict(),
+            "state_dict": {k: v.detach().clone() for k, v in self._net.state_dict().items()},
+            "A": torch.as_tensor(self._A), "B": torch.as_tensor(self._B), "C": torch.as_tensor(self._C),
+            "meta": {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.meta.items()},
+            "history": None if h is None else {
+                "train_loss": list(h.train_loss), "l1": list(h.l1), "val_epochs": list(h.val_epochs),
+                "val_loss": list(h.val_loss), "best_epoch": h.best_epoch, "stopped": h.stopped, "wall_s": h.wall_s},
+        }
+        directory = path.parent if str(path.parent) else Path(".")
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                torch.save(payload, fh)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "DeepKoopman":
+        """Read a model written by :meth:`save` (``weights_only=True``).
+
+        Raises
+        ------
+        ModelFileError
+            If the file is missing, corrupted, of another format, or inconsistent.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ModelFileError(f"{path}: no such model file")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # pickle.UnpicklingError, RuntimeError, EOFError, zipfile errors
+            raise ModelFileError(f"{path}: not a readable DKR model file ({type(exc).__name__}: {exc})") from None
+        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+            fmt = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+            raise ModelFileError(f"{path}: not a DKR model (format {fmt!r}, expected {_FORMAT!r})")
+        try:
+            params = DKRParams.from_dict(payload["params"])
+            model = cls(params)
+            net = _Lifting(params).double()
+            net.load_state_dict(payload["state_dict"])
+            a_m, b_m, c_m = (payload[k].numpy().astype(np.float64) for k in ("A", "B", "C"))
+        except (KeyError, TypeError, RuntimeError, ValueError, AttributeError) as exc:
+            raise ModelFileError(f"{path}: incomplete or inconsistent DKR model ({type(exc).__name__}: {exc})") from None
+        r = params.r
+        if a_m.shape != (r, r) or b_m.shape != (r, 2) or c_m.shape != (3, r):
+            raise ModelFileError(f"{path}: matrix shapes A {a_m.shape}, B {b_m.shape}, C {c_m.shape} do not match r = {r}")
+        if not all(np.isfinite(m).all() for m in (a_m, b_m, c_m)):
+            raise ModelFileError(f"{path}: A, B or C holds non-finite values")
+        model._net, model._A, model._B, model._C = net, a_m, b_m, c_m
+        model.meta = dict(payload.get("meta") or {})
+        hist = payload.get("history")
+        if isinstance(hist, dict):
+            model.history = TrainingHistory(train_loss=tuple(hist["train_loss"]), l1=tuple(hist["l1"]),
+                                            val_epochs=tuple(hist["val_epochs"]), val_loss=tuple(hist["val_loss"]),
+                                            best_epoch=int(hist["best_epoch"]), stopped=str(hist["stopped"]),
+                                            wall_s=float(hist["wall_s"]))
+        return model
+
+    def __repr__(self) -> str:
+        state = "fitted" if self._A is not None else "not fitted"
+        return f"DeepKoopman({self.params!r}, {state})"

@@ -1,0 +1,301 @@
+"""Linear baselines with closed-form ``A, B, C`` on the same data: DMDc and EDMDc.
+
+- **DMDc** (identity lifting): ``z = nu / s`` with ``s`` the per-component standard deviation
+  of the training velocities (a diagonal similarity transform, which leaves predictions
+  unchanged and only improves conditioning); ``[A, B] = Gbar [G; U]^+``, ``C = diag(s)``.
+- **EDMDc** (fixed dictionary): ``z = [nu / s, psi(nu / s)]`` with ``psi`` either every
+  monomial of degree 2..``degree`` or Gaussian radial basis functions centred on training
+  points, minus their value at ``nu = 0`` (so the origin lifts to the origin and the
+  equilibrium ``nu = 0, a = 0`` of a vessel without wind stays an equilibrium of the model);
+  ``A, B`` by eq. (12); ``C = X G^+`` attains ``L2 = 0`` with ``[diag(s), 0]`` (the state is
+  in the dictionary), which is the solution used.
+
+Neither has a constant feature: a constant would be an uncontrollable mode at eigenvalue 1
+and break the LQR's Riccati equation.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from c3d_asv.errors import C3DInputError, ModelFileError
+from c3d_asv.koopman.base import PredictorMixin, as_nu, check_lifted_rank, check_training_data, closed_form_ab
+from c3d_asv.koopman.data import TransitionSet
+
+__all__ = ["DMDc", "EDMDc", "EDMDcParams"]
+
+_NPZ_FORMAT = "c3d-linear-koopman-1"
+
+
+def _scale_of(nu: np.ndarray) -> np.ndarray:
+    s = np.std(nu, axis=0)
+    return np.where(s > 1e-9, s, 1.0)
+
+
+def _save_npz(path: Path, arrays: dict) -> Path:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+class DMDc(PredictorMixin):
+    """Dynamic mode decomposition with control: ``nu_{k+1} = A nu_k + B a_k``.
+
+    Parameters
+    ----------
+    ridge : float
+        Relative Tikhonov weight in eq. (12) (0: plain pseudo-inverse).
+
+    Examples
+    --------
+    >>> from c3d_asv.koopman.toys import LinearToy
+    >>> from c3d_asv.koopman.data import collect
+    >>> import numpy as np
+    >>> plant = LinearToy()
+    >>> data = collect(plant, np.random.default_rng(0).uniform(-1, 1, (300, 2)), seed=0)
+    >>> m = DMDc().fit(data)
+    >>> bool(np.allclose(m.C @ m.A @ np.linalg.inv(m.C), plant.A, atol=1e-8))
+    True
+    """
+
+    name = "dmdc"
+
+    def __init__(self, *, ridge: float = 0.0) -> None:
+        self.ridge = float(ridge)
+        self._A = self._B = self._C = None
+        self._scale = None
+
+    @property
+    def A(self) -> np.ndarray:  # noqa: N802
+        self._require_fitted()
+        return self._A
+
+    @property
+    def B(self) -> np.ndarray:  # noqa: N802
+        self._require_fitted()
+        return self._B
+
+    @property
+    def C(self) -> np.ndarray:  # noqa: N802
+        self._require_fitted()
+        return self._C
+
+    @property
+    def r(self) -> int:
+        """Lifted dimension (3)."""
+        return 3
+
+    def lift(self, nu: np.ndarray) -> np.ndarray:
+        """``z = nu / s``; ``nu`` (3,) or (N, 3)."""
+        self._require_fitted()
+        arr, single = as_nu(nu)
+        z = arr / self._scale
+        return z[0] if single else z
+
+    def fit(self, data: TransitionSet) -> "DMDc":
+        """Fit ``A, B`` by eq. (12) on all transitions of ``data``; returns ``self``."""
+        if not isinstance(data, TransitionSet):
+            raise C3DInputError(f"fit takes a TransitionSet, got {type(data).__name__}")
+        check_training_data(data.nu, data.a, r=3)
+        self._scale = _scale_of(data.nu)
+        g, gn = data.nu / self._scale, data.nu_next / self._scale
+        check_lifted_rank(g, data.a)
+        self._A, self._B = closed_form_ab(g, gn, data.a, ridge=self.ridge)
+        self._C = np.diag(self._scale)
+        return self
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model atomically as ``.npz``."""
+        self._require_fitted()
+        return _save_npz(Path(path), {"format": np.array(_NPZ_FORMAT), "kind": np.array("dmdc"),
+                                      "A": self._A, "B": self._B, "C": self._C, "scale": self._scale,
+                                      "ridge": np.array(self.ridge)})
+
+    @classmethod
+    def _from_arrays(cls, z: dict) -> "DMDc":
+        m = cls(ridge=float(z["ridge"]))
+        m._A, m._B, m._C, m._scale = z["A"], z["B"], z["C"], z["scale"]
+        return m
+
+
+@dataclass(frozen=True)
+class EDMDcParams:
+    """Dictionary of :class:`EDMDc`.
+
+    Parameters
+    ----------
+    kind : str
+        ``"poly"`` (monomials of degree 2..``degree``) or ``"rbf"`` (Gaussian bumps).
+    degree : int
+        Highest monomial degree for ``"poly"``.
+    n_rbf : int
+        Number of radial basis functions for ``"rbf"`` (centres: training points chosen with
+        a seeded farthest-point pass).
+    ridge : float
+        Relative Tikhonov weight in eq. (12).
+    seed : int
+        Seed for the choice of RBF centres.
+    """
+
+    kind: str = "poly"
+    degree: int = 3
+    n_rbf: int = 20
+    ridge: float = 1e-8
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("poly", "rbf"):
+            raise C3DInputError(f"EDMDcParams.kind must be 'poly' or 'rbf', got {self.kind!r}")
+        if not (isinstance(self.degree, int) and 2 <= self.degree <= 6):
+            raise C3DInputError(f"EDMDcParams.degree must be an integer in [2, 6], got {self.degree!r}")
+        if not (isinstance(self.n_rbf, int) and 1 <= self.n_rbf <= 500):
+            raise C3DInputError(f"EDMDcParams.n_rbf must be an integer in [1, 500], got {self.n_rbf!r}")
+        if not (self.ridge >= 0):
+            raise C3DInputError(f"EDMDcParams.ridge must be >= 0, got {self.ridge!r}")
+
+
+class EDMDc(DMDc):
+    """Extended DMD with control on a fixed polynomial or RBF dictionary.
+
+    Parameters
+    ----------
+    params : EDMDcParams, optional
+        Dictionary and regularisation.
+    """
+
+    name = "edmdc"
+
+    def __init__(self, params: EDMDcParams | None = None) -> None:
+        self.params = params if params is not None else EDMDcParams()
+        if not isinstance(self.params, EDMDcParams):
+            raise C3DInputError(f"params must be EDMDcParams, got {type(self.params).__name__}")
+        super().__init__(ridge=self.params.ridge)
+        self._exponents: np.ndarray | None = None
+        self._centres: np.ndarray | None = None
+        self._width = 1.0
+        self._phi0: np.ndarray | None = None
+
+    @property
+    def r(self) -> int:
+        """Lifted dimension."""
+        if self._exponents is not None:
+            return 3 + len(self._exponents)
+        if self._centres is not None:
+            return 3 + len(self._centres)
+        return 0
+
+    def _dictionary(self, x: np.ndarray) -> np.ndarray:
+        if self.params.kind == "poly":
+            return np.prod(x[:, None, :] ** self._exponents[None, :, :], axis=2)
+        d2 = ((x[:, None, :] - self._centres[None, :, :]) ** 2).sum(axis=2)
+        return np.exp(-0.5 * d2 / self._width**2) - self._phi0
+
+    def lift(self, nu: np.ndarray) -> np.ndarray:
+        """``z = [nu / s, psi(nu / s)]``; ``nu`` (3,) or (N, 3)."""
+        self._require_fitted()
+        arr, single = as_nu(nu)
+        z = self._lift_impl(arr)
+        return z[0] if single else z
+
+    def _lift_impl(self, arr: np.ndarray) -> np.ndarray:
+        x = arr / self._scale
+        return np.hstack([x, self._dictionary(x)])
+
+    def fit(self, data: TransitionSet) -> "EDMDc":
+        """Fit the dictionary and ``A, B`` (eq. (12)) on ``data``; returns ``self``."""
+        if not isinstance(data, TransitionSet):
+            raise C3DInputError(f"fit takes a TransitionSet, got {type(data).__name__}")
+        self._scale = _scale_of(data.nu)
+        x = data.nu / self._scale
+        p = self.params
+        if p.kind == "poly":
+            exps = [e for e in itertools.product(range(p.degree + 1), repeat=3) if 2 <= sum(e) <= p.degree]
+            self._exponents = np.array(sorted(exps, key=lambda e: (sum(e), tuple(-v for v in e))), dtype=float)
+            self._centres = None
+        else:
+            rng = np.random.default_rng(p.seed)
+            pool = x[rng.permutation(len(x))[: min(len(x), 2000)]]
+            centres = [pool[0]]
+            dist = np.linalg.norm(pool - pool[0], axis=1)
+            for _ in range(min(p.n_rbf, len(pool)) - 1):
+                i = int(np.argmax(dist))
+                centres.append(pool[i])
+                dist = np.minimum(dist, np.linalg.norm(pool - pool[i], axis=1))
+            self._centres = np.array(centres)
+            gaps = np.linalg.norm(self._centres[:, None] - self._centres[None], axis=2)
+            self._width = float(np.median(gaps[gaps > 0])) if np.any(gaps > 0) else 1.0
+            self._phi0 = np.exp(-0.5 * (self._centres**2).sum(axis=1) / self._width**2)
+            self._exponents = None
+        check_training_data(data.nu, data.a, r=self.r)
+        g, gn = self._lift_impl(data.nu), self._lift_impl(data.nu_next)
+        check_lifted_rank(g, data.a, what="EDMDc dictionary on the training data")
+        self._A, self._B = closed_form_ab(g, gn, data.a, ridge=self.ridge)
+        self._C = np.hstack([np.diag(self._scale), np.zeros((3, self.r - 3))])
+        return self
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model atomically as ``.npz``."""
+        self._require_fitted()
+        p = self.params
+        arrays = {"format": np.array(_NPZ_FORMAT), "kind": np.array("edmdc"), "A": self._A, "B": self._B,
+                  "C": self._C, "scale": self._scale, "dict_kind": np.array(p.kind), "degree": np.array(p.degree),
+                  "n_rbf": np.array(p.n_rbf), "ridge": np.array(p.ridge), "seed": np.array(p.seed),
+                  "width": np.array(self._width)}
+        if self._exponents is not None:
+            arrays["exponents"] = self._exponents
+        else:
+            arrays["centres"] = self._centres
+            arrays["phi0"] = self._phi0
+        return _save_npz(Path(path), arrays)
+
+    @classmethod
+    def _from_arrays(cls, z: dict) -> "EDMDc":
+        m = cls(EDMDcParams(kind=str(z["dict_kind"]), degree=int(z["degree"]), n_rbf=int(z["n_rbf"]),
+                            ridge=float(z["ridge"]), seed=int(z["seed"])))
+        m._A, m._B, m._C, m._scale = z["A"], z["B"], z["C"], z["scale"]
+        m._width = float(z["width"])
+        if "exponents" in z:
+            m._exponents = z["exponents"]
+        else:
+            m._centres, m._phi0 = z["centres"], z["phi0"]
+        return m
+
+    def __repr__(self) -> str:
+        return f"EDMDc({self.params!r})"
+
+
+def load_linear(path: str | os.PathLike) -> DMDc:
+    """Load a :class:`DMDc` or :class:`EDMDc` written by ``save``; :class:`ModelFileError` on a bad file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"{path}: no such model file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise ModelFileError(f"{path}: not a readable model file ({type(exc).__name__}: {exc})") from None
+    if str(arrays.get("format", "")) != _NPZ_FORMAT:
+        raise ModelFileError(f"{path}: not a c3d linear Koopman model (format {str(arrays.get('format'))!r})")
+    kind = str(arrays.get("kind", ""))
+    try:
+        model = {"dmdc": DMDc, "edmdc": EDMDc}[kind]._from_arrays(arrays)
+    except KeyError as exc:
+        raise ModelFileError(f"{path}: missing or unknown entry {exc}") from None
+    r = model._A.shape[0] if model._A.ndim == 2 else -1
+    if model._A.shape != (r, r) or model._B.shape != (r, 2) or model._C.shape != (3, r):
+        raise ModelFileError(f"{path}: inconsistent matrix shapes A {model._A.shape}, B {model._B.shape}, C {model._C.shape}")
+    return model
