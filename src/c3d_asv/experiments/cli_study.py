@@ -1,0 +1,136 @@
+"""``c3d run`` (one run) and ``c3d reproduce`` (the paper's study).
+
+``c3d run SCENARIO --controller NAME --seed N --out DIR`` writes ``DIR/metrics.json``,
+``DIR/log.csv`` and ``DIR/trajectory.png`` and prints the main metrics as JSON.
+
+``c3d reproduce [--seeds N] [--jobs J] [--out DIR] [--quick] [--executor local|dask]
+[--scheduler ADDR]`` runs every test x controller x seed (resuming what ``DIR`` already
+holds) and writes ``DIR/results.json``, ``DIR/report.md`` and ``DIR/figures/``. It exits
+with 0 when every run finished, 1 when some raised (they are listed in the report and are
+retried by the next call).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if not 0 <= v < 2**32:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2^32), got {v}")
+    return v
+
+
+def _duration(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (0.0 < v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def _names(text: str) -> tuple[str, ...]:
+    out = tuple(x.strip() for x in text.split(",") if x.strip())
+    if not out:
+        raise argparse.ArgumentTypeError("must name at least one")
+    return out
+
+
+_SHOWN = ("mean_distance_error_m", "std_distance_error_m", "mean_heading_error_deg", "std_heading_error_deg",
+          "reached_at_s", "detection_delay_s", "false_alarms", "reason")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from c3d_asv.experiments.run import run_scenario, write_run
+    from c3d_asv.experiments.scenario import load_scenario
+    from c3d_asv.experiments.study import build_controller
+
+    scenario = load_scenario(args.scenario)
+    plant = scenario.make_plant()
+    controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False)
+    result = run_scenario(scenario, controller, seed=args.seed, duration_s=args.duration, plant=plant)
+    out = write_run(result, out_dir=args.out, goal=scenario.goal)
+    shown = {k: result.metrics.get(k) for k in _SHOWN}
+    shown["out"] = str(out)
+    print(json.dumps(shown))
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from c3d_asv.experiments.executors import make_executor
+    from c3d_asv.experiments.study import PAPER_CONTROLLERS, PAPER_TESTS, StudyConfig, run_study
+
+    n_seeds = args.seeds if args.seeds is not None else (1 if args.quick else 10)
+    duration = args.duration if args.duration is not None else (80.0 if args.quick else None)
+    config = StudyConfig(
+        tests=args.tests or PAPER_TESTS,
+        controllers=args.controllers or PAPER_CONTROLLERS,
+        seeds=tuple(range(n_seeds)),
+        duration_s=duration,
+        quick=bool(args.quick),
+    )
+    executor = make_executor(args.executor, jobs=args.jobs, scheduler=args.scheduler)
+    outcome = run_study(config, out_dir=args.out, executor=executor, progress=not args.no_progress)
+    passed = sum(1 for g in _goals(outcome) if g["pass"] is True)
+    failed = sum(1 for g in _goals(outcome) if g["pass"] is False)
+    print(f"{outcome.computed} runs computed, {outcome.reused} reused, {len(outcome.failures)} failed "
+          f"in {outcome.total_wall_s:.1f} s; goals: {passed} pass, {failed} fail", file=sys.stderr)
+    print(f"results: {outcome.results}\nreport:  {outcome.report}\nfigures: {Path(args.out) / 'figures'}")
+    for msg in outcome.figure_problems:
+        print(f"figure not made: {msg}", file=sys.stderr)
+    return 1 if outcome.failures else 0
+
+
+def _goals(outcome) -> list[dict]:
+    if outcome.results is None:
+        return []
+    try:
+        return json.loads(Path(outcome.results).read_text(encoding="utf-8")).get("goals", [])
+    except (OSError, json.JSONDecodeError):
+        return []
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``run`` and ``reproduce`` to the ``c3d`` command."""
+    p = sub.add_parser("run", help="one station-keeping run: metrics.json, log.csv, trajectory.png")
+    p.add_argument("scenario", help="built-in scenario name or scenario file (.toml)")
+    p.add_argument("--controller", required=True, help="pid, c3d-nominal, c3d or oracle")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the plant noise (default 0)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--duration", type=_duration, default=None, help="override the scenario's duration, s")
+    p.set_defaults(func=_run)
+
+    q = sub.add_parser("reproduce", help="the paper's study: tests x controllers x seeds, report and figures")
+    q.add_argument("--seeds", type=_positive_int, default=None,
+                   help="number of evaluation seeds, 0..N-1 (default 10; 1 with --quick)")
+    q.add_argument("--jobs", type=_positive_int, default=None, help="local worker processes (default: all cores)")
+    q.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
+    q.add_argument("--quick", action="store_true", help="CI mode: one seed, runs of 80 s")
+    q.add_argument("--executor", choices=("local", "dask"), default="local", help="where runs execute")
+    q.add_argument("--scheduler", default=None, help="Dask scheduler address (with --executor dask)")
+    q.add_argument("--tests", type=_names, default=None, help="comma-separated subset of tests (default: all 8)")
+    q.add_argument("--controllers", type=_names, default=None, help="comma-separated subset of controllers")
+    q.add_argument("--duration", type=_duration, default=None, help="override every run's duration, s")
+    q.add_argument("--no-progress", action="store_true", help="no progress bar")
+    q.set_defaults(func=_reproduce)
