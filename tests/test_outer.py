@@ -134,7 +134,8 @@ def test_lyapunov_derivatives_match_finite_differences():
 
 
 def test_v1_decreases_under_exact_tracking():
-    p = OuterLoopParams(k_x=0.3, k_psi=0.7, d_bar=2.0, singular_eps=1e-3, **WIDE)
+    p = OuterLoopParams(k_x=0.3, k_psi=0.7, d_bar=2.0, singular_eps=1e-3, approach_slowdown=False,
+                        lateral_accel_max=math.inf, **WIDE)
     rng = np.random.default_rng(4)
     checked = 0
     for eta, nu, goal in _random_states(rng, 2000, p.d_bar, 60.0):
@@ -172,7 +173,7 @@ def test_paper_literal_v1_law_misses_the_bearing_rate_term():
 
 
 def test_v2_decreases_under_exact_tracking():
-    p = OuterLoopParams(k_x=0.4, k_psi=0.5, d_bar=3.0, **WIDE)
+    p = OuterLoopParams(k_x=0.4, k_psi=0.5, d_bar=3.0, lateral_accel_max=math.inf, **WIDE)
     rng = np.random.default_rng(6)
     for eta, nu, goal in _random_states(rng, 2000, 0.0, p.d_bar):
         u_d, r_d = near_law(eta=eta, nu=nu, goal=goal, params=p)

@@ -69,6 +69,17 @@ Guards at singular points:
   :math:`a_v r_d` term in V2) use the *saturated* value, the one the vessel is asked to follow;
   when no limit is active this is the exact law.
 
+Speed limit while turning (additions to the saturation, on by default): in the far mode the
+forward limit is :math:`u_{max}\\max(0, \\cos(\\psi - \\psi_c))^p` and at most
+:math:`a_{lat}/|r_{ref}|`; in the near mode the yaw-rate limit is at most
+:math:`a_{lat}/|u|`. The V1 law asks for :math:`u_d = k_x d_g^2/|a_u|`, which grows
+without bound as the goal comes abeam; saturated at :math:`u_{max}` with a bounded yaw rate,
+the vessel then circles the goal instead of turning toward it, and a hull with little sway
+damping skids sideways in the turn (sway speed about :math:`m u r / Y_v`), which keeps it
+circling (both observed on the simulator). Scaling the limit with the bearing error and the
+yaw rate makes the vessel slow down and turn first; when it faces the goal the limit is
+:math:`u_{max}` and the law is unchanged.
+
 The switch has a hysteresis band: the loop enters the near mode when :math:`d_g < \\bar d_g`
 and returns to the far mode only when :math:`d_g \\ge \\bar d_g + h`.
 """
@@ -131,6 +142,16 @@ class OuterLoopParams:
         Saturation of the reference yaw rate, rad/s (``r_min < 0 < r_max``).
     heading_feedforward : bool
         Add the bearing rate to the far-mode yaw demand (correction 3 in the module notes).
+    approach_slowdown : bool
+        Scale the far-mode forward speed limit by ``max(0, cos(psi - psi_c))**slowdown_power``
+        (module notes).
+    slowdown_power : float
+        Exponent of that scaling (> 0).
+    lateral_accel_max : float
+        Bound on the centripetal demand :math:`|u r|`, m/s^2, that makes the hull skid
+        sideways in a turn: in the far mode the forward speed limit is at most
+        ``lateral_accel_max / |r_ref|``; in the near mode the yaw-rate limits are at most
+        ``lateral_accel_max / |u|`` (measured surge speed). ``inf`` disables it.
     singular_eps : float
         Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
     d_eps : float
@@ -141,24 +162,29 @@ class OuterLoopParams:
     k_psi: float = 0.6
     d_bar: float = 3.0
     hysteresis: float = 1.0
-    u_min: float = -0.6
-    u_max: float = 1.5
+    u_min: float = -0.5
+    u_max: float = 0.8
     r_min: float = -0.35
     r_max: float = 0.35
     heading_feedforward: bool = True
+    approach_slowdown: bool = True
+    slowdown_power: float = 1.0
+    lateral_accel_max: float = 0.1
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
     def __post_init__(self) -> None:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
-                     "singular_eps", "d_eps"):
+                     "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ScenarioError(f"outer.{name}: must be a number, got {value!r}")
-        for name in ("k_x", "k_psi", "d_bar", "singular_eps", "d_eps"):
+        for name in ("k_x", "k_psi", "d_bar", "singular_eps", "d_eps", "slowdown_power"):
             value = getattr(self, name)
             if not (0.0 < value < math.inf):
                 raise ScenarioError(f"outer.{name}: must be finite and > 0, got {value!r}")
+        if not self.lateral_accel_max > 0.0:
+            raise ScenarioError(f"outer.lateral_accel_max: must be > 0, got {self.lateral_accel_max!r}")
         if not (0.0 <= self.hysteresis < math.inf):
             raise ScenarioError(f"outer.hysteresis: must be finite and >= 0, got {self.hysteresis!r}")
         for name, sign in (("u_min", -1.0), ("u_max", 1.0), ("r_min", -1.0), ("r_max", 1.0)):
@@ -168,8 +194,9 @@ class OuterLoopParams:
                 raise ScenarioError(f"outer.{name}: must be {rel}, got {value!r}")
         if self.d_eps >= self.d_bar:
             raise ScenarioError("outer.d_eps: must be smaller than outer.d_bar")
-        if not isinstance(self.heading_feedforward, bool):
-            raise ScenarioError("outer.heading_feedforward: must be true or false")
+        for name in ("heading_feedforward", "approach_slowdown"):
+            if not isinstance(getattr(self, name), bool):
+                raise ScenarioError(f"outer.{name}: must be true or false")
 
 
 def _offsets(eta, goal) -> tuple[float, float, float, float, float, float]:
@@ -212,20 +239,35 @@ def far_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
     (u_d, r_d) : tuple of float
         Desired surge speed (m/s, unsaturated) and yaw rate (rad/s, unsaturated).
     """
+    u_d, r_d, _ = _far(eta, nu, goal, params)
+    return u_d, r_d
+
+
+def _far(eta, nu, goal, params: OuterLoopParams) -> tuple[float, float, float]:
+    """Far-mode ``u_d``, ``r_d`` and the forward speed limit that applies, m/s."""
     ex, ey, d, a_u, a_v, psi = _offsets(eta, goal)
     v = float(nu[1])
     if d < params.d_eps:
-        return 0.0, -params.k_psi * wrap_angle(psi - float(goal[2]))
+        return 0.0, -params.k_psi * wrap_angle(psi - float(goal[2])), params.u_max
     psi_c = math.atan2(-ey, -ex)
     e_c = wrap_angle(psi - psi_c)
-    reg = (params.singular_eps * d) ** 2
+    reg = params.singular_eps * d
+    reg = reg * reg
     u_d = (-params.k_x * d * d - a_v * v) * a_u / (a_u * a_u + reg)
+    u_hi = params.u_max
     r_d = -params.k_psi * e_c
+    if params.approach_slowdown:
+        # cos(psi - psi_c) = -a_u / d (psi_c points from the vessel to the goal)
+        u_hi *= max(0.0, -a_u / d) ** params.slowdown_power
+    if params.lateral_accel_max < math.inf:
+        r_abs = abs(_clip(r_d, params.r_min, params.r_max))
+        if r_abs * u_hi > params.lateral_accel_max:
+            u_hi = params.lateral_accel_max / r_abs
     if params.heading_feedforward:
-        u_s = _clip(u_d, params.u_min, params.u_max)
+        u_s = _clip(u_d, params.u_min, u_hi)
         d2 = d * d
         r_d += (-a_v * u_s + a_u * v) / d2
-    return u_d, r_d
+    return u_d, r_d, u_hi
 
 
 def near_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
@@ -250,12 +292,25 @@ def near_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
     (u_d, r_d) : tuple of float
         Desired surge speed, m/s, and yaw rate, rad/s (unsaturated).
     """
-    del nu  # N/D reduces to a_v r: the sway terms cancel exactly
-    _, _, _, a_u, a_v, psi = _offsets(eta, goal)
-    r_d = -params.k_psi * wrap_angle(psi - float(goal[2]))
-    r_s = _clip(r_d, params.r_min, params.r_max)
-    u_d = -params.k_x * a_u - a_v * r_s
+    u_d, r_d, _, _ = _near(eta, nu, goal, params)
     return u_d, r_d
+
+
+def _near(eta, nu, goal, params: OuterLoopParams) -> tuple[float, float, float, float]:
+    """Near-mode ``u_d``, ``r_d`` and the yaw-rate limits that apply, rad/s."""
+    # N/D reduces to a_v r: the sway terms cancel exactly; nu only sets the turn-rate limit
+    _, _, _, a_u, a_v, psi = _offsets(eta, goal)
+    r_lo, r_hi = params.r_min, params.r_max
+    if params.lateral_accel_max < math.inf:
+        speed = abs(float(nu[0]))
+        if speed * r_hi > params.lateral_accel_max:
+            r_hi = params.lateral_accel_max / speed
+        if -speed * r_lo > params.lateral_accel_max:
+            r_lo = -params.lateral_accel_max / speed
+    r_d = -params.k_psi * wrap_angle(psi - float(goal[2]))
+    r_s = _clip(r_d, r_lo, r_hi)
+    u_d = -params.k_x * a_u - a_v * r_s
+    return u_d, r_d, r_lo, r_hi
 
 
 def near_terms(*, eta, nu, goal) -> dict[str, float]:
@@ -337,8 +392,8 @@ class LyapunovOuterLoop:
     >>> loop = LyapunovOuterLoop(params=OuterLoopParams())
     >>> u_ref, r_ref = loop.reference(eta=(-10.0, -10.0, 0.0), nu=(0.0, 0.0, 0.0),
     ...                               goal=(0.0, 0.0, 0.0))
-    >>> loop.mode, round(u_ref, 3), round(r_ref, 3)
-    ('far', 1.5, 0.35)
+    >>> loop.mode, round(u_ref, 3), round(r_ref, 3)  # slowed to 0.15 / 0.35 m/s while turning
+    ('far', 0.429, 0.35)
     """
 
     def __init__(self, *, params: OuterLoopParams = OuterLoopParams()) -> None:
@@ -383,12 +438,13 @@ class LyapunovOuterLoop:
             self._mode = NEAR
         elif self._mode == NEAR and d >= p.d_bar + p.hysteresis:
             self._mode = FAR
+        u_hi, r_lo, r_hi = p.u_max, p.r_min, p.r_max
         if self._mode == NEAR:
-            u_d, r_d = near_law(eta=eta, nu=nu, goal=goal, params=p)
+            u_d, r_d, r_lo, r_hi = _near(eta, nu, goal, p)
         else:
-            u_d, r_d = far_law(eta=eta, nu=nu, goal=goal, params=p)
-        u_ref = _clip(u_d, p.u_min, p.u_max)
-        r_ref = _clip(r_d, p.r_min, p.r_max)
+            u_d, r_d, u_hi = _far(eta, nu, goal, p)
+        u_ref = _clip(u_d, p.u_min, u_hi)
+        r_ref = _clip(r_d, r_lo, r_hi)
         self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode}
         return u_ref, r_ref
 

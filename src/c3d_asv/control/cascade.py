@@ -1,0 +1,211 @@
+"""The cascade controller: Lyapunov outer loop + LQR-with-integrator inner loop on a model.
+
+Paper section II.B.3 and the loop body of Algorithm 1 (observe, outer loop, lift, inner
+loop). With the nominal deep Koopman model and no detector this is the paper's
+"C3D Nominal"; the supervisor (:mod:`c3d_asv.control.supervisor`) adds detection and
+retraining around it, and the oracle (:mod:`c3d_asv.control.oracle`) gives it the true model.
+
+Invalid measurements. ``command`` never returns NaN. A measurement with a non-finite pose or
+velocity, or whose pose or velocity stamp is older than ``CascadeParams.stale_after_s``
+(or so large that the references or the lifted state overflow), puts the controller in
+``failsafe``: it commands zero thrust and records a ``"failsafe"``
+event. At the first valid measurement again it records ``"resume"``, zeroes the integrator
+(it was built on data that are no longer current) and continues.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from c3d_asv.control.base import Event
+from c3d_asv.control.lqr import KoopmanLQR, KoopmanLQRParams, LiftedLinearModel
+from c3d_asv.control.outer import LyapunovOuterLoop, OuterLoopParams
+from c3d_asv.errors import RiccatiError, ScenarioError
+
+__all__ = ["CascadeParams", "CascadeController", "observation_problem", "FAILSAFE"]
+
+FAILSAFE = "failsafe"
+
+
+@dataclass(frozen=True)
+class CascadeParams:
+    """Settings of the cascade wrapper.
+
+    Parameters
+    ----------
+    stale_after_s : float
+        A pose or velocity sample older than this (by its stamp) is invalid, s.
+    """
+
+    stale_after_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        v = self.stale_after_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
+            raise ScenarioError(f"cascade.stale_after_s: must be a finite number > 0, got {v!r}")
+
+
+def observation_problem(obs, *, stale_after_s: float) -> str | None:
+    """Why an observation cannot be used, or None if it can.
+
+    Parameters
+    ----------
+    obs : Observation
+        The measurement.
+    stale_after_s : float
+        Maximum age of a sample, s.
+    """
+    eta = np.asarray(obs.eta, dtype=float)
+    nu = np.asarray(obs.nu, dtype=float)
+    if eta.shape != (3,) or nu.shape != (3,):
+        return "bad shape"
+    if not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu))):
+        return "non-finite measurement"
+    t = float(obs.t)
+    if not math.isfinite(t):
+        return "non-finite time"
+    if not (t - float(obs.pose_stamp) <= stale_after_s):
+        return "stale pose"
+    if not (t - float(obs.velocity_stamp) <= stale_after_s):
+        return "stale velocity"
+    return None
+
+
+class CascadeController:
+    """Outer loop + LQR inner loop on a lifted linear model (a Controller).
+
+    Parameters
+    ----------
+    model : LiftedLinearModel
+        ``A``, ``B``, ``C``, ``lift`` (e.g. a trained ``FastKoopman``).
+    outer : OuterLoopParams
+        Outer-loop gains and limits.
+    lqr : KoopmanLQRParams
+        Inner-loop weights and limits.
+    cascade : CascadeParams
+        Failsafe settings.
+    name : str
+        Name in the run log (``"c3d-nominal"`` by default).
+
+    Raises
+    ------
+    RiccatiError
+        The model has no stabilising LQR gain.
+    """
+
+    def __init__(self, *, model: LiftedLinearModel, outer: OuterLoopParams = OuterLoopParams(),
+                 lqr: KoopmanLQRParams = KoopmanLQRParams(), cascade: CascadeParams = CascadeParams(),
+                 name: str = "c3d-nominal") -> None:
+        if not isinstance(cascade, CascadeParams):
+            raise ScenarioError(f"cascade: expected CascadeParams, got {type(cascade).__name__}")
+        self.name = name
+        self.events: list[Event] = []
+        self.cascade_params = cascade
+        self.outer = LyapunovOuterLoop(params=outer)
+        self.inner = KoopmanLQR(model=model, params=lqr)
+        self.goal = (0.0, 0.0, 0.0)
+        self._failsafe = False
+        self._status: dict[str, Any] = {}
+        self._last_t = 0.0
+        self.reset(goal=self.goal)
+        self.events = []
+
+    # -- Controller contract --------------------------------------------------------------
+    def reset(self, *, goal) -> None:
+        """Start a run toward ``goal = (x_g m, y_g m, psi_g rad)``."""
+        g = np.asarray(goal, dtype=float).reshape(-1)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise ScenarioError("goal: must be three finite numbers (x m, y m, heading rad)")
+        self.goal = (float(g[0]), float(g[1]), float(g[2]))
+        self.outer.reset()
+        self.inner.reset()
+        self.events = []
+        self._failsafe = False
+        self._status = {"u_ref": 0.0, "r_ref": 0.0, "u_err": 0.0, "r_err": 0.0,
+                        "tracking_error": 0.0, "mode": "idle", "d_g": float("nan")}
+
+    def command(self, obs) -> np.ndarray:
+        """``(a_port, a_starboard)`` in [-1, 1] for this control period; never NaN."""
+        self._last_t = float(obs.t) if math.isfinite(float(obs.t)) else self._last_t
+        problem = observation_problem(obs, stale_after_s=self.cascade_params.stale_after_s)
+        if problem is not None:
+            return self._safe(obs, problem)
+        if self._failsafe:
+            self._failsafe = False
+            self.inner.reset()
+            self._event(obs.t, "resume", {})
+        eta = np.asarray(obs.eta, dtype=float)
+        nu = np.asarray(obs.nu, dtype=float)
+        self._before_step(obs)
+        u_ref, r_ref = self.outer.reference(eta=eta, nu=nu, goal=self.goal)
+        if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
+            return self._safe(obs, "non-finite reference (measurement out of range)")
+        z = self.inner.model.lift(nu)
+        if not np.all(np.isfinite(z)):
+            return self._safe(obs, "non-finite lifted state")
+        nu_ref = np.array([u_ref, r_ref])
+        inner_out = self.inner.step(nu=nu, nu_ref=nu_ref, z=z)
+        a = self._to_command(inner_out)
+        if not np.all(np.isfinite(a)):  # cannot happen with finite inputs; kept as a guard
+            a = np.zeros(2)
+        a = np.clip(a, -1.0, 1.0)
+        self._after_command(nu=nu, inner_output=inner_out, command=a)
+        u_err = float(nu[0] - u_ref)
+        r_err = float(nu[2] - r_ref)
+        self._status = {"u_ref": u_ref, "r_ref": r_ref, "u_err": u_err, "r_err": r_err,
+                        "tracking_error": math.hypot(u_err, r_err), "mode": self.outer.mode,
+                        "d_g": float(self.outer.last.get("d_g", float("nan")))}
+        return a
+
+    def status(self) -> dict[str, Any]:
+        """``u_ref`` (m/s), ``r_ref`` (rad/s), ``u_err``, ``r_err``, ``tracking_error``, ``mode``,
+        ``d_g`` (m)."""
+        return dict(self._status)
+
+    # -- model management -----------------------------------------------------------------
+    def set_model(self, model: LiftedLinearModel, *, t: float | None = None, version: str | None = None) -> bool:
+        """Swap in a new model (re-solving the LQR); on failure keep the old one.
+
+        Returns True if the model is in use; records ``"model_swap"`` or ``"riccati_failed"``.
+        """
+        t = self._last_t if t is None else float(t)
+        try:
+            self.inner.set_model(model)
+        except RiccatiError as exc:
+            self._event(t, "riccati_failed", {"reason": str(exc)})
+            return False
+        self._event(t, "model_swap", {"version": version if version is not None else "new"})
+        return True
+
+    @property
+    def failsafe(self) -> bool:
+        """Whether the last command was the failsafe one."""
+        return self._failsafe
+
+    # -- hooks for subclasses -------------------------------------------------------------
+    def _before_step(self, obs) -> None:
+        """Called with a valid observation before the references are computed."""
+
+    def _to_command(self, inner_output: np.ndarray) -> np.ndarray:
+        """Map the inner loop's output to thruster commands (identity here)."""
+        return inner_output
+
+    def _after_command(self, *, nu: np.ndarray, inner_output: np.ndarray, command: np.ndarray) -> None:
+        """Called with every command sent (also the failsafe one, with ``nu`` possibly NaN)."""
+
+    # -- internals ------------------------------------------------------------------------
+    def _safe(self, obs, problem: str) -> np.ndarray:
+        a = np.zeros(2)
+        if not self._failsafe:
+            self._failsafe = True
+            self._event(self._last_t, FAILSAFE, {"reason": problem})
+        self._after_command(nu=np.full(3, np.nan), inner_output=a, command=a)
+        self._status = {**self._status, "u_ref": 0.0, "r_ref": 0.0, "mode": FAILSAFE}
+        return a
+
+    def _event(self, t: float, kind: str, detail: dict) -> None:
+        self.events.append(Event(float(t), kind, dict(detail)))

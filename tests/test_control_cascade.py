@@ -1,0 +1,120 @@
+"""The cascade controller wrapper: failsafe on invalid measurements, status, model swaps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from c3d_asv.control.base import Controller
+from c3d_asv.control.cascade import CascadeController, CascadeParams, observation_problem
+from c3d_asv.control.lqr import KoopmanLQRParams, LinearLiftedModel
+from c3d_asv.errors import ScenarioError
+from c3d_asv.vessel.observation import Observation
+
+
+def _model(scale=1.0):
+    A = np.diag([0.96, 0.98, 0.95])
+    B = scale * np.array([[0.04, 0.04], [0.0, 0.0], [-0.02, 0.02]])
+    return LinearLiftedModel(A=A, B=B, C=np.eye(3))
+
+
+def _obs(t, eta=(0.0, 0.0, 0.0), nu=(0.0, 0.0, 0.0), pose_age=0.0, vel_age=0.0):
+    return Observation(t, np.array(eta, dtype=float), np.array(nu, dtype=float), t - pose_age, t - vel_age)
+
+
+def test_is_a_controller_and_reports_status():
+    ctl = CascadeController(model=_model())
+    assert isinstance(ctl, Controller)
+    ctl.reset(goal=(20.0, 0.0, 0.0))
+    a = ctl.command(_obs(0.0))
+    assert a.shape == (2,)
+    s = ctl.status()
+    for key in ("u_ref", "r_ref", "u_err", "r_err", "tracking_error", "mode", "d_g"):
+        assert key in s
+    assert s["mode"] == "far" and s["d_g"] == pytest.approx(20.0)
+    assert s["u_ref"] > 0.0 and s["u_err"] == pytest.approx(-s["u_ref"])
+    # the integrator makes the thrusters push forward within a few steps
+    for k in range(1, 5):
+        a = ctl.command(_obs(0.1 * k))
+    assert a[0] > 0.0 and a[1] > 0.0
+
+
+@pytest.mark.parametrize("bad", [
+    dict(eta=(np.nan, 0.0, 0.0)),
+    dict(nu=(0.0, np.inf, 0.0)),
+    dict(pose_age=0.6),
+    dict(vel_age=0.51),
+])
+def test_invalid_observation_gives_zero_thrust_then_resumes(bad):
+    ctl = CascadeController(model=_model(), cascade=CascadeParams(stale_after_s=0.5))
+    ctl.reset(goal=(20.0, 5.0, 0.0))
+    for k in range(20):
+        ctl.command(_obs(0.1 * k))
+    assert np.any(ctl.inner.integrator != 0.0)
+    for k in range(20, 25):
+        a = ctl.command(_obs(0.1 * k, **bad))
+        assert np.array_equal(a, np.zeros(2))
+        assert ctl.failsafe and ctl.status()["mode"] == "failsafe"
+    kinds = [e.kind for e in ctl.events]
+    assert kinds == ["failsafe"]          # recorded once, not every step
+    assert ctl.events[0].t == pytest.approx(2.0)
+    a = ctl.command(_obs(2.5))
+    assert not ctl.failsafe
+    assert [e.kind for e in ctl.events] == ["failsafe", "resume"]
+    assert ctl.events[1].t == pytest.approx(2.5)
+    # the integrator restarted from zero: the first command after resuming holds no integral term
+    assert np.all(np.isfinite(a))
+    assert np.all(np.abs(ctl.inner.integrator) <= 1.0)
+
+
+def test_stale_threshold_is_inclusive_and_configurable():
+    assert observation_problem(_obs(1.0, pose_age=0.5), stale_after_s=0.5) is None
+    assert observation_problem(_obs(1.0, pose_age=0.5000001), stale_after_s=0.5) == "stale pose"
+    assert observation_problem(_obs(1.0, vel_age=2.0), stale_after_s=3.0) is None
+    assert observation_problem(_obs(1.0, vel_age=math.inf), stale_after_s=3.0) == "stale velocity"
+    with pytest.raises(ScenarioError, match="cascade.stale_after_s"):
+        CascadeParams(stale_after_s=0.0)
+
+
+def test_never_nan_on_random_and_hostile_measurements():
+    ctl = CascadeController(model=_model())
+    ctl.reset(goal=(3.0, -2.0, 1.0))
+    rng = np.random.default_rng(0)
+    specials = [np.nan, np.inf, -np.inf, 1e300, -1e300, 0.0]
+    for k in range(500):
+        eta = rng.uniform(-100, 100, 3)
+        nu = rng.uniform(-3, 3, 3)
+        if k % 7 == 0:
+            eta[rng.integers(3)] = specials[rng.integers(len(specials))]
+        if k % 11 == 0:
+            nu[rng.integers(3)] = specials[rng.integers(len(specials))]
+        a = ctl.command(_obs(0.1 * k, eta=eta, nu=nu))
+        assert a.shape == (2,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+
+
+def test_set_model_swaps_or_keeps_previous_gain_with_event():
+    ctl = CascadeController(model=_model())
+    ctl.reset(goal=(10.0, 0.0, 0.0))
+    ctl.command(_obs(0.0))
+    K0 = ctl.inner.K.copy()
+    assert ctl.set_model(_model(0.5), t=1.0, version="v2")
+    assert ctl.events[-1].kind == "model_swap" and ctl.events[-1].detail == {"version": "v2"}
+    assert not np.allclose(ctl.inner.K, K0)
+    K1 = ctl.inner.K.copy()
+    bad = LinearLiftedModel(A=np.diag([1.3, 0.9, 0.9]), B=np.array([[0.0, 0.0], [0.0, 0.0], [0.1, 0.1]]),
+                            C=np.eye(3))
+    assert not ctl.set_model(bad, t=2.0)
+    assert ctl.events[-1].kind == "riccati_failed" and ctl.events[-1].t == 2.0
+    np.testing.assert_array_equal(ctl.inner.K, K1)
+
+
+def test_reset_validates_goal_and_clears_events():
+    ctl = CascadeController(model=_model(), lqr=KoopmanLQRParams())
+    ctl.command(_obs(0.0, eta=(np.nan, 0, 0)))
+    assert ctl.events
+    ctl.reset(goal=(1.0, 2.0, 0.5))
+    assert ctl.events == [] and ctl.goal == (1.0, 2.0, 0.5)
+    with pytest.raises(ScenarioError, match="goal"):
+        ctl.reset(goal=(1.0, np.nan, 0.0))

@@ -1,0 +1,136 @@
+"""The oracle: linearised true model (delay, lag, thrust curve) and its closed loop on the simulator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from c3d_asv.control.oracle import OracleController, OracleModel, ThrustInverse, linearise_vessel
+from c3d_asv.vessel import MotorEfficiency, SensorConfig, Simulator, wamv16
+from c3d_asv.vessel.changes import Configuration
+
+QUIET = SensorConfig(position_std_m=0.0, heading_std_rad=0.0, velocity_std_mps=0.0, yaw_rate_std_radps=0.0)
+
+
+def test_thrust_inverse_inverts_the_curve():
+    curve = wamv16().curve
+    inv = ThrustInverse(curve=curve)
+    assert inv.t_max == pytest.approx(float(curve.thrust(1.0)))
+    assert inv.t_min == pytest.approx(-100.0)
+    for target in (-90.0, -40.0, -5.0, 2.0, 14.3, 80.6, 181.9, 240.0):
+        assert float(curve.thrust(inv(np.array([target]))[0])) == pytest.approx(target, rel=2e-3, abs=0.05)
+    # out of range: saturated
+    assert inv(np.array([1e4]))[0] == pytest.approx(1.0)
+    assert float(curve.thrust(inv(np.array([-1e4]))[0])) == pytest.approx(-100.0)
+
+
+def test_delay_and_lag_structure():
+    p = wamv16()
+    A, B, C, n_delay = linearise_vessel(params=p, config=Configuration(), control_dt=0.1, input_delay_s=0.4)
+    assert n_delay == 4 and A.shape == (13, 13) and B.shape == (13, 2) and C.shape == (3, 13)
+    z = np.zeros(13)
+    nus = []
+    for k in range(8):
+        z = A @ z + B @ (np.array([0.5, 0.5]) if k == 0 else np.zeros(2))
+        nus.append(C @ z)
+    # an impulse at k = 0 moves the vessel only after the 0.4 s delay: nu_1..nu_4 are zero
+    assert np.all(np.array(nus[:4]) == 0.0)
+    assert nus[4][0] > 0.0
+    # fractional delay: 0.45 s -> 5 slots, and the first response is smaller than with 0.4 s
+    A2, B2, C2, n2 = linearise_vessel(params=p, config=Configuration(), control_dt=0.1, input_delay_s=0.45)
+    assert n2 == 5
+    z = np.zeros(A2.shape[0])
+    z = A2 @ z + B2 @ np.array([0.5, 0.5])
+    for _ in range(4):
+        z = A2 @ z
+    assert 0.0 < (C2 @ z)[0] < nus[4][0]
+
+
+def test_linear_model_predicts_the_simulator_near_rest():
+    sim = Simulator(sensors=QUIET)
+    sim.reset(seed=0)
+    model = OracleModel(params=sim.base_params, config=sim.configuration, control_dt=sim.control_dt,
+                        input_delay_s=sim.delay_steps * sim.physics_dt)
+    inv = ThrustInverse(curve=sim.base_params.curve)
+    rng = np.random.default_rng(0)
+    z = model.lift(np.zeros(3))
+    truth, pred = [], []
+    w = np.zeros(2)
+    for k in range(300):
+        if k % 20 == 0:
+            w = rng.uniform(-0.1, 0.15, 2)
+        a = inv(w * inv.t_max)
+        w_applied = sim.base_params.curve.thrust(a) / inv.t_max
+        z = model.A @ z + model.B @ w_applied
+        sim.step(a)
+        truth.append(sim.truth.nu)
+        pred.append(model.C @ z)
+    truth, pred = np.array(truth), np.array(pred)
+    rms = np.sqrt(np.mean(truth**2, axis=0))
+    err = np.sqrt(np.mean((truth - pred) ** 2, axis=0))
+    assert err[0] < 0.2 * rms[0]      # surge (quadratic drag, secant linearisation)
+    assert err[2] < 0.05 * rms[2]     # yaw rate
+
+
+def test_model_follows_a_motor_efficiency_change():
+    base = wamv16()
+    nominal = OracleModel(params=base, config=Configuration(), control_dt=0.1, input_delay_s=0.4)
+    weak = OracleModel(params=base, config=Configuration(efficiency=(1.0, 0.8)), control_dt=0.1,
+                       input_delay_s=0.4)
+    # thrust states enter the velocity rows: starboard column scaled by 0.8, port unchanged
+    np.testing.assert_allclose(weak.A[:3, 4], 0.8 * nominal.A[:3, 4], rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(weak.A[:3, 3], nominal.A[:3, 3], rtol=1e-12)
+
+
+def test_oracle_swaps_model_when_the_plant_changes():
+    sim = Simulator(changes=(MotorEfficiency(time_s=1.0, side="starboard", factor=0.8),))
+    ctl = OracleController(plant=sim)
+    obs = sim.reset(seed=3)
+    ctl.reset(goal=(10.0, 0.0, 0.0))
+    a_weak_before = ctl.inner.model.A[:3, 4].copy()
+    for _ in range(30):
+        obs = sim.step(ctl.command(obs))
+    swaps = [e for e in ctl.events if e.kind == "model_swap"]
+    assert len(swaps) == 1 and swaps[0].t == pytest.approx(1.1)
+    np.testing.assert_allclose(ctl.inner.model.A[:3, 4], 0.8 * a_weak_before, rtol=1e-9, atol=1e-15)
+    # reset goes back to the configuration of the (reset) plant
+    sim.reset(seed=3)
+    ctl.reset(goal=(10.0, 0.0, 0.0))
+    np.testing.assert_allclose(ctl.inner.model.A[:3, 4], a_weak_before)
+
+
+def _hold(goal, *, seed, initial_pose=(0.0, 0.0, 0.5), steps=1000, settle=600):
+    sim = Simulator()
+    ctl = OracleController(plant=sim)
+    obs = sim.reset(seed=seed, initial_pose=initial_pose)
+    ctl.reset(goal=goal)
+    dist, head, reached = [], [], None
+    for k in range(steps):
+        a = ctl.command(obs)
+        assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+        obs = sim.step(a)
+        tr = sim.truth
+        d = np.hypot(tr.eta[0] - goal[0], tr.eta[1] - goal[1])
+        if reached is None and d < 2.0:
+            reached = sim.time
+        if k >= settle:
+            dist.append(d)
+            head.append(abs(np.angle(np.exp(1j * (tr.eta[2] - goal[2])))))
+    return reached, float(np.mean(dist)), float(np.degrees(np.mean(head)))
+
+
+def test_oracle_station_keeps_on_the_simulator():
+    # goal heading close to the approach bearing (-30 deg): the switched law settles on the goal
+    reached, dist, head = _hold((12.0, -7.0, -0.6), seed=11)
+    assert reached is not None and reached < 40.0
+    assert dist < 1.0
+    assert head < 5.0
+
+
+def test_oracle_reaches_a_goal_at_right_angles_to_the_approach():
+    # goal heading 90 deg off the approach: turning on the spot skids the hull sideways, which
+    # the underactuated near-mode law cannot undo (it re-approaches when the offset leaves the
+    # hysteresis band), so the bound is looser
+    reached, dist, head = _hold((-6.0, 14.0, 0.4), seed=12)
+    assert reached is not None and reached < 60.0
+    assert dist < 3.0
