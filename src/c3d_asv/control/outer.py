@@ -392,8 +392,8 @@ class LyapunovOuterLoop:
     >>> loop = LyapunovOuterLoop(params=OuterLoopParams())
     >>> u_ref, r_ref = loop.reference(eta=(-10.0, -10.0, 0.0), nu=(0.0, 0.0, 0.0),
     ...                               goal=(0.0, 0.0, 0.0))
-    >>> loop.mode, round(u_ref, 3), round(r_ref, 3)  # slowed to 0.15 / 0.35 m/s while turning
-    ('far', 0.429, 0.35)
+    >>> loop.mode, round(u_ref, 3), round(r_ref, 3)  # slowed to 0.1 / 0.35 m/s while turning
+    ('far', 0.286, 0.35)
     """
 
     def __init__(self, *, params: OuterLoopParams = OuterLoopParams()) -> None:
