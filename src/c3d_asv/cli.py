@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "c3d_asv.experiments.cli_scenarios",
     "c3d_asv.bench.cli",
     "c3d_asv.experiments.cli_study",
+    "c3d_asv.ros.cli",
 )
 
 

@@ -1,0 +1,417 @@
+"""The backseat: any :class:`~c3d_asv.control.base.Controller` as a ROS 1 node.
+
+The node subscribes the vessel state (nav_msgs/Odometry), a goal (geometry_msgs/PoseStamped)
+and a retrain trigger (std_msgs/Empty), and publishes the port / starboard thrust commands
+(std_msgs/Float32 in [-1, 1] on VRX's ``left_thrust_cmd`` / ``right_thrust_cmd``) and a JSON
+status (std_msgs/String). Topic names and rates are in :class:`~c3d_asv.ros.config.BackseatConfig`.
+
+Loop. In ``timer`` mode (default) a timer at ``control_rate_hz`` builds an
+:class:`~c3d_asv.vessel.observation.Observation` from the latest valid state (``t`` = the
+tick's time, the stamps = the state's) and calls ``controller.command``. In ``event`` mode the
+command is computed as soon as each valid state arrives (``t`` = its stamp), which gives the
+lowest state-to-command latency and lock-step operation with a simulated frontseat.
+
+Time. The controller's time 0 is the stamp of the first valid state; all times are that
+stamp's clock (wall time, or ``/clock`` with ``sim_time``).
+
+Fail-safe (:mod:`c3d_asv.ros.gate`). Without a valid state for ``gate.timeout_s`` (stale,
+non-finite, out of order, delayed) -- or without a goal, or when the controller raises or
+returns a non-finite command -- the node publishes zero thrust and says why in the status;
+it resumes by itself with the next valid state. The check runs at ``watchdog_hz``, so thrust
+is zero at most ``timeout_s + 1/watchdog_hz`` after the last valid state.
+
+Goal. The first goal calls ``controller.reset(goal=...)``; a later, different goal calls
+``controller.set_goal(goal=...)`` if the controller has it, else ``reset`` again.
+
+Manual retrain. A message on the retrain topic calls ``controller.trigger_retrain(reason=...)``
+when the controller has that method (the C3D supervisor); otherwise it is logged and ignored.
+
+Status (JSON): ``t``, ``controller``, ``mode``, ``failsafe`` (bool), ``failsafe_reason``,
+``supervisor_state``, ``detector_statistic``, ``model_version`` (from the controller's
+``status()`` when it reports them, else null), ``goal``, ``command``, ``state_age_s``,
+``states_accepted``, ``states_rejected`` (counts by reason), ``event_counts`` (the controller's
+events by kind), ``last_state_stamp`` and ``controller_status`` (the full ``status()``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from c3d_asv.control.base import Controller, Event
+from c3d_asv.errors import C3DInputError
+from c3d_asv.ros.config import BackseatConfig
+from c3d_asv.ros.gate import StateGate
+from c3d_asv.vessel.observation import Observation
+
+__all__ = ["BackseatCore", "run_backseat", "resolve_controller", "STATUS_KEYS"]
+
+#: Keys looked up (in order) in ``controller.status()`` for the status topic's summary fields.
+STATUS_KEYS: dict[str, tuple[str, ...]] = {
+    "supervisor_state": ("supervisor_state", "state", "mode"),
+    "detector_statistic": ("detector_statistic", "statistic", "detector_stat"),
+    "model_version": ("model_version", "version"),
+}
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, (str, bool)) or value is None:
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_jsonable(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)]
+    return str(value)
+
+
+class BackseatCore:
+    """The backseat's logic without ROS (thread-safe): fail-safe, goal, retrain, commands, status.
+
+    Parameters
+    ----------
+    controller : Controller
+        Any controller following the contract of :mod:`c3d_asv.control.base`.
+    config : BackseatConfig
+        Settings (the fail-safe, the mode, an initial goal).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from c3d_asv.ros.config import BackseatConfig
+    >>> class Hold:
+    ...     name = "hold"; events = []
+    ...     def reset(self, *, goal): pass
+    ...     def command(self, obs): return np.array([0.5, 0.5])
+    ...     def status(self): return {}
+    >>> core = BackseatCore(controller=Hold(), config=BackseatConfig(goal=(0.0, 0.0, 0.0)))
+    >>> core.tick(now=0.0).tolist(), core.failsafe_reason
+    ([0.0, 0.0], 'no_state')
+    >>> core.on_state(stamp=0.0, eta=np.zeros(3), nu=np.zeros(3), now=0.0)
+    >>> core.tick(now=0.1).tolist(), core.tick(now=0.7).tolist(), core.failsafe_reason
+    ([0.5, 0.5], [0.0, 0.0], 'stale')
+    """
+
+    def __init__(self, *, controller: Controller, config: BackseatConfig) -> None:
+        for attr in ("name", "events", "reset", "command", "status"):
+            if not hasattr(controller, attr):
+                raise C3DInputError(f"backseat: {type(controller).__name__} is not a Controller (no {attr!r})")
+        self.controller = controller
+        self.config = config
+        self.gate = StateGate(settings=config.gate)
+        self.events: list[Event] = []
+        self.goal: tuple[float, float, float] | None = None
+        self.origin: float | None = None
+        self.failsafe_reason: str | None = "no_state"
+        self.error: str | None = None
+        self.command = np.zeros(2)
+        self.commands_computed = 0
+        self.retrain_requests = 0
+        self.status_dirty = True
+        self._latest: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._lock = threading.RLock()
+        if config.goal is not None:
+            self.set_goal(config.goal, now=0.0)
+
+    # ------------------------------------------------------------------ inputs
+    def on_state(self, *, stamp: float, eta: np.ndarray, nu: np.ndarray, now: float) -> str | None:
+        """Offer a state (stamp and ``now`` in s on the node's clock); ``None`` if valid, else why not."""
+        with self._lock:
+            reason = self.gate.offer(stamp=stamp, eta=eta, nu=nu, now=now)
+            if reason is None:
+                if self.origin is None:
+                    self.origin = float(stamp)
+                self._latest = (float(stamp), np.asarray(eta, dtype=float).copy(), np.asarray(nu, dtype=float).copy())
+            return reason
+
+    def set_goal(self, goal: tuple[float, float, float], *, now: float) -> bool:
+        """Set the station-keeping goal ``(x m, y m, psi rad)``; returns False if unchanged or invalid."""
+        g = tuple(float(v) for v in goal)
+        if len(g) != 3 or not all(math.isfinite(v) for v in g):
+            self._event(now, "goal_rejected", {"goal": list(g)})
+            return False
+        with self._lock:
+            if self.goal is not None and all(abs(a - b) <= 1e-9 for a, b in zip(g, self.goal)):
+                return False
+            setter = getattr(self.controller, "set_goal", None)
+            if self.goal is not None and callable(setter):
+                setter(goal=g)
+            else:
+                self.controller.reset(goal=g)
+            self.goal = g
+            self._event(now, "goal", {"goal": list(g)})
+            return True
+
+    def request_retrain(self, *, now: float, reason: str = "manual (ROS)") -> bool:
+        """Ask the controller to retrain; returns False when it has no ``trigger_retrain``."""
+        with self._lock:
+            self.retrain_requests += 1
+            trigger = getattr(self.controller, "trigger_retrain", None)
+            supported = callable(trigger)
+            if supported:
+                trigger(reason=reason)
+            self._event(now, "retrain_request", {"reason": reason, "supported": supported})
+            return supported
+
+    # ------------------------------------------------------------------ outputs
+    def check(self, *, now: float) -> str | None:
+        """Update and return the fail-safe reason (``None`` when the controller may run)."""
+        with self._lock:
+            reason = self.gate.check(now=now)
+            if reason is None and self.goal is None:
+                reason = "no_goal"
+            self._set_failsafe(reason, now)
+            return self.failsafe_reason
+
+    def tick(self, *, now: float, event: bool = False) -> np.ndarray:
+        """The command to publish at ``now``: the controller's, or zeros in fail-safe.
+
+        Parameters
+        ----------
+        now : float
+            Node clock, s.
+        event : bool
+            True when called on a state's arrival (``event`` mode): the observation's ``t`` is
+            the state's stamp rather than ``now``.
+        """
+        with self._lock:
+            if self.check(now=now) is not None:
+                self.command = np.zeros(2)
+                return self.command.copy()
+            stamp, eta, nu = self._latest
+            t_rel = (stamp if event else max(now, stamp)) - self.origin
+            s_rel = stamp - self.origin
+            obs = Observation(t=t_rel, eta=eta.copy(), nu=nu.copy(), pose_stamp=s_rel, velocity_stamp=s_rel)
+            try:
+                a = np.asarray(self.controller.command(obs), dtype=float)
+            except Exception as exc:  # a controller bug must not leave the thrusters running
+                self.error = f"{type(exc).__name__}: {exc}"
+                self._set_failsafe("controller_error", now)
+                self.command = np.zeros(2)
+                return self.command.copy()
+            if a.shape != (2,) or not np.all(np.isfinite(a)):
+                self.error = f"controller returned {a.tolist()!r}"
+                self._set_failsafe("controller_output", now)
+                self.command = np.zeros(2)
+                return self.command.copy()
+            self.commands_computed += 1
+            self.command = np.clip(a, -1.0, 1.0)
+            return self.command.copy()
+
+    def status(self, *, now: float) -> dict[str, Any]:
+        """The status dict published as JSON (see the module docstring)."""
+        with self._lock:
+            try:
+                cstatus = dict(self.controller.status())
+            except Exception as exc:  # noqa: BLE001 - the status must always be published
+                cstatus = {"error": f"{type(exc).__name__}: {exc}"}
+            out: dict[str, Any] = {
+                "t": now,
+                "controller": getattr(self.controller, "name", type(self.controller).__name__),
+                "mode": self.config.mode,
+                "failsafe": self.failsafe_reason is not None,
+                "failsafe_reason": self.failsafe_reason,
+            }
+            for key, candidates in STATUS_KEYS.items():
+                out[key] = next((cstatus[c] for c in candidates if c in cstatus), None)
+            out.update(
+                goal=list(self.goal) if self.goal is not None else None,
+                command=self.command.tolist(),
+                state_age_s=self.gate.age(now=now),
+                last_state_stamp=self.gate.last_valid_stamp,
+                states_accepted=self.gate.accepted,
+                states_rejected=dict(self.gate.rejected),
+                commands_computed=self.commands_computed,
+                retrain_requests=self.retrain_requests,
+                error=self.error,
+                event_counts=dict(Counter(e.kind for e in getattr(self.controller, "events", []))),
+                controller_status=cstatus,
+            )
+            self.status_dirty = False
+            return _jsonable(out)
+
+    # ------------------------------------------------------------------ internals
+    def _set_failsafe(self, reason: str | None, now: float) -> None:
+        if reason == self.failsafe_reason:
+            return
+        if reason is None:
+            self._event(now, "resume", {"after": self.failsafe_reason})
+            self.error = None
+        else:
+            self._event(now, "failsafe", {"reason": reason})
+        self.failsafe_reason = reason
+
+    def _event(self, now: float, kind: str, detail: dict) -> None:
+        self.events.append(Event(float(now), kind, detail))
+        self.status_dirty = True
+
+
+# ---------------------------------------------------------------------------------- controllers
+def resolve_controller(spec: str) -> Controller:
+    """Build a controller from ``"package.module:callable"`` (called with no arguments) or a name.
+
+    A name is passed to ``c3d_asv.control.make_controller(name)`` (the project's factory).
+
+    Raises
+    ------
+    C3DInputError
+        If the spec cannot be imported or built, or the result is not a Controller.
+    """
+    import importlib
+
+    if ":" in spec:
+        module_name, _, attr = spec.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module_name), attr)
+        except (ImportError, AttributeError) as exc:
+            raise C3DInputError(f"--controller: cannot import {spec!r} ({type(exc).__name__}: {exc})") from None
+        controller = factory()
+    else:
+        control = importlib.import_module("c3d_asv.control")
+        make = getattr(control, "make_controller", None)
+        if make is None:
+            raise C3DInputError(f"--controller {spec!r}: no controller factory yet; pass 'package.module:callable'")
+        controller = make(spec)
+    if not isinstance(controller, Controller):
+        raise C3DInputError(f"--controller {spec!r}: built a {type(controller).__name__}, not a Controller")
+    return controller
+
+
+# ---------------------------------------------------------------------------------- the node
+class _Clock:
+    """ROS times as float seconds relative to a whole second taken at start (keeps precision)."""
+
+    def __init__(self, rospy) -> None:
+        self._rospy = rospy
+        self.ref: int | None = None
+
+    def seconds(self, stamp) -> float:
+        if self.ref is None and stamp.secs > 0:  # simulated time reads 0 until the first /clock
+            self.ref = int(stamp.secs)
+        return float(stamp.secs - (self.ref or 0)) + 1e-9 * float(stamp.nsecs)
+
+    def now(self) -> float:
+        return self.seconds(self._rospy.get_rostime())
+
+
+def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeout_s: float = 10.0) -> int:
+    """Run the backseat node until ROS shuts down (SIGINT); returns the exit code.
+
+    Parameters
+    ----------
+    controller : Controller
+        The controller to wrap.
+    config : BackseatConfig
+        Topics, rates, fail-safe, mode.
+    master_timeout_s : float
+        How long to wait for the ROS master before giving up, s.
+
+    Raises
+    ------
+    RosUnavailableError
+        ROS 1 is not installed (one-line hint).
+    C3DInputError
+        No master answered within ``master_timeout_s``.
+    """
+    from c3d_asv.ros.runtime import init_node, require_ros
+
+    rospy = require_ros()
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import Empty, Float32, String
+
+    from c3d_asv.ros.convert import state_from_odometry, yaw_from_quaternion
+
+    core = BackseatCore(controller=controller, config=config)
+    init_node(config.node_name, sim_time=config.sim_time, timeout_s=master_timeout_s)
+    clock = _Clock(rospy)
+    topics = config.topics
+    left = rospy.Publisher(topics.left_cmd, Float32, queue_size=1, tcp_nodelay=True)
+    right = rospy.Publisher(topics.right_cmd, Float32, queue_size=1, tcp_nodelay=True)
+    status_pub = rospy.Publisher(topics.status, String, queue_size=10, latch=True)
+    publish_lock = threading.Lock()
+    last_pub = [-math.inf]
+
+    def publish(cmd: np.ndarray, now: float) -> None:
+        with publish_lock:
+            left.publish(Float32(float(cmd[0])))
+            right.publish(Float32(float(cmd[1])))
+            last_pub[0] = now
+
+    def publish_status(now: float) -> None:
+        status_pub.publish(String(json.dumps(core.status(now=now), allow_nan=False)))
+
+    def on_odom(msg) -> None:
+        now = clock.now()
+        _, eta, nu = state_from_odometry(msg, twist_frame=config.twist_frame)
+        stamp = clock.seconds(msg.header.stamp)
+        if core.on_state(stamp=stamp, eta=eta, nu=nu, now=now) is None and config.mode == "event":
+            publish(core.tick(now=now, event=True), now)
+        if core.status_dirty:
+            publish_status(now)
+
+    def on_goal(msg) -> None:
+        q = msg.pose.orientation
+        goal = (msg.pose.position.x, msg.pose.position.y, yaw_from_quaternion(q.x, q.y, q.z, q.w))
+        now = clock.now()
+        if not core.set_goal(goal, now=now) and not math.isfinite(goal[2]):
+            rospy.logwarn("c3d backseat: goal rejected (non-finite)")
+        publish_status(now)
+
+    def on_retrain(_msg) -> None:
+        now = clock.now()
+        if not core.request_retrain(now=now):
+            rospy.logwarn(f"c3d backseat: controller {controller.name!r} cannot retrain; request ignored")
+        publish_status(now)
+
+    def on_control(_event) -> None:
+        now = clock.now()
+        publish(core.tick(now=now), now)
+        if core.status_dirty:
+            publish_status(now)
+
+    def on_watchdog(_event) -> None:
+        now = clock.now()
+        was = core.failsafe_reason
+        reason = core.check(now=now)
+        if reason is not None and (was is None or (config.mode == "event"
+                                                   and now - last_pub[0] >= config.control_dt - 1e-6)):
+            publish(np.zeros(2), now)  # at once on entering fail-safe (event mode: then at the control rate)
+        if core.status_dirty:
+            publish_status(now)
+
+    def on_status(_event) -> None:
+        publish_status(clock.now())
+
+    rospy.Subscriber(topics.odom, Odometry, on_odom, queue_size=10, tcp_nodelay=True)
+    rospy.Subscriber(topics.goal, PoseStamped, on_goal, queue_size=10)
+    rospy.Subscriber(topics.retrain, Empty, on_retrain, queue_size=10)
+    timers = [rospy.Timer(rospy.Duration(1.0 / config.watchdog_hz), on_watchdog),
+              rospy.Timer(rospy.Duration(1.0 / config.status_rate_hz), on_status)]
+    if config.mode == "timer":
+        timers.append(rospy.Timer(rospy.Duration(config.control_dt), on_control))
+
+    def on_shutdown() -> None:
+        for tm in timers:
+            tm.shutdown()
+        try:
+            publish(np.zeros(2), clock.now())
+        except Exception:  # noqa: BLE001 - best effort while ROS goes down
+            pass
+
+    rospy.on_shutdown(on_shutdown)
+    rospy.loginfo(f"c3d backseat: {controller.name} in {config.mode} mode, state {topics.odom}")
+    rospy.spin()
+    close = getattr(controller, "close", None)
+    if callable(close):
+        close()
+    return 0

@@ -1,0 +1,153 @@
+"""``c3d ros backseat`` and ``c3d ros frontseat``: the ROS 1 nodes.
+
+``rospy`` is imported only when a node starts; without ROS the command prints a one-line hint
+and exits with code 2.
+
+Examples::
+
+    c3d ros frontseat nominal --sim-time --speed 5 --wait-for-backseat 20
+    c3d ros backseat --controller pid --scenario nominal --sim-time --mode event
+    rostopic pub -1 /c3d/retrain std_msgs/Empty
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from c3d_asv.errors import C3DInputError
+
+__all__ = ["register"]
+
+
+def _topic_args(p: argparse.ArgumentParser, *, which: tuple[str, ...]) -> None:
+    from c3d_asv.ros.config import Topics
+
+    d = Topics()
+    helps = {
+        "odom": "vessel state, nav_msgs/Odometry",
+        "left_cmd": "port thrust command, std_msgs/Float32",
+        "right_cmd": "starboard thrust command, std_msgs/Float32",
+        "goal": "goal, geometry_msgs/PoseStamped (local ENU)",
+        "retrain": "manual retrain trigger, std_msgs/Empty",
+        "status": "status, std_msgs/String JSON",
+        "truth": "true state, nav_msgs/Odometry",
+    }
+    for name in which:
+        flag = "--" + name.replace("_", "-") + "-topic"
+        p.add_argument(flag, dest=f"topic_{name}", default=getattr(d, name),
+                       help=f"{helps[name]} (default {getattr(d, name)})")
+
+
+def _topics(args: argparse.Namespace):
+    from c3d_asv.ros.config import Topics
+
+    values = {k[len("topic_"):]: v for k, v in vars(args).items() if k.startswith("topic_")}
+    return Topics(**values)
+
+
+def _backseat(args: argparse.Namespace) -> int:
+    from c3d_asv.ros.backseat import resolve_controller, run_backseat
+    from c3d_asv.ros.config import BackseatConfig
+    from c3d_asv.ros.gate import GateSettings
+    from c3d_asv.ros.runtime import require_ros
+
+    require_ros()  # fail fast with the hint, before building a controller
+    goal = None
+    if args.goal is not None:
+        x, y, heading_deg = args.goal
+        goal = (x, y, math.radians(heading_deg))
+    elif args.scenario is not None:
+        from c3d_asv.experiments.scenario import load_scenario
+
+        goal = load_scenario(args.scenario).goal
+    config = BackseatConfig(
+        topics=_topics(args), control_rate_hz=args.rate, mode=args.mode,
+        gate=GateSettings(timeout_s=args.timeout, max_future_s=args.max_future),
+        watchdog_hz=args.watchdog_hz, status_rate_hz=args.status_hz, twist_frame=args.twist_frame,
+        goal=goal, sim_time=args.sim_time, node_name=args.node_name,
+    )
+    controller = resolve_controller(args.controller)
+    return run_backseat(controller, config, master_timeout_s=args.master_timeout)
+
+
+def _frontseat(args: argparse.Namespace) -> int:
+    from c3d_asv.experiments.scenario import load_scenario
+    from c3d_asv.ros.config import FrontseatConfig
+    from c3d_asv.ros.frontseat import run_frontseat
+    from c3d_asv.ros.runtime import require_ros
+
+    require_ros()
+    if args.log is not None and not str(args.log).endswith(".npz"):
+        raise C3DInputError(f"--log: the run log is a NumPy archive, use a .npz name (got {args.log!r})")
+    scenario = load_scenario(args.scenario)
+    config = FrontseatConfig(
+        topics=_topics(args), speed=args.speed, sim_time=args.sim_time, cmd_timeout_s=args.cmd_timeout,
+        twist_frame=args.twist_frame, publish_goal=not args.no_goal, duration_s=args.duration,
+        wait_for_backseat_s=args.wait_for_backseat,
+        min_state_subscribers=args.min_subscribers, epoch_s=args.epoch, node_name=args.node_name,
+    )
+    seed = scenario.seed if args.seed is None else args.seed
+    return run_frontseat(scenario, config, seed=seed, log_path=args.log, master_timeout_s=args.master_timeout)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ros", help="ROS 1 nodes: the C3D backseat and a simulator frontseat")
+    nodes = p.add_subparsers(dest="node", required=True, metavar="NODE")
+
+    b = nodes.add_parser("backseat", help="run a controller as a ROS node (state in, thrust out)")
+    b.add_argument("--controller", required=True,
+                   help="controller name for c3d_asv.control.make_controller, or 'package.module:callable'")
+    b.add_argument("--goal", nargs=3, type=float, metavar=("X_M", "Y_M", "HEADING_DEG"),
+                   help="initial goal (else --scenario's, else wait for the goal topic)")
+    b.add_argument("--scenario", help="take the initial goal from this scenario (name or file)")
+    b.add_argument("--mode", choices=("timer", "event"), default="timer",
+                   help="timer: command on each control tick (default); event: on each state message")
+    b.add_argument("--rate", type=_positive_float, default=10.0, help="control rate, Hz (default 10)")
+    b.add_argument("--timeout", type=_positive_float, default=0.5,
+                   help="no valid state for this long -> zero thrust, s (default 0.5)")
+    b.add_argument("--max-future", type=_positive_float, default=0.5,
+                   help="largest accepted lead of a state stamp over the clock, s (default 0.5)")
+    b.add_argument("--watchdog-hz", type=_positive_float, default=20.0, help="fail-safe check rate, Hz")
+    b.add_argument("--status-hz", type=_positive_float, default=2.0, help="status rate, Hz")
+    b.add_argument("--twist-frame", choices=("world", "body"), default="world",
+                   help="frame of the Odometry linear twist (VRX p3d: world; REP 103: body)")
+    b.add_argument("--sim-time", action="store_true", help="use /clock (sets /use_sim_time)")
+    b.add_argument("--node-name", default="c3d_backseat")
+    b.add_argument("--master-timeout", type=_positive_float, default=10.0, help="wait for the master, s")
+    _topic_args(b, which=("odom", "left_cmd", "right_cmd", "goal", "retrain", "status"))
+    b.set_defaults(func=_backseat)
+
+    f = nodes.add_parser("frontseat", help="run the simulator behind VRX's topics")
+    f.add_argument("scenario", metavar="SCENARIO", help="built-in scenario name or TOML file")
+    f.add_argument("--seed", type=int, default=None, help="simulator seed (default: the scenario's)")
+    f.add_argument("--speed", type=_positive_float, default=1.0,
+                   help="simulated seconds per wall second (needs --sim-time unless 1)")
+    f.add_argument("--sim-time", action="store_true", help="publish /clock and stamp with simulated time")
+    f.add_argument("--duration", type=_positive_float, default=None, help="simulated s (default: scenario's)")
+    f.add_argument("--cmd-timeout", type=_positive_float, default=1.0,
+                   help="a command older than this is taken as 0, simulated s (VRX: 1.0)")
+    f.add_argument("--twist-frame", choices=("world", "body"), default="world",
+                   help="frame of the published linear twist (VRX p3d: world)")
+    f.add_argument("--no-goal", action="store_true", help="do not publish the scenario's goal")
+    f.add_argument("--wait-for-backseat", type=float, default=0.0, metavar="S",
+                   help="wait up to S wall seconds for the backseat to connect before starting")
+    f.add_argument("--min-subscribers", type=int, default=1, metavar="N",
+                   help="with --wait-for-backseat: state-topic connections to wait for (default 1)")
+    f.add_argument("--epoch", type=_positive_float, default=None,
+                   help="ROS time of simulated t=0 under --sim-time, s (default: now)")
+    f.add_argument("--log", default=None, help="write the run (truth, measurements, commands) to this .npz")
+    f.add_argument("--node-name", default="c3d_frontseat")
+    f.add_argument("--master-timeout", type=_positive_float, default=10.0, help="wait for the master, s")
+    _topic_args(f, which=("odom", "left_cmd", "right_cmd", "goal", "truth"))
+    f.set_defaults(func=_frontseat)
