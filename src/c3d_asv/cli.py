@@ -20,6 +20,7 @@ __all__ = ["main", "build_parser"]
 COMMAND_MODULES: tuple[str, ...] = (
     "c3d_asv.experiments.cli_scenarios",
     "c3d_asv.bench.cli",
+    "c3d_asv.koopman.cli",
     "c3d_asv.experiments.cli_study",
     "c3d_asv.ros.cli",
 )

@@ -1,0 +1,219 @@
+"""Commands ``c3d collect``, ``c3d train``, ``c3d evaluate`` and ``c3d identify``.
+
+- ``c3d collect SCENARIO --duration S --out FILE [--seed N]``: random-walk excitation on the
+  scenario's plant (its changes and faults included unless ``--nominal``), transitions saved
+  as ``.npz`` or ``.csv`` (format in :mod:`c3d_asv.koopman.data`).
+- ``c3d train DATA --out MODEL [--model dkr|dmdc|edmdc]`` or ``c3d train --from-bag BAG ...``:
+  fit a model and save it; prints a JSON summary.
+- ``c3d evaluate MODEL DATA [--plot FILE]``: multi-step open-loop prediction errors (JSON) and
+  optionally a figure of predicted against measured velocities.
+- ``c3d identify SCENARIO [--plot FILE]``: forward-thrust step test, two-pole plus delay fit
+  (JSON) with its Bode plot, and a random walk whose bandwidth covers the fitted vessel pole.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from c3d_asv.errors import C3DInputError, DataError
+
+__all__ = ["register", "BAG_READER"]
+
+#: Where ``c3d train --from-bag`` finds its bag reader: ``"module:function"`` taking the bag
+#: path (and ``control_dt=``) and returning a TransitionSet.
+BAG_READER = "c3d_asv.ros.bags:transitions_from_bag"
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return v
+
+
+def _horizons(text: str) -> tuple[int, ...]:
+    try:
+        hs = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"horizons must be comma-separated integers, got {text!r}") from None
+    if not hs or any(h < 1 for h in hs):
+        raise argparse.ArgumentTypeError(f"horizons must be positive, got {text!r}")
+    return hs
+
+
+def _check_out(path: str, suffixes: tuple[str, ...], what: str) -> Path:
+    p = Path(path)
+    if suffixes and p.suffix.lower() not in suffixes:
+        raise C3DInputError(f"{what} {p}: suffix must be one of {', '.join(suffixes)}")
+    if p.parent and not p.parent.exists():
+        raise C3DInputError(f"{what} {p}: folder {p.parent} does not exist")
+    return p
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from c3d_asv.excitation import RandomWalk, RandomWalkParams
+    from c3d_asv.experiments.scenario import load_scenario
+    from c3d_asv.koopman.data import collect
+
+    out = _check_out(args.out, (".npz", ".csv"), "output")
+    scenario = load_scenario(args.scenario)
+    plant = scenario.make_plant(changes=not args.nominal, faults=not args.nominal)
+    seed = scenario.seed if args.seed is None else args.seed
+    params = RandomWalkParams(corner_hz=args.corner_hz, std=args.std)
+    n = int(round(args.duration / plant.control_dt))
+    commands = RandomWalk(params).generate(n_steps=n, control_dt=plant.control_dt, seed=seed)
+    data = collect(plant, commands, seed=seed, initial_pose=scenario.initial_pose)
+    data.save(out)
+    print(json.dumps({"out": str(out), "transitions": len(data), "dt": data.dt, "seed": seed,
+                      "scenario": scenario.name, "excitation": {"corner_hz": params.corner_hz, "std": params.std}}))
+    return 0
+
+
+def _read_bag(bag: str, control_dt: float):
+    import importlib
+
+    module_name, _, func_name = BAG_READER.partition(":")
+    try:
+        reader = getattr(importlib.import_module(module_name), func_name)
+    except (ImportError, AttributeError) as exc:
+        raise C3DInputError(f"--from-bag needs {BAG_READER} ({exc}); install the 'bags' extra") from None
+    return reader(bag, control_dt=control_dt)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from c3d_asv.koopman.data import TransitionSet
+    from c3d_asv.koopman.dkr import DeepKoopman, DKRParams
+    from c3d_asv.koopman.linear import DMDc, EDMDc, EDMDcParams
+
+    out = _check_out(args.out, (), "model")
+    if (args.data is None) == (args.from_bag is None):
+        raise C3DInputError("train: give exactly one of DATA or --from-bag BAG")
+    data = TransitionSet.load(args.data) if args.data is not None else _read_bag(args.from_bag, args.control_dt)
+    if len(data) == 0:
+        raise DataError(f"train: {args.data or args.from_bag} holds no transitions")
+    if args.model == "dkr":
+        kw = {"seed": args.seed}
+        if args.epochs is not None:
+            kw["epochs"] = args.epochs
+        if args.max_wall_s is not None:
+            kw["max_wall_s"] = args.max_wall_s
+        model = DeepKoopman(DKRParams(**kw)).fit(data, progress=args.progress and sys.stderr.isatty())
+    elif args.model == "dmdc":
+        model = DMDc().fit(data)
+    else:
+        model = EDMDc(EDMDcParams(degree=args.degree)).fit(data)
+    model.save(out)
+    summary = {"out": str(out), "model": args.model, "transitions": len(data), "r": int(model.A.shape[0])}
+    if args.model == "dkr":
+        h = model.history
+        summary.update({"epochs_run": len(h.train_loss), "best_epoch": h.best_epoch, "stopped": h.stopped,
+                        "wall_s": round(h.wall_s, 3)})
+    print(json.dumps(summary))
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from c3d_asv.koopman.data import TransitionSet
+    from c3d_asv.koopman.io import load_model
+    from c3d_asv.koopman.metrics import prediction_report
+
+    model = load_model(args.model)
+    data = TransitionSet.load(args.data)
+    longest = max((e - s for s, e in data.segments()), default=0)
+    hs = tuple(h for h in args.horizons if h <= longest)
+    if not hs:
+        raise DataError(f"{args.data}: no segment is long enough for horizons {list(args.horizons)} (longest {longest})")
+    rep = prediction_report(model, data, horizons=hs)
+    rep["horizons"] = {str(h): v for h, v in rep["horizons"].items()}
+    rep["model"] = str(args.model)
+    if args.plot:
+        from c3d_asv.koopman.plots import plot_predictions
+
+        plot = _check_out(args.plot, (".png", ".pdf", ".svg"), "plot")
+        plot_predictions(model, data, path=plot, horizon=max(hs))
+        rep["plot"] = str(plot)
+    print(json.dumps(rep, indent=None if args.json else 2))
+    return 0
+
+
+def _identify(args: argparse.Namespace) -> int:
+    from c3d_asv.excitation import RandomWalkParams
+    from c3d_asv.excitation.step_response import fit_step_response, run_step_test
+    from c3d_asv.experiments.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    plant = scenario.make_plant(changes=False, faults=False)
+    test = run_step_test(plant, command=args.command, duration_s=args.duration, seed=scenario.seed,
+                         initial_pose=scenario.initial_pose)
+    fit = fit_step_response(test)
+    slow, fast = fit.poles_hz
+    rw = RandomWalkParams.covering(vessel_pole_hz=slow, thruster_pole_hz=fast)
+    out = {"scenario": scenario.name, "fit": fit.to_dict(),
+           "random_walk": {"corner_hz": rw.corner_hz, "std": rw.std, "hold_s": rw.hold_s,
+                           "bandwidth_hz": rw.bandwidth_hz()}}
+    if args.plot:
+        from c3d_asv.excitation.plots import plot_step_response
+
+        plot = _check_out(args.plot, (".png", ".pdf", ".svg"), "plot")
+        plot_step_response(test, fit, path=plot)
+        out["plot"] = str(plot)
+    print(json.dumps(out))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``collect``, ``train``, ``evaluate`` and ``identify`` to the ``c3d`` command."""
+    p = sub.add_parser("collect", help="record random-walk transitions on a scenario's plant")
+    p.add_argument("scenario", help="built-in scenario name or TOML file")
+    p.add_argument("--duration", type=_positive, required=True, help="length of the recording, s")
+    p.add_argument("--out", required=True, help="output file (.npz or .csv)")
+    p.add_argument("--seed", type=_nonneg_int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--corner-hz", type=_positive, default=0.2, help="random-walk corner frequency, Hz")
+    p.add_argument("--std", type=_positive, default=0.55, help="random-walk standard deviation")
+    p.add_argument("--nominal", action="store_true", help="leave out the scenario's changes and faults")
+    p.set_defaults(func=_collect)
+
+    p = sub.add_parser("train", help="fit a Koopman model (DKR, DMDc, EDMDc) to transitions")
+    p.add_argument("data", nargs="?", default=None, help="transition file (.npz or .csv)")
+    p.add_argument("--from-bag", default=None, metavar="BAG", help="read transitions from a ROS bag instead")
+    p.add_argument("--control-dt", type=_positive, default=0.1, help="control period for --from-bag, s")
+    p.add_argument("--out", required=True, help="model file to write")
+    p.add_argument("--model", choices=("dkr", "dmdc", "edmdc"), default="dkr")
+    p.add_argument("--epochs", type=_nonneg_int, default=None, help="DKR: maximum epochs")
+    p.add_argument("--max-wall-s", type=_positive, default=None, help="DKR: wall-clock limit, s")
+    p.add_argument("--seed", type=_nonneg_int, default=0, help="DKR: initialisation seed")
+    p.add_argument("--degree", type=int, choices=(2, 3, 4), default=2, help="EDMDc: polynomial degree")
+    p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("evaluate", help="multi-step prediction errors of a model on transitions")
+    p.add_argument("model", help="model file written by c3d train")
+    p.add_argument("data", help="transition file (.npz or .csv)")
+    p.add_argument("--horizons", type=_horizons, default=(1, 10, 50, 100), help="steps, comma separated")
+    p.add_argument("--plot", default=None, help="figure of predicted against measured velocities")
+    p.add_argument("--json", action="store_true", help="compact JSON on one line")
+    p.set_defaults(func=_evaluate)
+
+    p = sub.add_parser("identify", help="step-response identification (two poles and a delay)")
+    p.add_argument("scenario", help="built-in scenario name or TOML file")
+    p.add_argument("--command", type=float, default=1.0, help="step command in (0, 1]")
+    p.add_argument("--duration", type=_positive, default=40.0, help="recording after the step, s")
+    p.add_argument("--plot", default=None, help="figure: step response and Bode plot")
+    p.set_defaults(func=_identify)
