@@ -1,0 +1,296 @@
+"""Compiled inner loops of the model-residual change test (see ``residual.py``).
+
+One packed float state vector and one int vector hold everything; nothing allocates per update.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from c3d_asv.detection._kernels import ridge_theta
+
+__all__ = ["residual_layout", "residual_update", "residual_refit", "n_state_features", "n_input_features",
+           "I_CFG_SIZE"]
+
+# ints: configuration 0..11, counters 12..21, offsets from 24
+C_N, C_M, C_Q, C_J, C_D, C_G, C_R, C_MINREF, C_MINVAR, C_MODE, C_SFEAT, C_DZ = range(12)
+K_INPUTS, K_SINCE, K_REF, K_VAR, K_GAPP, K_GAPE, K_THETA, K_OBS, K_AGE, K_SETTLE = range(12, 22)
+C_UFEAT = 22
+I_OFF = 24
+I_CFG_SIZE = 24
+_FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
+           "zw", "xw", "ew", "esum", "cus", "out")
+# cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting
+# out: 0 statistic (max CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
+#      -1 not positive definite), 3.. 3+n standardised innovations
+
+
+def n_state_features(n: int, poly: bool) -> int:
+    """Size of psi(x): [x, 1] or [x, 1, |x|x, x^2, x_i x_j (i<j)]."""
+    return n + 1 + (2 * n + n * (n - 1) // 2 if poly else 0)
+
+
+def n_input_features(m: int, poly: bool) -> int:
+    """Size of phi(a) per step: [a] or per channel [a+, a+^2, a+^3, a-, a-^2]."""
+    return 5 * m if poly else m
+
+
+def residual_layout(n: int, m: int, q: int, lags: int, delay: int, gap: int, dz: int) -> tuple[dict, int]:
+    """Offsets and shapes of the packed state."""
+    shapes = {
+        "sx": (n,), "su": (m,), "ubuf": (delay + lags, q), "gz": (gap, dz), "gx": (gap, n),
+        "ge": (gap, n), "szz": (dz, dz), "sxz": (n, dz), "chol": (dz, dz), "theta": (n, dz),
+        "xhat": (n,), "zw": (dz,), "xw": (n,), "ew": (n,), "esum": (n,), "cus": (2 * n,),
+        "out": (3 + n,),
+    }
+    layout = {}
+    off = 0
+    for name in _FIELDS:
+        shape = shapes[name]
+        layout[name] = (off, shape)
+        off += int(np.prod(shape))
+    return layout, off
+
+
+@numba.njit(cache=True, nogil=True)
+def _state_features(x: np.ndarray, poly: bool, out: np.ndarray) -> None:
+    n = x.shape[0]
+    for i in range(n):
+        out[i] = x[i]
+    out[n] = 1.0
+    if poly:
+        c = n + 1
+        for i in range(n):
+            out[c] = abs(x[i]) * x[i]
+            out[c + 1] = x[i] * x[i]
+            c += 2
+        for i in range(n):
+            for j in range(i + 1, n):
+                out[c] = x[i] * x[j]
+                c += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _input_features(a: np.ndarray, su: np.ndarray, poly: bool, out: np.ndarray) -> None:
+    m = a.shape[0]
+    for i in range(m):
+        v = a[i] / su[i]
+        if poly:
+            p = v if v > 0.0 else 0.0
+            q = v if v < 0.0 else 0.0
+            out[5 * i] = p
+            out[5 * i + 1] = p * p
+            out[5 * i + 2] = p * p * p
+            out[5 * i + 3] = q
+            out[5 * i + 4] = q * q
+        else:
+            out[i] = v
+
+
+@numba.njit(cache=True, nogil=True)
+def _add_pair(szz: np.ndarray, sxz: np.ndarray, z: np.ndarray, x: np.ndarray, beta: float) -> None:
+    dz = z.shape[0]
+    if beta < 1.0:
+        for i in range(dz):
+            for j in range(i + 1):
+                szz[i, j] *= beta
+        for i in range(x.shape[0]):
+            for j in range(dz):
+                sxz[i, j] *= beta
+    for i in range(dz):
+        zi = z[i]
+        for j in range(i + 1):
+            szz[i, j] += zi * z[j]
+    for i in range(x.shape[0]):
+        xi = x[i]
+        for j in range(dz):
+            sxz[i, j] += xi * z[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _finite(v: np.ndarray) -> bool:
+    for i in range(v.shape[0]):
+        if not math.isfinite(v[i]):
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in: np.ndarray,
+                    use_phi_in: bool, fs: np.ndarray, ints: np.ndarray, cfg: np.ndarray) -> None:
+    """One update; ``ints[C_MODE]``: 0 online, 1 prime the reference, 2 prime the variance."""
+    n = ints[C_N]
+    m = ints[C_M]
+    q = ints[C_Q]
+    lags = ints[C_J]
+    delay = ints[C_D]
+    gap = ints[C_G]
+    dz = ints[C_DZ]
+    mode = ints[C_MODE]
+    poly_s = ints[C_SFEAT] == 1
+    o = I_OFF
+    out = fs[ints[o + 16]:ints[o + 16] + 3 + n]
+    if not (_finite(x_k) and _finite(a_k) and _finite(x_next) and (not use_phi_in or _finite(phi_in))):
+        out[2] = -2.0
+        return
+    sx = fs[ints[o + 0]:ints[o + 0] + n]
+    su = fs[ints[o + 1]:ints[o + 1] + m]
+    nu_buf = delay + lags
+    ubuf = fs[ints[o + 2]:ints[o + 2] + nu_buf * q].reshape((nu_buf, q))
+    gz = fs[ints[o + 3]:ints[o + 3] + gap * dz].reshape((gap, dz))
+    gx = fs[ints[o + 4]:ints[o + 4] + gap * n].reshape((gap, n))
+    ge = fs[ints[o + 5]:ints[o + 5] + gap * n].reshape((gap, n))
+    szz = fs[ints[o + 6]:ints[o + 6] + dz * dz].reshape((dz, dz))
+    sxz = fs[ints[o + 7]:ints[o + 7] + n * dz].reshape((n, dz))
+    chol = fs[ints[o + 8]:ints[o + 8] + dz * dz].reshape((dz, dz))
+    theta = fs[ints[o + 9]:ints[o + 9] + n * dz].reshape((n, dz))
+    xhat = fs[ints[o + 10]:ints[o + 10] + n]
+    zw = fs[ints[o + 11]:ints[o + 11] + dz]
+    xw = fs[ints[o + 12]:ints[o + 12] + n]
+    ew = fs[ints[o + 13]:ints[o + 13] + n]
+    esum = fs[ints[o + 14]:ints[o + 14] + n]
+    cus = fs[ints[o + 15]:ints[o + 15] + 2 * n]
+    out[1] = 0.0
+
+    # 1. input features into the delay line
+    k = ints[K_INPUTS]
+    slot = k % nu_buf
+    if use_phi_in:
+        for i in range(q):
+            ubuf[slot, i] = phi_in[i]
+    else:
+        _input_features(a_k, su, ints[C_UFEAT] == 1, ubuf[slot])
+    ints[K_INPUTS] = k + 1
+    if k + 1 < nu_buf:
+        out[2] = 0.0
+        return
+    ns = dz - lags * q
+    # input part of the regressor: phi(a_{k-d-j}), j = 0..J-1
+    for j in range(lags):
+        s = (k - delay - j) % nu_buf
+        for i in range(q):
+            zw[ns + j * q + i] = ubuf[s, i]
+    # 2. measured regression pair (psi(x_k), inputs) -> x_{k+1} - x_k (scaled)
+    for i in range(n):
+        xw[i] = x_k[i] / sx[i]
+    _state_features(xw, poly_s, zw)
+    for i in range(n):
+        xw[i] = x_next[i] / sx[i] - x_k[i] / sx[i]
+    beta = cfg[4]
+    if mode == 1:
+        _add_pair(szz, sxz, zw, xw, beta)
+        ints[K_REF] += 1
+        out[2] = 0.0
+        return
+    if mode == 0:
+        gp = ints[K_GAPP]
+        gs = gp % gap
+        if gp >= gap:
+            _add_pair(szz, sxz, gz[gs], gx[gs], beta)
+            ints[K_REF] += 1
+        for i in range(dz):
+            gz[gs, i] = zw[i]
+        for i in range(n):
+            gx[gs, i] = xw[i]
+        ints[K_GAPP] = gp + 1
+        # 3. refit the reference model every R updates
+        ints[K_SINCE] += 1
+        if ints[K_REF] >= ints[C_MINREF] and (ints[K_THETA] == 0 or ints[K_SINCE] >= ints[C_R]):
+            if not ridge_theta(szz, sxz, cfg[0], chol, theta):
+                out[2] = -1.0
+                return
+            ints[K_THETA] = 1
+            ints[K_SINCE] = 0
+    if ints[K_THETA] == 0:
+        out[2] = 0.0
+        return
+    # 4. low-gain observer on the reference model
+    if ints[K_OBS] == 0:
+        for i in range(n):
+            xhat[i] = x_k[i] / sx[i]
+        ints[K_OBS] = 1
+        ints[K_AGE] = 0
+    _state_features(xhat, poly_s, zw)  # input part of zw is unchanged
+    g = cfg[1]
+    big = False
+    for i in range(n):
+        acc = xhat[i]
+        for j in range(dz):
+            acc += theta[i, j] * zw[j]
+        e = x_next[i] / sx[i] - acc
+        ew[i] = e
+        xhat[i] = acc + g * e
+        if not abs(xhat[i]) < 1e6:
+            big = True
+    if big:  # a diverging reference model: restart the observer from the measurement
+        for i in range(n):
+            xhat[i] = x_next[i] / sx[i]
+        ints[K_AGE] = 0
+    ints[K_AGE] += 1
+    if mode == 2:
+        if ints[K_AGE] > ints[K_SETTLE]:
+            for i in range(n):
+                esum[i] += ew[i] * ew[i]
+            ints[K_VAR] += 1
+        out[2] = 0.0
+        return
+    # innovations reach the variance estimate after the gap
+    ep = ints[K_GAPE]
+    es = ep % gap
+    if ep >= gap:
+        for i in range(n):
+            esum[i] += ge[es, i] * ge[es, i]
+        ints[K_VAR] += 1
+    for i in range(n):
+        ge[es, i] = ew[i]
+    ints[K_GAPE] = ep + 1
+    if ints[K_VAR] < ints[C_MINVAR] or ints[K_AGE] <= ints[K_SETTLE]:
+        out[2] = 0.0
+        for i in range(n):
+            out[3 + i] = math.nan
+        out[0] = 0.0
+        return
+    # 5. two-sided CUSUM per channel on standardised innovations
+    count = float(ints[K_VAR])
+    kappa = cfg[2]
+    stat = 0.0
+    for i in range(n):
+        sd = math.sqrt(esum[i] / count)
+        r = ew[i] / sd if sd > 0.0 else 0.0
+        out[3 + i] = r
+        up = cus[i] + r - kappa
+        dn = cus[n + i] - r - kappa
+        up = up if up > 0.0 else 0.0
+        dn = dn if dn > 0.0 else 0.0
+        cus[i] = up
+        cus[n + i] = dn
+        if up > stat:
+            stat = up
+        if dn > stat:
+            stat = dn
+    out[0] = stat
+    out[2] = 1.0
+    if stat >= cfg[3]:
+        out[1] = 1.0
+        for i in range(2 * n):
+            cus[i] = 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def residual_refit(fs: np.ndarray, ints: np.ndarray, cfg: np.ndarray) -> bool:
+    """Refit the reference model now; False if the Gram matrix is not positive definite."""
+    n = ints[C_N]
+    dz = ints[C_DZ]
+    o = I_OFF
+    szz = fs[ints[o + 6]:ints[o + 6] + dz * dz].reshape((dz, dz))
+    sxz = fs[ints[o + 7]:ints[o + 7] + n * dz].reshape((n, dz))
+    chol = fs[ints[o + 8]:ints[o + 8] + dz * dz].reshape((dz, dz))
+    theta = fs[ints[o + 9]:ints[o + 9] + n * dz].reshape((n, dz))
+    if not ridge_theta(szz, sxz, cfg[0], chol, theta):
+        return False
+    ints[K_THETA] = 1
+    ints[K_SINCE] = 0
+    return True

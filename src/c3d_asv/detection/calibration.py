@@ -1,0 +1,4 @@
+"""placeholder"""
+class CalibrationReport: pass
+class NominalStream: pass
+def calibrate(): pass

@@ -1,0 +1,365 @@
+"""The model-residual change test: a growing reference model, a low-gain observer, CUSUM.
+
+Why a second parameter test. The paper's window test compares two ridge estimates from
+:math:`N_1 - 1` samples each. With a random-walk excitation held for 1 s at a 10 Hz control
+rate, a window of one to a few seconds sees one or two input levels, so the input columns of
+:math:`\\Theta` are barely identifiable, and :math:`\\hat\\Theta^{ref}_k, \\hat\\Theta^{test}_k`
+wander far more under noise than a 20 % thrust loss moves them (measured in the detection
+benchmark). This test keeps the paper's idea (estimate the model on a reference window by
+ridge regression; test whether recent data still follow it) but
+
+1. fits the reference on *all* data older than ``gap`` samples (running sums
+   :math:`\\sum z z^T, \\sum x z^T`, each pair added once by a rank-one update; optional
+   exponential forgetting), with features that a 3-DOF vessel needs: delayed inputs
+   :math:`a_{k-d}, \\dots, a_{k-d-J+1}` (transport delay and thrust lag), an asymmetric
+   polynomial thrust map, quadratic damping and Coriolis products;
+2. runs that model as a low-gain observer
+   :math:`\\hat x^-_{k+1} = \\hat x_k + \\Theta^T z(\\hat x_k, a),\\;
+   e_{k+1} = x_{k+1} - \\hat x^-_{k+1},\\; \\hat x_{k+1} = \\hat x^-_{k+1} + g e_{k+1}`,
+   so that a changed plant shows as a growing, persistent innovation (a one-step residual
+   is dominated by the sensor noise of two consecutive samples; the observer accumulates
+   the model error over about :math:`1/g` samples);
+3. decides with a two-sided CUSUM per channel on the innovations standardised by their
+   own RMS (measured ``gap`` samples late):
+   :math:`S^\\pm_i \\leftarrow \\max(0, S^\\pm_i \\pm e_i/\\sigma_i - \\kappa)`, alarm at
+   :math:`\\max S \\ge h`. The threshold :math:`h` sets the false-alarm rate; see
+   :func:`~c3d_asv.detection.calibrate`.
+
+Cost per update: one rank-one update of a :math:`D \\times D` Gram matrix (lower triangle),
+one :math:`n \\times D` product, and every ``refit_every`` updates a Cholesky solve;
+nothing depends on how many samples the reference holds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from c3d_asv.detection import _residual_kernels as rk
+from c3d_asv.detection.parameter import _as_vector, check_vector
+from c3d_asv.detection.params import DetectorParams
+from c3d_asv.errors import DegenerateDataError, DetectorInputError
+
+__all__ = ["ResidualChangeDetector"]
+
+
+class ResidualChangeDetector:
+    """Online test: do recent transitions still follow the reference model?
+
+    Parameters
+    ----------
+    params : DetectorParams
+        Fields ``residual_*``, ``observer_gain``, ``gap``, ``refit_every``,
+        ``min_reference``, ``min_variance``, ``forgetting``, ``input_delay_steps``,
+        ``state_scale``, ``input_scale``, ``n_state``, ``n_input``, ``lift`` and
+        ``input_map`` are used.
+
+    Notes
+    -----
+    Without :meth:`prime`, the detector learns its reference from the stream itself and can
+    alarm after about ``min_reference + gap + min_variance`` updates. :meth:`prime` with
+    recorded nominal data (e.g. the data the Koopman model was trained on) makes it ready
+    from the first updates of a stream.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from c3d_asv.detection import DetectorParams, ResidualChangeDetector
+    >>> rng = np.random.default_rng(0)
+    >>> def run(gain, n):
+    ...     x, xs = np.zeros(1), [np.zeros(1)]
+    ...     a = rng.uniform(-1, 1, size=(n, 1))
+    ...     for k in range(n):
+    ...         x = 0.9 * x + gain * a[k]
+    ...         xs.append(x + 0.01 * rng.normal(size=1))
+    ...     return np.array(xs), a
+    >>> p = DetectorParams(n_state=1, n_input=1, residual_lags=1, residual_features="linear",
+    ...                    residual_h=8.0, tests=("residual",))
+    >>> det = ResidualChangeDetector(p)
+    >>> det.prime([run(0.5, 2000)])
+    >>> nu, a = run(0.6, 50)
+    >>> hits = [k for k in range(50) if det.update(nu[k], a[k], nu[k + 1]).drift_detected]
+    >>> 0 < len(hits) and hits[0] < 20
+    True
+    """
+
+    def __init__(self, params: DetectorParams | None = None) -> None:
+        self._params = DetectorParams() if params is None else params
+        if not isinstance(self._params, DetectorParams):
+            raise DetectorInputError(f"params: expected DetectorParams, got {type(params).__name__}")
+        self._allocated = False
+        self._out = np.array([0.0, 0.0, 0.0])
+        self._lift_key: np.ndarray | None = None
+        self._lift_val: np.ndarray | None = None
+        self._phi_dummy = np.zeros(1)
+        self._n_updates = 0
+        if self._params.lift is None and self._params.input_map is None:
+            self._allocate(self._params.n_state, rk.n_input_features(
+                self._params.n_input, self._params.residual_features == "poly"))
+
+    # ------------------------------------------------------------------ state
+    def _allocate(self, n: int, q: int) -> None:
+        p = self._params
+        m = p.n_input
+        poly = p.residual_features == "poly"
+        dz = rk.n_state_features(n, poly) + p.residual_lags * q
+        layout, size = rk.residual_layout(n, m, q, p.residual_lags, p.input_delay_steps, p.gap, dz)
+        self._fs = np.zeros(size)
+        self._views = {}
+        for name, (off, shape) in layout.items():
+            cnt = int(np.prod(shape))
+            self._views[name] = self._fs[off:off + cnt].reshape(shape)
+        self._ints = np.zeros(rk.I_OFF + len(rk._FIELDS), dtype=np.int64)
+        cfg = self._ints
+        cfg[rk.C_N], cfg[rk.C_M], cfg[rk.C_Q] = n, m, q
+        cfg[rk.C_J], cfg[rk.C_D], cfg[rk.C_G] = p.residual_lags, p.input_delay_steps, p.gap
+        cfg[rk.C_R], cfg[rk.C_MINREF], cfg[rk.C_MINVAR] = p.refit_every, p.min_reference, p.min_variance
+        cfg[rk.C_SFEAT] = 1 if poly else 0
+        cfg[rk.C_UFEAT] = 1 if (poly and p.input_map is None) else 0
+        cfg[rk.C_DZ] = dz
+        for i, name in enumerate(rk._FIELDS):
+            cfg[rk.I_OFF + i] = layout[name][0]
+        self._cfg = np.array([p.residual_lam, p.observer_gain, p.residual_drift, p.residual_h,
+                              p.forgetting], dtype=np.float64)
+        if p.state_scale is not None and len(p.state_scale) != n:
+            raise DetectorInputError(
+                f"detector.state_scale: expected {n} values (regression state size), got {len(p.state_scale)}"
+            )
+        self._n, self._q, self._dz = n, q, dz
+        self._out = self._views["out"]
+        self._allocated = True
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: reference model, variance, observer, CUSUM, delay line."""
+        self._n_updates = 0
+        self._lift_key = None
+        self._lift_val = None
+        if not self._allocated:
+            return
+        p = self._params
+        self._fs.fill(0.0)
+        self._views["sx"][:] = 1.0 if p.state_scale is None else np.asarray(p.state_scale)
+        self._views["su"][:] = 1.0 if p.input_scale is None else np.asarray(p.input_scale)
+        self._ints[rk.K_INPUTS:rk.K_SETTLE + 1] = 0
+        self._ints[rk.K_SETTLE] = int(np.ceil(3.0 / p.observer_gain))
+        self._ints[rk.C_MODE] = 0
+
+    def _restart_stream(self) -> None:
+        """Start a new, unconnected stream: delay line, gaps, observer and CUSUM restart."""
+        if not self._allocated:
+            return
+        self._ints[rk.K_INPUTS] = 0
+        self._ints[rk.K_GAPP] = 0
+        self._ints[rk.K_GAPE] = 0
+        self._ints[rk.K_OBS] = 0
+        self._ints[rk.K_AGE] = 0
+        self._views["cus"][:] = 0.0
+        self._lift_key = None
+        self._lift_val = None
+
+    # ------------------------------------------------------------------ helpers
+    def _lift(self, nu: np.ndarray) -> np.ndarray:
+        if self._lift_key is not None and np.array_equal(self._lift_key, nu):
+            return self._lift_val  # type: ignore[return-value]
+        g = np.asarray(self._params.lift(nu.copy()), dtype=np.float64).reshape(-1)  # type: ignore[misc]
+        if g.size == 0 or not np.all(np.isfinite(g)):
+            raise DetectorInputError("lift: returned an empty or non-finite lifted state")
+        return g
+
+    def _phi(self, a: np.ndarray) -> np.ndarray:
+        raw = self._params.input_map(a.copy())  # type: ignore[misc]
+        phi = np.asarray(raw, dtype=np.float64).reshape(-1)
+        if phi.size == 0 or not np.all(np.isfinite(phi)):
+            raise DetectorInputError("input_map: returned an empty or non-finite feature vector")
+        return phi
+
+    def _step(self, nu_k, a_k, nu_next, mode: int) -> None:
+        p = self._params
+        s_k = _as_vector("nu_k", nu_k, p.n_state)
+        a = _as_vector("a_k", a_k, p.n_input)
+        s_n = _as_vector("nu_next", nu_next, p.n_state)
+        custom = p.lift is not None or p.input_map is not None
+        if custom:
+            for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
+                check_vector(name, v, v.shape[0])
+        if p.lift is not None:
+            g_k = self._lift(s_k)
+            g_n = self._lift(s_n)
+            self._lift_key, self._lift_val = s_n.copy(), g_n
+            s_k, s_n = g_k, g_n
+        if p.input_map is not None:
+            phi = self._phi(a)
+            use_phi = True
+        else:
+            phi = self._phi_dummy
+            use_phi = False
+        if not self._allocated:
+            q = phi.size if use_phi else rk.n_input_features(p.n_input, p.residual_features == "poly")
+            self._allocate(s_k.size, q)
+        if s_k.size != self._n or (use_phi and phi.size != self._q):
+            raise DetectorInputError("lift/input_map: output size changed between calls")
+        self._ints[rk.C_MODE] = mode
+        rk.residual_update(s_k, a, s_n, phi, use_phi, self._fs, self._ints, self._cfg)
+        status = self._out[2]
+        if status < 0.0:
+            if status == -2.0:
+                for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
+                    check_vector(name, v, v.shape[0])
+            raise DegenerateDataError(
+                "detector: reference Gram matrix is not positive definite; increase residual_lam"
+            )
+
+    # ------------------------------------------------------------------ public
+    def update(self, nu_k, a_k, nu_next, tracking_error: float = 0.0) -> "ResidualChangeDetector":
+        """Add the transition ``nu_k --a_k--> nu_next`` (``tracking_error`` is ignored).
+
+        Parameters
+        ----------
+        nu_k, nu_next : array_like, shape (n_state,)
+            Measured state at steps k and k+1 (u m/s, v m/s, r rad/s for a vessel).
+        a_k : array_like, shape (n_input,)
+            Command at step k.
+        tracking_error : float
+            Unused (shared signature).
+
+        Returns
+        -------
+        ResidualChangeDetector
+            ``self``.
+        """
+        self._step(nu_k, a_k, nu_next, 0)
+        self._n_updates += 1
+        return self
+
+    def prime(self, streams: Iterable[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Learn the reference model and innovation scale from recorded nominal streams.
+
+        Each stream is ``(nu, a)`` with ``nu`` of shape ``(T + 1, n_state)`` and ``a`` of
+        shape ``(T, n_input)`` (``a[k]`` applied between ``nu[k]`` and ``nu[k + 1]``).
+        Streams are not joined to each other or to later updates. Priming adds to what the
+        detector already knows; call :meth:`reset` first to start over.
+
+        Raises
+        ------
+        DetectorInputError
+            Malformed streams.
+        DegenerateDataError
+            Too little or too poorly excited data for the reference model.
+        """
+        data = [_check_stream(i, s, self._params) for i, s in enumerate(streams)]
+        if not data:
+            raise DetectorInputError("prime: needs at least one stream")
+        for mode in (1, 2):
+            for nu, a in data:
+                self._restart_stream()
+                for k in range(a.shape[0]):
+                    self._step(nu[k], a[k], nu[k + 1], mode)
+            if mode == 1:
+                if not rk.residual_refit(self._fs, self._ints, self._cfg):
+                    raise DegenerateDataError("prime: reference Gram matrix is not positive definite")
+        self._restart_stream()
+        self._ints[rk.C_MODE] = 0
+        self._out[:] = 0.0
+
+    # ------------------------------------------------------------------ read-only state
+    @property
+    def params(self) -> DetectorParams:
+        """The settings."""
+        return self._params
+
+    @property
+    def drift_detected(self) -> bool:
+        """Whether the last update raised an alarm."""
+        return bool(self._out[1] > 0.5)
+
+    @property
+    def statistic(self) -> float:
+        """Largest of the per-channel CUSUMs :math:`S^\\pm_i` (standard deviations)."""
+        return float(self._out[0])
+
+    @property
+    def decision_statistic(self) -> float:
+        """Same as :attr:`statistic` (compared with :attr:`threshold`)."""
+        return float(self._out[0])
+
+    @property
+    def threshold(self) -> float:
+        """``residual_h``."""
+        return self._params.residual_h
+
+    @property
+    def innovation(self) -> np.ndarray:
+        """Last standardised innovations :math:`e_i / \\sigma_i` (NaN when not warm)."""
+        if not self._allocated:
+            return np.full(self._params.n_state, np.nan)
+        return self._out[3:].copy()
+
+    @property
+    def warmed_up(self) -> bool:
+        """Whether the last update could have raised an alarm."""
+        return bool(self._out[2] > 0.5)
+
+    @property
+    def reference_size(self) -> int:
+        """Number of pairs in the reference model."""
+        return int(self._ints[rk.K_REF]) if self._allocated else 0
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Copy of the reference model :math:`\\Theta^T`, shape ``(n, D)`` on scaled data."""
+        if not self._allocated:
+            raise DetectorInputError("theta: no data yet")
+        return self._views["theta"].copy()
+
+    @property
+    def n_updates(self) -> int:
+        """Updates since the last reset (priming excluded)."""
+        return self._n_updates
+
+    def __deepcopy__(self, memo: dict) -> "ResidualChangeDetector":
+        """An independent copy (the packed state is copied and its views rebuilt)."""
+        new = object.__new__(type(self))
+        for key, value in self.__dict__.items():
+            if key in ("_views", "_out", "_params") or callable(value):
+                continue
+            new.__dict__[key] = value.copy() if isinstance(value, np.ndarray) else value
+        new._params = self._params
+        if getattr(self, "_fs", None) is not None and hasattr(self, "_views"):
+            new._views = {}
+            for name, view in self._views.items():
+                off = (view.__array_interface__["data"][0] - self._fs.__array_interface__["data"][0]) // 8
+                new._views[name] = new._fs[off:off + view.size].reshape(view.shape)
+            new._out = new._views["out"]
+        else:
+            new._out = self._out.copy()
+        return new
+
+    def copy(self) -> "ResidualChangeDetector":
+        """An independent copy with the same state (e.g. a primed detector per stream)."""
+        import copy as _copy
+
+        return _copy.deepcopy(self)
+
+    def __repr__(self) -> str:
+        return f"ResidualChangeDetector({self._params!r})"
+
+
+def _check_stream(i: int, stream: object, params: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(stream, Sequence) or len(stream) != 2:
+        raise DetectorInputError(f"stream {i}: expected a pair (nu, a)")
+    try:
+        nu = np.asarray(stream[0], dtype=np.float64)
+        a = np.asarray(stream[1], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DetectorInputError(f"stream {i}: nu and a must be numeric arrays") from None
+    if a.ndim != 2 or a.shape[1] != params.n_input:
+        raise DetectorInputError(f"stream {i}: a must have shape (T, {params.n_input}), got {a.shape}")
+    if nu.shape != (a.shape[0] + 1, params.n_state):
+        raise DetectorInputError(
+            f"stream {i}: nu must have shape ({a.shape[0] + 1}, {params.n_state}), got {nu.shape}"
+        )
+    if not (np.all(np.isfinite(nu)) and np.all(np.isfinite(a))):
+        raise DetectorInputError(f"stream {i}: contains NaN or inf")
+    return nu, a
