@@ -50,6 +50,15 @@ def test_mean_sem_matches_hand_computed_values():
     assert mean_sem([]) == {"mean": None, "sem": None, "n": 0}
 
 
+def test_evaluation_seeds_stay_below_the_tuning_seeds():
+    from c3d_asv.control.tuning import FIRST_TUNING_SEED
+
+    from c3d_asv.experiments.study import FIRST_TUNING_SEED as STUDY_FIRST
+
+    assert STUDY_FIRST == FIRST_TUNING_SEED
+    assert max(StudyConfig().seeds) < FIRST_TUNING_SEED
+
+
 def test_plan_covers_every_combination_once_with_distinct_keys():
     cfg = _config(seeds=(0, 1, 2))
     specs = plan_runs(cfg)
@@ -67,6 +76,8 @@ def test_config_rejects_bad_values():
         _config(seeds=(0, 0))
     with pytest.raises(C3DInputError, match="seeds"):
         _config(seeds=(-1,))
+    with pytest.raises(C3DInputError, match="tuned on seeds from 1000"):
+        _config(seeds=(0, 1000))
     with pytest.raises(C3DInputError, match="duration_s"):
         _config(duration_s=float("nan"))
     with pytest.raises(C3DInputError, match="controller_factory"):

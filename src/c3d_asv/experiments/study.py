@@ -63,6 +63,10 @@ __all__ = [
     "build_controller",
 ]
 
+#: Controllers are tuned on seeds from here up (:mod:`c3d_asv.control.tuning`); evaluation
+#: seeds stay below.
+FIRST_TUNING_SEED = 1000
+
 #: The paper's simulated tests, then its lake tests re-created in simulation.
 PAPER_TESTS: tuple[str, ...] = (
     "nominal", "motor", "motor_rudder", "motor_rudder_load",
@@ -151,6 +155,11 @@ class StudyConfig:
                 raise C3DInputError(f"study: seeds must be whole numbers in [0, 2^32), got {s!r}")
         if len(set(self.seeds)) != len(self.seeds):
             raise C3DInputError("study: seeds must be distinct")
+        if max(self.seeds) >= FIRST_TUNING_SEED:
+            raise C3DInputError(
+                f"study: evaluation seeds must be below {FIRST_TUNING_SEED} (the controllers are tuned on "
+                f"seeds from {FIRST_TUNING_SEED} up), got {max(self.seeds)}"
+            )
         if self.duration_s is not None and not (isinstance(self.duration_s, (int, float))
                                                 and math.isfinite(self.duration_s) and self.duration_s > 0):
             raise C3DInputError(f"study: duration_s must be a finite number > 0, got {self.duration_s!r}")
