@@ -123,7 +123,7 @@ class DKRParams:
     rollout_horizon: int = 30
     lr: float = 3e-3
     weight_decay: float = 0.0
-    epochs: int = 400
+    epochs: int = 300
     retrain_epochs: int = 150
     patience: int = 60
     eval_every: int = 5
@@ -278,9 +278,9 @@ class _Batch:
     """Tensors of one data set for training."""
 
     def __init__(self, data: TransitionSet, horizon: int) -> None:
-        self.nu = torch.as_tensor(np.asarray(data.nu), dtype=torch.float64)
-        self.nu_next = torch.as_tensor(np.asarray(data.nu_next), dtype=torch.float64)
-        self.a = torch.as_tensor(np.asarray(data.a), dtype=torch.float64)
+        self.nu = torch.tensor(np.array(data.nu), dtype=torch.float64)
+        self.nu_next = torch.tensor(np.array(data.nu_next), dtype=torch.float64)
+        self.a = torch.tensor(np.array(data.a), dtype=torch.float64)
         starts, h = _windows(data.segments(), horizon)
         self.h = h
         if h > 0 and starts.size:
@@ -358,7 +358,7 @@ class DeepKoopman(PredictorMixin):
         self._require_fitted()
         arr, single = as_nu(nu)
         with torch.no_grad():
-            z = self._net(torch.as_tensor(arr, dtype=torch.float64)).numpy()
+            z = self._net(torch.tensor(np.array(arr, dtype=float))).numpy()
         return z[0] if single else z
 
     def to_fast(self):
@@ -457,7 +457,7 @@ class DeepKoopman(PredictorMixin):
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(net.parameters(), p.grad_clip)
                 opt.step()
-                losses.append(float(loss))
+                losses.append(float(loss.detach()))
                 l1s.append(float(l1))
                 if bar is not None:
                     bar.update(1)

@@ -10,7 +10,7 @@ from c3d_asv.errors import C3DInputError, DataError
 from c3d_asv.koopman.base import STATE_NAMES
 from c3d_asv.koopman.data import TransitionSet
 
-__all__ = ["prediction_rmse", "prediction_report", "multistep_predictions"]
+__all__ = ["prediction_rmse", "prediction_report", "multistep_predictions", "linear_input_floor"]
 
 
 def _check_horizons(horizons: Sequence[int]) -> tuple[int, ...]:
@@ -101,3 +101,52 @@ def prediction_rmse(model, data: TransitionSet, *, horizons: Sequence[int] = (1,
     """
     rep = prediction_report(model, data, horizons=horizons)
     return {h: v["rmse"] for h, v in rep["horizons"].items()}
+
+
+def linear_input_floor(train: TransitionSet, test: TransitionSet, *, horizon: int = 100, degree: int = 3) -> dict:
+    """Error floor at ``horizon`` of every model whose prediction is linear in the inputs.
+
+    Any lifted linear model (eq. (3)) predicts
+    ``nu_hat_{k+h} = C A^h g(nu_k) + sum_j C A^{h-1-j} B a_{k+j}``: some function of ``nu_k``
+    plus a *linear* function of the ``h`` commands. This fits the most general such predictor
+    we can afford directly, by least squares on ``train``: a polynomial of degree ``degree`` in
+    ``nu_k`` (with a constant) plus a free linear map of all ``h`` commands (``2 h``
+    coefficients per state, no Koopman structure imposed), and reports its normalised RMSE
+    on ``test`` (same definition as :func:`prediction_report`). With ample training data it
+    estimates how low the 10 s error of DMDc, EDMDc or the DKR can possibly go.
+
+    Returns
+    -------
+    dict
+        ``{"rmse": mean, "u": .., "v": .., "r": .., "n_train": .., "n_test": ..}``.
+    """
+    import itertools
+
+    scale = np.std(train.nu, axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    exps = np.array([e for e in itertools.product(range(degree + 1), repeat=3) if sum(e) <= degree], dtype=float)
+
+    def design(d: TransitionSet) -> tuple[np.ndarray, np.ndarray]:
+        rows, targets = [], []
+        for s, e in d.segments():
+            if e - s < horizon:
+                continue
+            k = np.arange(s, e - horizon + 1)
+            x = d.nu[k] / scale
+            poly = np.prod(x[:, None, :] ** exps[None, :, :], axis=2)
+            acts = d.a[k[:, None] + np.arange(horizon)[None, :]].reshape(len(k), -1)
+            rows.append(np.hstack([poly, acts]))
+            targets.append(d.nu_next[k + horizon - 1])
+        if not rows:
+            raise DataError(f"linear_input_floor: no segment is {horizon} steps long")
+        return np.vstack(rows), np.vstack(targets)
+
+    x_tr, y_tr = design(train)
+    x_te, y_te = design(test)
+    w = np.linalg.lstsq(x_tr, y_tr, rcond=None)[0]
+    std = np.std(test.nu, axis=0)
+    std = np.where(std > 1e-12, std, 1.0)
+    per = np.sqrt(np.mean(((x_te @ w - y_te) / std) ** 2, axis=0))
+    out = {name: float(v) for name, v in zip(STATE_NAMES, per)}
+    out.update({"rmse": float(per.mean()), "n_train": int(len(x_tr)), "n_test": int(len(x_te))})
+    return out

@@ -1,0 +1,148 @@
+"""Deep Koopman learning: ``c3d bench koopman --json``.
+
+Set-up (all on the nominal WAM-V 16 of the built-in ``nominal`` scenario, its light wind and
+the paper's sensor noise, changes and faults left out):
+
+- training data: 120 s of 10 Hz random-walk excitation (default :class:`RandomWalkParams`);
+- held-out data: another 300 s (``--quick``: 120 s) random walk with a different seed;
+- each model (DKR with default :class:`DKRParams`, DMDc, EDMDc) is fitted on the same
+  training data; EDMDc's polynomial degree (2 or 3) is chosen on the last 20 % of the
+  training data, never on the held-out set;
+- ``rmse_10s``: normalised 100-step open-loop RMSE on the held-out data
+  (:func:`~c3d_asv.koopman.metrics.prediction_rmse`), averaged over three training seeds
+  (``--quick``: one);
+- ``train_wall_s``: wall time of ``DeepKoopman.fit`` on the 120 s (one torch thread), median;
+- ``retrain_wall_s``: wall time of ``retrain`` (warm start) on 60 s of data recorded after the
+  ``motor`` scenario's change (right motor efficiency 0.8), median;
+- ``lift_us``: ``FastKoopman.lift`` of one velocity, median per call, microseconds;
+- ``floor_10s``: the error floor of *any* model linear in the inputs
+  (:func:`~c3d_asv.koopman.metrics.linear_input_floor`, fitted on 3000 s of data), for
+  reading the goal "dkr 30 % below the better baseline" against what eq. (3) allows.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+import timeit
+
+import numpy as np
+import torch
+
+from c3d_asv.excitation import RandomWalk
+from c3d_asv.experiments.scenario import load_scenario
+from c3d_asv.koopman import DeepKoopman, DMDc, EDMDc, EDMDcParams, collect, prediction_rmse
+from c3d_asv.koopman.metrics import linear_input_floor
+
+__all__ = ["run"]
+
+_HORIZONS = (1, 10, 50, 100)
+
+
+def _record(scenario_name: str, *, seconds: float, seed: int, changes: bool = False):
+    sc = load_scenario(scenario_name)
+    plant = sc.make_plant(changes=changes, faults=False)
+    n = int(round(seconds / plant.control_dt))
+    cmds = RandomWalk().generate(n_steps=n, control_dt=plant.control_dt, seed=seed)
+    return collect(plant, cmds, seed=seed, initial_pose=sc.initial_pose)
+
+
+def _edmdc_selected(train) -> EDMDc:
+    fit_part, val_part = train.split(fraction=0.8)
+    scores = {}
+    for degree in (2, 3):
+        try:
+            scores[degree] = prediction_rmse(EDMDc(EDMDcParams(degree=degree)).fit(fit_part), val_part,
+                                             horizons=(50,))[50]
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+    degree = min(scores, key=scores.get) if scores else 2
+    return EDMDc(EDMDcParams(degree=degree)).fit(train)
+
+
+def _motor_retrain_data(seconds: float, seed: int):
+    sc = load_scenario("motor")
+    plant = sc.make_plant(changes=True, faults=False)
+    t_change = max(sc.change_times_s, default=0.0)
+    n_pre = int(round((t_change + 1.0) / plant.control_dt))
+    n = n_pre + int(round(seconds / plant.control_dt))
+    cmds = RandomWalk().generate(n_steps=n, control_dt=plant.control_dt, seed=seed)
+    data = collect(plant, cmds, seed=seed, initial_pose=sc.initial_pose)
+    return data.subset(data.t >= t_change + 1.0)
+
+
+def run(*, quick: bool = False) -> dict:
+    """Measure and return the benchmark dictionary (see the module docstring)."""
+    old_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _run(quick=quick)
+    finally:
+        torch.set_num_threads(old_threads)
+
+
+def _run(*, quick: bool) -> dict:
+    seeds = (1,) if quick else (1, 3, 5)
+    test = _record("nominal", seconds=120.0 if quick else 300.0, seed=1001)
+    results: dict[str, list[dict[int, float]]] = {"dkr": [], "dmdc": [], "edmdc": []}
+    train_walls, models = [], []
+    edmdc_degrees = []
+    for seed in seeds:
+        train = _record("nominal", seconds=120.0, seed=seed)
+        t0 = time.perf_counter()
+        dkr = DeepKoopman().fit(train)
+        train_walls.append(time.perf_counter() - t0)
+        models.append(dkr)
+        edmdc = _edmdc_selected(train)
+        edmdc_degrees.append(edmdc.params.degree)
+        for name, model in (("dkr", dkr), ("dmdc", DMDc().fit(train)), ("edmdc", edmdc)):
+            results[name].append(prediction_rmse(model, test, horizons=_HORIZONS))
+
+    retrain_data = _motor_retrain_data(60.0, seed=77)
+    retrain_walls = []
+    for model in models[: 1 if quick else 3]:
+        t0 = time.perf_counter()
+        model.retrain(retrain_data)
+        retrain_walls.append(time.perf_counter() - t0)
+
+    fast = models[0].to_fast()
+    nu = test.nu[len(test) // 2].copy()
+    fast.lift(nu)
+    number = 2000 if quick else 20000
+    lift_us = statistics.median(timeit.repeat(lambda: fast.lift(nu), number=number, repeat=5)) / number * 1e6
+    step_us = statistics.median(
+        timeit.repeat(lambda: fast.step(fast.lift(nu), np.zeros(2)), number=number, repeat=5)) / number * 1e6
+
+    mean = {name: {h: float(np.mean([r[h] for r in runs])) for h in _HORIZONS} for name, runs in results.items()}
+    rmse_10s = {name: round(v[100], 4) for name, v in mean.items()}
+    best_baseline = min(rmse_10s["dmdc"], rmse_10s["edmdc"])
+    improvement = 1.0 - rmse_10s["dkr"] / best_baseline
+
+    floor_train = _record("nominal", seconds=600.0 if quick else 3000.0, seed=4242)
+    floor = linear_input_floor(floor_train, test, horizon=100)
+
+    out = {
+        "train_wall_s": round(statistics.median(train_walls), 3),
+        "retrain_wall_s": round(statistics.median(retrain_walls), 3),
+        "lift_us": round(lift_us, 2),
+        "rmse_10s": rmse_10s,
+        "lift_and_step_us": round(step_us, 2),
+        "rmse": {name: {str(h): round(v, 4) for h, v in hs.items()} for name, hs in mean.items()},
+        "rmse_10s_per_seed": {name: [round(r[100], 4) for r in runs] for name, runs in results.items()},
+        "dkr_improvement_10s": round(improvement, 4),
+        "floor_10s": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in floor.items()},
+        "edmdc_degree": edmdc_degrees,
+        "dkr_epochs": [len(m.history.train_loss) for m in models],
+        "dkr_best_epoch": [m.history.best_epoch for m in models],
+        "r": models[0].r,
+        "train_s": 120.0,
+        "test_s": 120.0 if quick else 300.0,
+        "seeds": list(seeds),
+        "goals": {
+            "dkr_30pct_below_best_baseline": bool(improvement >= 0.30),
+            "train_wall_le_5s": bool(statistics.median(train_walls) <= 5.0),
+            "retrain_wall_le_2s": bool(statistics.median(retrain_walls) <= 2.0),
+            "lift_le_10us": bool(lift_us <= 10.0),
+        },
+    }
+    return out
