@@ -38,6 +38,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+import warnings
 from collections import Counter
 from typing import Any
 
@@ -335,8 +336,10 @@ def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeo
     init_node(config.node_name, sim_time=config.sim_time, timeout_s=master_timeout_s)
     clock = _Clock(rospy)
     topics = config.topics
-    left = rospy.Publisher(topics.left_cmd, Float32, queue_size=1, tcp_nodelay=True)
-    right = rospy.Publisher(topics.right_cmd, Float32, queue_size=1, tcp_nodelay=True)
+    with warnings.catch_warnings():  # queue_size=None: synchronous sends, no hand-off to a queue thread
+        warnings.simplefilter("ignore", SyntaxWarning)
+        left = rospy.Publisher(topics.left_cmd, Float32, queue_size=None, tcp_nodelay=True)
+        right = rospy.Publisher(topics.right_cmd, Float32, queue_size=None, tcp_nodelay=True)
     status_pub = rospy.Publisher(topics.status, String, queue_size=10, latch=True)
     publish_lock = threading.Lock()
     last_pub = [-math.inf]
