@@ -458,7 +458,7 @@ class DeepKoopman(PredictorMixin):
                 torch.nn.utils.clip_grad_norm_(net.parameters(), p.grad_clip)
                 opt.step()
                 losses.append(float(loss.detach()))
-                l1s.append(float(l1))
+                l1s.append(float(l1.detach()))
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(loss=f"{float(loss):.3g}", val=f"{best_val:.3g}")

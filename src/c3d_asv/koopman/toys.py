@@ -6,6 +6,9 @@ Both follow the Plant contract (``reset(*, seed, initial_pose)``, ``step(command
 
 - :class:`LinearToy`: ``nu_{k+1} = A nu_k + B a_k`` exactly (optionally with measurement
   noise). A Koopman learner must recover its input-output behaviour.
+- :class:`PolynomialToy`: a nonlinear system with inputs that has an exact finite
+  Koopman-invariant lifting (the classic slow-manifold example extended to three states and
+  two inputs), so a learned lifting can beat a linear model by a wide margin.
 - :class:`NonlinearToy`: a surface-vessel-like system with quadratic surge drag, a
   surge-yaw coupling, an asymmetric (stronger forward than reverse) thrust map and a
   first-order thrust lag, integrated with RK4. Linear models in ``nu`` miss its
@@ -21,7 +24,7 @@ import numpy as np
 from c3d_asv.errors import CommandError
 from c3d_asv.vessel.observation import Observation
 
-__all__ = ["LinearToy", "NonlinearToy", "NonlinearToyParams"]
+__all__ = ["LinearToy", "NonlinearToy", "NonlinearToyParams", "PolynomialToy"]
 
 
 def _check_command(command: np.ndarray) -> np.ndarray:
@@ -164,5 +167,56 @@ class NonlinearToy:
             k4 = self._f(x + h * k3, target)
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         self._x = x
+        self._k += 1
+        return self._obs()
+
+
+class PolynomialToy:
+    """Nonlinear system with inputs and an exact polynomial Koopman lifting.
+
+    .. math::
+
+        x_{1,k+1} = \\mu x_{1,k}, \\quad
+        x_{2,k+1} = \\lambda x_{2,k} + (1 - \\lambda) x_{1,k}^2 + b\\, a_{1,k}, \\quad
+        x_{3,k+1} = \\lambda x_{3,k} + (1 - \\lambda) x_{1,k}^3 + b\\, a_{2,k}.
+
+    ``z = (x_1, x_2, x_3, x_1^2, x_1^3)`` evolves exactly linearly with the inputs entering
+    linearly (``x_1`` is not driven, so its powers stay closed). ``x_1`` starts at a value
+    drawn from the reset seed, uniform in ``[-x1_max, x1_max]``; ``x_2 = x_3 = 0``.
+
+    Parameters
+    ----------
+    mu, lam, b : float
+        Coefficients above.
+    x1_max : float
+        Range of the initial ``x_1``.
+    control_dt : float
+        Period, s (labels only).
+    """
+
+    def __init__(self, *, mu: float = 0.98, lam: float = 0.9, b: float = 0.1, x1_max: float = 1.5,
+                 control_dt: float = 0.1) -> None:
+        self.mu, self.lam, self.b, self.x1_max = float(mu), float(lam), float(b), float(x1_max)
+        self.control_dt = float(control_dt)
+        self._x = np.zeros(3)
+        self._k = 0
+
+    def _obs(self) -> Observation:
+        t = self._k * self.control_dt
+        return Observation(t=t, eta=np.zeros(3), nu=self._x.copy(), pose_stamp=t, velocity_stamp=t)
+
+    def reset(self, *, seed: int, initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Observation:
+        rng = np.random.default_rng(seed)
+        self._x = np.array([rng.uniform(-self.x1_max, self.x1_max), 0.0, 0.0])
+        self._k = 0
+        return self._obs()
+
+    def step(self, command: np.ndarray) -> Observation:
+        a = _check_command(command)
+        x1, x2, x3 = self._x
+        lam = self.lam
+        self._x = np.array([self.mu * x1,
+                            lam * x2 + (1 - lam) * x1**2 + self.b * a[0],
+                            lam * x3 + (1 - lam) * x1**3 + self.b * a[1]])
         self._k += 1
         return self._obs()
