@@ -233,7 +233,8 @@ def test_outputs_saturated_and_finite_everywhere():
 
 def test_kinematic_closed_loop_reaches_goal_under_exact_tracking():
     # the switched law with a perfectly tracking inner loop (unicycle, no sway)
-    p = OuterLoopParams(k_x=1.0, k_psi=0.3, d_bar=1.5, hysteresis=0.5)
+    p = OuterLoopParams(k_x=1.0, k_psi=0.3, d_bar=1.5, hysteresis=0.5, u_max=0.8, r_min=-0.35, r_max=0.35,
+                        slowdown_power=1.0, lateral_accel_max=0.1)
     rng = np.random.default_rng(8)
     for _ in range(6):
         b = rng.uniform(-math.pi, math.pi)

@@ -159,17 +159,17 @@ class OuterLoopParams:
     """
 
     k_x: float = 0.25
-    k_psi: float = 0.6
-    d_bar: float = 3.0
-    hysteresis: float = 1.0
+    k_psi: float = 0.8
+    d_bar: float = 1.5
+    hysteresis: float = 0.5
     u_min: float = -0.5
-    u_max: float = 0.8
-    r_min: float = -0.35
-    r_max: float = 0.35
+    u_max: float = 0.6
+    r_min: float = -0.5
+    r_max: float = 0.5
     heading_feedforward: bool = True
     approach_slowdown: bool = True
-    slowdown_power: float = 1.0
-    lateral_accel_max: float = 0.1
+    slowdown_power: float = 4.0
+    lateral_accel_max: float = 0.25
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
@@ -392,8 +392,8 @@ class LyapunovOuterLoop:
     >>> loop = LyapunovOuterLoop(params=OuterLoopParams())
     >>> u_ref, r_ref = loop.reference(eta=(-10.0, -10.0, 0.0), nu=(0.0, 0.0, 0.0),
     ...                               goal=(0.0, 0.0, 0.0))
-    >>> loop.mode, round(u_ref, 3), round(r_ref, 3)  # slowed to 0.1 / 0.35 m/s while turning
-    ('far', 0.286, 0.35)
+    >>> loop.mode, round(u_ref, 3), round(r_ref, 3)  # goal 45 deg to port: 0.6 cos(45 deg)^4
+    ('far', 0.15, 0.5)
     """
 
     def __init__(self, *, params: OuterLoopParams = OuterLoopParams()) -> None:

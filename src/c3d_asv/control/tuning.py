@@ -1,0 +1,148 @@
+"""Tuning cases and a coordinate search for controller gains (never on evaluation seeds).
+
+Gains are tuned on *random* station-keeping problems drawn from seeds >= 1000: a goal 8-25 m
+away in a random direction, a random goal heading and initial heading, and a wind of 0-4 m/s
+from a random direction, on the nominal simulator. Evaluation runs use the scenarios' own
+seeds (below 1000), so no gain is fitted to an evaluation run, and nothing depends on the
+built-in scenarios' goal or wind.
+
+The objective of a case is the paper's score window (from the first time within 2 m, over the
+next 60 s): ``mean distance error (m) + mean heading error (rad)``, or a penalty of
+``10 + pi`` if the vessel never gets within 2 m.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from c3d_asv.errors import ScenarioError
+from c3d_asv.experiments.metrics import compute_metrics
+from c3d_asv.vessel import Environment, Simulator, Wind
+
+__all__ = ["TuningCase", "tuning_case", "evaluate_case", "objective", "coordinate_search",
+           "FIRST_TUNING_SEED", "UNREACHED_PENALTY"]
+
+#: Tuning seeds start here; evaluation seeds are below.
+FIRST_TUNING_SEED = 1000
+#: Objective of a case in which the vessel never gets within 2 m.
+UNREACHED_PENALTY = 10.0 + math.pi
+
+
+@dataclass(frozen=True)
+class TuningCase:
+    """One random station-keeping problem.
+
+    Attributes
+    ----------
+    seed : int
+    goal, initial_pose : tuple of 3 floats
+        (x m, y m, psi rad).
+    environment : Environment
+    """
+
+    seed: int
+    goal: tuple[float, float, float]
+    initial_pose: tuple[float, float, float]
+    environment: Environment
+
+
+def tuning_case(seed: int) -> TuningCase:
+    """The random problem of a tuning seed (``seed >= FIRST_TUNING_SEED``)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < FIRST_TUNING_SEED:
+        raise ScenarioError(f"tuning seed: must be an integer >= {FIRST_TUNING_SEED}, got {seed!r}")
+    rng = np.random.default_rng(seed)
+    bearing = rng.uniform(-math.pi, math.pi)
+    dist = rng.uniform(8.0, 25.0)
+    goal = (dist * math.cos(bearing), dist * math.sin(bearing), rng.uniform(-math.pi, math.pi))
+    initial = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
+    wind = Wind(speed_mps=rng.uniform(0.0, 4.0), direction_deg=rng.uniform(-180.0, 180.0))
+    return TuningCase(seed, goal, initial, Environment(wind=wind))
+
+
+def evaluate_case(make_controller: Callable[[Simulator], Any], case: TuningCase, *,
+                  duration_s: float = 150.0) -> dict:
+    """Run one case on the nominal simulator and return the paper's metrics."""
+    sim = Simulator(environment=case.environment)
+    ctl = make_controller(sim)
+    obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)
+    ctl.reset(goal=case.goal)
+    n = int(round(duration_s / sim.control_dt))
+    t = np.empty(n + 1)
+    eta = np.empty((n + 1, 3))
+    for k in range(n + 1):
+        t[k] = obs.t
+        eta[k] = sim.truth.eta
+        a = ctl.command(obs)
+        if k < n:
+            obs = sim.step(a)
+    return compute_metrics(t=t, eta=eta, goal=case.goal, events=ctl.events, change_times_s=[])
+
+
+def objective(metrics: dict) -> float:
+    """``mean distance error (m) + mean heading error (rad)``, or the unreached penalty."""
+    d = metrics.get("mean_distance_error_m")
+    h = metrics.get("mean_heading_error_deg")
+    if d is None or h is None:
+        return UNREACHED_PENALTY
+    return float(d) + math.radians(float(h))
+
+
+def coordinate_search(
+    *,
+    make_controller: Callable[[Any], Callable[[Simulator], Any]],
+    start: Any,
+    grid: dict[str, Sequence[float]],
+    seeds: Sequence[int],
+    passes: int = 2,
+    log: Callable[[str], None] | None = None,
+) -> tuple[Any, float]:
+    """Coordinate search over frozen-dataclass parameters.
+
+    Parameters
+    ----------
+    make_controller : callable
+        ``params -> (simulator -> controller)``.
+    start : frozen dataclass
+        Starting parameters.
+    grid : dict
+        Candidate values per field name.
+    seeds : sequence of int
+        Tuning seeds (>= FIRST_TUNING_SEED).
+    passes : int
+        Sweeps over all fields.
+    log : callable, optional
+        Receives one line per evaluation.
+
+    Returns
+    -------
+    (best_params, best_objective)
+    """
+    cases = [tuning_case(int(s)) for s in seeds]
+
+    def cost(params) -> float:
+        make = make_controller(params)
+        return float(np.mean([objective(evaluate_case(make, c)) for c in cases]))
+
+    best, best_cost = start, cost(start)
+    if log:
+        log(f"start {best_cost:.4f}")
+    for _ in range(passes):
+        improved = False
+        for name, values in grid.items():
+            for value in values:
+                if getattr(best, name) == value:
+                    continue
+                cand = replace(best, **{name: value})
+                c = cost(cand)
+                if log:
+                    log(f"{name}={value}: {c:.4f} (best {best_cost:.4f})")
+                if c < best_cost - 1e-9:
+                    best, best_cost, improved = cand, c, True
+        if not improved:
+            break
+    return best, best_cost
