@@ -70,14 +70,14 @@ class PIDParams:
 
     kp_d: float = 0.5
     ki_d: float = 0.01
-    kd_d: float = 2.0
+    kd_d: float = 3.0
     kp_h: float = 0.8
     ki_h: float = 0.02
     kd_h: float = 1.0
     d_switch: float = 2.0
     hysteresis: float = 0.5
-    surge_max: float = 0.3
-    turn_power: float = 8.0
+    surge_max: float = 0.4
+    turn_power: float = 16.0
     yaw_max: float = 0.8
     i_limit_d: float = 10.0
     i_limit_h: float = 5.0
