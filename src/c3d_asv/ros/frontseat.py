@@ -212,6 +212,8 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
         with lock:
             sim_t[0] = float(obs.t)
         publish_all(obs)
+    if completed:
+        time.sleep(0.3)  # let the last messages leave the publishers' queues before the node exits
     log["commands"].append(np.zeros(2))
     log["command_age_s"].append(np.full(2, np.nan))
     if log_path is not None:

@@ -128,20 +128,36 @@ class NodeProcess:
         except (ProcessLookupError, PermissionError):
             pass
 
+    def group_alive(self) -> bool:
+        """True while any process of the group runs (the leader or a child it started)."""
+        try:
+            os.killpg(self.proc.pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
     def stop(self, *, grace_s: float = 5.0) -> int | None:
-        """SIGINT to the group, then SIGKILL after ``grace_s``; returns the exit code."""
-        if self.alive():
+        """SIGINT to the group; SIGKILL to what is left after ``grace_s``; returns the exit code.
+
+        The whole group gets the grace period: a wrapper such as ``rosbag`` exits at once on
+        SIGINT while the recorder it started is still closing the bag.
+        """
+        deadline = time.monotonic() + grace_s
+        if self.alive() or self.group_alive():
             self.signal_group(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                self.signal_group(signal.SIGKILL)
-                try:
-                    self.proc.wait(timeout=5.0)
-                except subprocess.TimeoutExpired:
-                    pass
-        # children left in the group after the leader exited
-        self.signal_group(signal.SIGKILL)
+        while time.monotonic() < deadline:
+            self.proc.poll()
+            if not self.alive() and not self.group_alive():
+                break
+            time.sleep(0.02)
+        if self.alive() or self.group_alive():
+            self.signal_group(signal.SIGKILL)
+        try:
+            self.proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            pass
         self._fh.close()
         return self.proc.poll()
 
@@ -233,6 +249,10 @@ class RosMaster:
         self._children.append(child)
         return child
 
+    def pids(self) -> list[int]:
+        """Process ids of the master and of every child started so far."""
+        return ([self._master.pid] if self._master is not None else []) + [c.pid for c in self._children]
+
     # ------------------------------------------------------------------ master API
     def _proxy(self, uri: str | None = None, *, timeout_s: float = 2.0) -> xmlrpc.client.ServerProxy:
         return xmlrpc.client.ServerProxy(uri or self.uri, transport=_TimeoutTransport(timeout_s))
@@ -258,6 +278,44 @@ class RosMaster:
         pubs = {t: list(n) for t, n in state[0]}
         subs = {t: list(n) for t, n in state[1]}
         return pubs, subs
+
+    def connections(self, node: str) -> list[tuple[str, str]]:
+        """``(topic, direction)`` of a node's live connections (direction ``"o"`` out, ``"i"`` in).
+
+        Asks the node itself (``getBusInfo`` on its XML-RPC API); empty if it is unknown.
+        """
+        code, _, uri = self._proxy().lookupNode("/c3d_test", node)
+        if code != 1:
+            return []
+        try:
+            code, _, info = self._proxy(uri).getBusInfo("/c3d_test")
+        except (OSError, http.client.HTTPException, xmlrpc.client.Error):
+            return []
+        if code != 1:
+            return []
+        return [(str(row[4]), str(row[2])) for row in info if len(row) < 6 or row[5]]
+
+    def wait_for_connections(self, *, node: str, topics: Sequence[str], direction: str = "o", count: int = 1,
+                             timeout_s: float = 20.0, by: NodeProcess | None = None) -> None:
+        """Wait until ``node`` has ``count`` live connections in ``direction`` on each topic.
+
+        Raises
+        ------
+        TimeoutError
+            Naming the topics still short of connections.
+        """
+        deadline = time.monotonic() + timeout_s
+        short: list[str] = list(topics)
+        while time.monotonic() < deadline:
+            conns = self.connections(node)
+            short = [t for t in topics if sum(1 for c in conns if c == (t, direction)) < count]
+            if not short:
+                return
+            if by is not None and not by.alive():
+                break
+            time.sleep(0.05)
+        detail = f"; {by.name} log:\n{by.output()}" if by is not None else ""
+        raise TimeoutError(f"{node}: fewer than {count} connections on {', '.join(short)}{detail}")
 
     def wait_for(self, *, subscribed: Sequence[str] = (), published: Sequence[str] = (),
                  timeout_s: float = 20.0, by: NodeProcess | None = None) -> None:

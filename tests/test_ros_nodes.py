@@ -1,0 +1,324 @@
+"""The ROS nodes against a real ROS 1 master (``make test`` installs Debian's ROS 1 packages).
+
+Each run starts its own ``rosmaster`` on a free loopback port (ROS_HOME / ROS_LOG_DIR in a
+temporary folder) and the frontseat, the backseat and ``rosbag record`` as separate processes,
+under simulated time (``/clock`` from the frontseat, accelerated 6x). Every process is stopped
+at teardown (SIGINT, then SIGKILL). Without ROS these tests fail with the install hint.
+
+Runs (module fixtures, each used by several tests):
+
+- *station*: nominal scenario, seed 3, 60 s, backseat in ``event`` mode with the cascade on
+  the true model; compared with the same controller and seed run in-process, and the bag of
+  the run is turned into a training set.
+- *failsafe*: nominal scenario with a 2 s sensor drop-out (no state messages) at 20 s and a
+  1 s NaN fault at 32 s, backseat in ``timer`` mode (the default), and a manual retrain
+  published on ``/c3d/retrain`` at 10 s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from c3d_asv.control.base import Event
+from c3d_asv.ros.runtime import HINT, ros_available
+
+pytestmark = pytest.mark.ros
+
+HERE = Path(__file__).resolve().parent
+SPEED = 6.0
+SEED = 3
+STATION_S = 60.0
+FAILSAFE_S = 40.0
+DROPOUT = (20.0, 2.0)  # start, duration, s
+NAN = (32.0, 2.0)
+RETRAIN_AT_S = 10.0
+TOPICS = {
+    "odom": "/wamv/sensors/position/p3d_wamv",
+    "left": "/wamv/thrusters/left_thrust_cmd",
+    "right": "/wamv/thrusters/right_thrust_cmd",
+    "status": "/c3d/status",
+}
+
+
+def _require_ros() -> None:
+    if not ros_available() or shutil.which("rosmaster") is None or shutil.which("rosbag") is None:
+        pytest.fail(HINT, pytrace=False)
+
+
+# ---------------------------------------------------------------------------------- controllers
+# Built by the backseat process from "test_ros_nodes:<name>" (this folder is put on PYTHONPATH).
+
+
+def oracle_nominal():
+    """The cascade on the true model of the nominal vessel (the scenario has no changes)."""
+    from c3d_asv.control.oracle import OracleController
+    from c3d_asv.experiments.scenario import load_scenario
+
+    return OracleController(plant=load_scenario("nominal").make_plant())
+
+
+class VersionedOracle:
+    """The oracle with a model version that ``trigger_retrain`` advances (records the C3D events)."""
+
+    def __init__(self) -> None:
+        self.inner = oracle_nominal()
+        self.name = "versioned-oracle"
+        self.events: list[Event] = []
+        self.version = 1
+        self._t = 0.0
+
+    def reset(self, *, goal) -> None:
+        self.inner.reset(goal=goal)
+
+    def command(self, obs):
+        self._t = float(obs.t)
+        return self.inner.command(obs)
+
+    def status(self) -> dict:
+        return {**self.inner.status(), "model_version": self.version, "supervisor_state": "nominal"}
+
+    def trigger_retrain(self, *, reason: str) -> None:
+        self.events.append(Event(self._t, "manual_trigger", {"reason": reason}))
+        self.version += 1
+        self.events.append(Event(self._t, "model_swap", {"version": self.version}))
+
+
+# ---------------------------------------------------------------------------------- harness
+
+
+def _read_bag(path: Path) -> dict:
+    """Topic -> list of (bag time s relative to 1000 s, message) with rosbags (no ROS needed)."""
+    from rosbags.rosbag1 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    out: dict[str, list] = {}
+    with Reader(path) as reader:
+        for conn, bag_ns, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((bag_ns * 1e-9 - 1000.0, store.deserialize_ros1(raw, conn.msgtype)))
+    return out
+
+
+def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str, mode: str,
+               retrain_at_s: float | None = None) -> dict:
+    from c3d_asv.ros.testing import RosMaster, c3d_argv
+
+    work.mkdir(parents=True, exist_ok=True)
+    bag = work / "run.bag"
+    log = work / "frontseat.npz"
+    env = {"PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])}
+    pids: list[int] = []
+    with RosMaster(workdir=work) as master:
+        master.set_param("/use_sim_time", True)
+        recorder = master.spawn(["rosbag", "record", "-O", str(bag), "/clock", *TOPICS.values()], name="rosbag")
+        master.wait_for(subscribed=[TOPICS["odom"], TOPICS["left"], TOPICS["status"]], by=recorder, timeout_s=30)
+        backseat = master.spawn(c3d_argv("ros", "backseat", "--controller", controller, "--scenario", "nominal",
+                                         "--sim-time", "--mode", mode), name="backseat", extra_env=env)
+        # the recorder must be connected to the backseat's outputs before the run starts
+        master.wait_for_connections(node="/c3d_backseat", topics=[TOPICS["left"], TOPICS["right"], TOPICS["status"]],
+                                    timeout_s=60, by=backseat)
+        helper = None
+        if retrain_at_s is not None:
+            code = textwrap.dedent(f"""
+                import time, rospy
+                from std_msgs.msg import Empty
+                rospy.init_node("retrain_button")
+                pub = rospy.Publisher("/c3d/retrain", Empty, queue_size=1, latch=False)
+                deadline = time.monotonic() + 60
+                while pub.get_num_connections() < 1 and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                while rospy.get_rostime().to_sec() - 1000.0 < {retrain_at_s} and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                pub.publish(Empty())
+                time.sleep(0.5)
+            """)
+            helper = master.spawn([sys.executable, "-c", code], name="retrain_button")
+        frontseat = master.spawn(
+            c3d_argv("ros", "frontseat", scenario, "--seed", str(SEED), "--sim-time", "--speed", str(SPEED),
+                     "--duration", str(duration_s), "--wait-for-backseat", "60", "--min-subscribers", "2",
+                     "--epoch", "1000", "--log", str(log)),
+            name="frontseat")
+        children = [recorder, backseat, frontseat] + ([helper] if helper else [])
+        pids += master.pids()
+        rc = frontseat.wait(timeout_s=60 + 3 * duration_s / SPEED)
+        outputs = {c.name: c.output() for c in children}
+        if helper is not None:
+            helper.wait(timeout_s=10)
+    # the master and every child have been stopped (SIGINT, then SIGKILL) by now
+    assert rc == 0, outputs
+    assert bag.is_file(), f"no bag written: {sorted(p.name for p in work.iterdir())}\n{outputs['rosbag']}"
+    return {"log": dict(np.load(log)), "bag": bag, "messages": _read_bag(bag), "pids": pids, "outputs": outputs}
+
+
+@pytest.fixture(scope="module")
+def station_run(tmp_path_factory):
+    _require_ros()
+    return _run_stack(tmp_path_factory.mktemp("station"), scenario="nominal", duration_s=STATION_S,
+                      controller="test_ros_nodes:oracle_nominal", mode="event")
+
+
+@pytest.fixture(scope="module")
+def failsafe_run(tmp_path_factory):
+    _require_ros()
+    from c3d_asv.experiments.scenario import builtin_text
+
+    work = tmp_path_factory.mktemp("failsafe")
+    text = builtin_text("nominal") + textwrap.dedent(f"""
+        [[faults]]
+        kind = "dropout"
+        channel = "all"
+        start_s = {DROPOUT[0]}
+        duration_s = {DROPOUT[1]}
+
+        [[faults]]
+        kind = "nan"
+        channel = "all"
+        start_s = {NAN[0]}
+        duration_s = {NAN[1]}
+    """)
+    path = work / "nominal_faults.toml"
+    path.write_text(text)
+    return _run_stack(work / "run", scenario=str(path), duration_s=FAILSAFE_S,
+                      controller="test_ros_nodes:VersionedOracle", mode="timer", retrain_at_s=RETRAIN_AT_S)
+
+
+def _pairs(messages: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(bag time s, (left, right)) of the command pairs, matched in publication order."""
+    left = messages.get(TOPICS["left"], [])
+    right = messages.get(TOPICS["right"], [])
+    n = min(len(left), len(right))
+    t = np.array([max(left[i][0], right[i][0]) for i in range(n)])
+    a = np.array([(left[i][1].data, right[i][1].data) for i in range(n)])
+    return t, a
+
+
+# ---------------------------------------------------------------------------------- tests
+
+
+def test_ros_is_installed():
+    _require_ros()
+    import rospy  # noqa: F401  (the assertion is that this import works)
+
+    assert Path(rospy.__file__).exists()
+
+
+def test_station_keeping_over_ros_matches_the_in_process_run(station_run):
+    """Same controller, scenario and seed: the path over ROS stays within 0.25 m of the in-process
+    path and the station-keeping error (mean distance to the goal over the last 30 s) within 0.1 m.
+
+    The two runs differ only by what ROS adds: Float32 commands (7 significant digits) and a
+    command that misses its period under CPU load (the frontseat then holds the previous one).
+    """
+    from c3d_asv.experiments.run import run_scenario
+    from c3d_asv.experiments.scenario import load_scenario
+
+    scn = load_scenario("nominal")
+    ref = run_scenario(scn, oracle_nominal(), seed=SEED, duration_s=STATION_S)
+    log = station_run["log"]
+    assert log["t"].shape == ref.t.shape
+    assert np.allclose(log["t"], ref.t)
+    late = int((log["command_age_s"][:-1].max(axis=1) > 1e-9).sum())
+    dev = np.hypot(*(log["true_eta"][:, :2] - ref.true_eta[:, :2]).T)
+    assert dev.max() <= 0.25, f"path deviates by {dev.max():.3f} m ({late} steps without a fresh command)"
+    goal = np.asarray(scn.goal[:2])
+    last = ref.t >= STATION_S - 30.0
+    err_ros = np.hypot(*(log["true_eta"][last, :2] - goal).T).mean()
+    err_ref = np.hypot(*(ref.true_eta[last, :2] - goal).T).mean()
+    assert err_ref < 1.0  # the reference itself keeps station
+    assert abs(err_ros - err_ref) <= 0.1, (err_ros, err_ref)
+
+
+def test_recorded_bag_round_trips_into_a_training_set(station_run):
+    from c3d_asv.ros.bags import read_states, transitions_from_bag
+
+    log = station_run["log"]
+    bag = station_run["bag"]
+    n_states = int(log["published"].sum())
+    assert n_states == len(log["t"])  # every step published a fresh sample
+    states = read_states(bag)
+    assert len(states.stamp_ns) == n_states  # the recorder got all of them
+    ts = transitions_from_bag(bag, control_dt=0.1)
+    assert len(ts) == n_states - 1
+    assert ts.segments() == [(0, n_states - 1)]
+    k = np.round(ts.t / 0.1).astype(int)
+    assert np.array_equal(k, np.arange(n_states - 1))
+    assert np.allclose(ts.nu, log["meas_nu"][:-1], atol=1e-9)
+    assert np.allclose(ts.nu_next, log["meas_nu"][1:], atol=1e-9)
+    # the command of each period is the one the frontseat applied (Float32), up to a few periods
+    # whose command arrived in the wall-clock window of the next one
+    agree = np.abs(ts.a - log["commands"][:-1]).max(axis=1) <= 1e-6
+    assert agree.mean() >= 0.95, f"{(~agree).sum()} of {len(agree)} commands differ"
+
+
+def test_state_drop_out_zeroes_thrust_within_half_a_second_and_control_resumes(failsafe_run):
+    msgs = failsafe_run["messages"]
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec - 1000.0 for _, m in msgs[TOPICS["odom"]]])
+    gap_start, gap_len = DROPOUT
+    before = stamps[stamps < gap_start + 1e-6]
+    after = stamps[stamps > gap_start + 1e-6]
+    t_last = before.max()  # the sensor's last sample is the one taken as the drop-out begins
+    assert gap_start - 0.1 - 1e-6 <= t_last <= gap_start + 1e-6
+    assert math.isclose(after.min(), gap_start + gap_len, abs_tol=1e-6)  # the stream came back after it
+    t, a = _pairs(msgs)
+    # still controlling right after the last state (thrust is not zeroed early) ...
+    early = (t > t_last) & (t < t_last + 0.5 - 1e-6)
+    assert early.any() and np.all(np.abs(a[early]).max(axis=1) > 0)
+    # ... zero thrust within 0.5 s of the first missing state (last + 0.1 s; one /clock tick of 0.1 s
+    # is the resolution of simulated time here)
+    zero = (t > t_last) & (np.abs(a).max(axis=1) == 0.0)
+    t_zero = t[zero].min()
+    assert t_zero <= t_last + 0.1 + 0.5 + 1e-6, t_zero - t_last
+    held = (t >= t_zero) & (t < gap_start + gap_len - 1e-6)
+    assert np.all(a[held] == 0.0)
+    # the frontseat's thrusters got zero for the rest of the drop-out
+    log = failsafe_run["log"]
+    steps = (log["t"] >= t_zero + 0.1) & (log["t"] < gap_start + gap_len - 1e-6)
+    assert steps.sum() >= 10 and np.all(log["commands"][steps] == 0.0)
+    # control resumes by itself within two periods of the stream's return
+    resumed = (t >= gap_start + gap_len - 1e-6) & (t <= gap_start + gap_len + 0.2 + 1e-6)
+    assert resumed.any() and np.abs(a[resumed]).max() > 0
+
+
+def test_non_finite_states_trigger_the_fail_safe_with_a_reason(failsafe_run):
+    msgs = failsafe_run["messages"]
+    status = [(t, json.loads(m.data)) for t, m in msgs[TOPICS["status"]]]
+    start, length = NAN
+    reasons = {s["failsafe_reason"] for t, s in status if start + 0.6 <= t < start + length}
+    assert reasons == {"non_finite"}
+    gap_reasons = {s["failsafe_reason"] for t, s in status if DROPOUT[0] + 0.6 <= t < sum(DROPOUT)}
+    assert gap_reasons == {"stale"}
+    final = status[-1][1]
+    assert final["states_rejected"]["non_finite"] >= 5
+    t, a = _pairs(msgs)
+    in_nan = (t >= start + 0.6 + 1e-6) & (t < start + length - 1e-6)
+    assert in_nan.any() and np.all(a[in_nan] == 0.0)
+    ok = [s for tt, s in status if start + length + 0.3 <= tt]
+    assert ok and not ok[-1]["failsafe"]
+
+
+def test_manual_retrain_over_ros_swaps_the_model(failsafe_run):
+    msgs = failsafe_run["messages"]
+    status = [(t, json.loads(m.data)) for t, m in msgs[TOPICS["status"]]]
+    before = [s for t, s in status if t < RETRAIN_AT_S - 1e-6]
+    after = [s for t, s in status if t > RETRAIN_AT_S + 0.5]
+    assert before and after
+    assert {s["model_version"] for s in before} == {1}
+    assert {s["model_version"] for s in after} == {2}
+    assert after[-1]["retrain_requests"] == 1
+    assert after[-1]["event_counts"].get("model_swap") == 1
+
+
+def test_every_process_is_stopped(station_run, failsafe_run):
+    for run in (station_run, failsafe_run):
+        for pid in run["pids"]:
+            with pytest.raises(ProcessLookupError):
+                os.kill(pid, 0)
