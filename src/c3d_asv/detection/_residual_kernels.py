@@ -22,7 +22,8 @@ C_UFEAT = 22
 I_OFF = 24
 I_CFG_SIZE = 24
 _FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
-           "zw", "xw", "ew", "esum", "cus", "out")
+           "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev")
+K_PREV = 23  # 1 when eprev holds the previous innovation of this stream
 # cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting
 # out: 0 statistic (max CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
 #      -1 not positive definite), 3.. 3+n standardised innovations
@@ -44,7 +45,7 @@ def residual_layout(n: int, m: int, q: int, lags: int, delay: int, gap: int, dz:
         "sx": (n,), "su": (m,), "ubuf": (delay + lags, q), "gz": (gap, dz), "gx": (gap, n),
         "ge": (gap, n), "szz": (dz, dz), "sxz": (n, dz), "chol": (dz, dz), "theta": (n, dz),
         "xhat": (n,), "zw": (dz,), "xw": (n,), "ew": (n,), "esum": (n,), "cus": (2 * n,),
-        "out": (3 + n,),
+        "out": (3 + n,), "elag": (n,), "eprev": (n,),
     }
     layout = {}
     off = 0
@@ -111,6 +112,19 @@ def _add_pair(szz: np.ndarray, sxz: np.ndarray, z: np.ndarray, x: np.ndarray, be
 
 
 @numba.njit(cache=True, nogil=True)
+def _add_innovation(e: np.ndarray, esum: np.ndarray, elag: np.ndarray, eprev: np.ndarray,
+                    ints: np.ndarray) -> None:
+    n = e.shape[0]
+    for i in range(n):
+        esum[i] += e[i] * e[i]
+        if ints[K_PREV] == 1:
+            elag[i] += e[i] * eprev[i]
+        eprev[i] = e[i]
+    ints[K_PREV] = 1
+    ints[K_VAR] += 1
+
+
+@numba.njit(cache=True, nogil=True)
 def _finite(v: np.ndarray) -> bool:
     for i in range(v.shape[0]):
         if not math.isfinite(v[i]):
@@ -153,6 +167,8 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     ew = fs[ints[o + 13]:ints[o + 13] + n]
     esum = fs[ints[o + 14]:ints[o + 14] + n]
     cus = fs[ints[o + 15]:ints[o + 15] + 2 * n]
+    elag = fs[ints[o + 17]:ints[o + 17] + n]
+    eprev = fs[ints[o + 18]:ints[o + 18] + n]
     out[1] = 0.0
 
     # 1. input features into the delay line
@@ -232,18 +248,14 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     ints[K_AGE] += 1
     if mode == 2:
         if ints[K_AGE] > ints[K_SETTLE]:
-            for i in range(n):
-                esum[i] += ew[i] * ew[i]
-            ints[K_VAR] += 1
+            _add_innovation(ew, esum, elag, eprev, ints)
         out[2] = 0.0
         return
     # innovations reach the variance estimate after the gap
     ep = ints[K_GAPE]
     es = ep % gap
     if ep >= gap:
-        for i in range(n):
-            esum[i] += ge[es, i] * ge[es, i]
-        ints[K_VAR] += 1
+        _add_innovation(ge[es], esum, elag, eprev, ints)
     for i in range(n):
         ge[es, i] = ew[i]
     ints[K_GAPE] = ep + 1
@@ -253,12 +265,18 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
             out[3 + i] = math.nan
         out[0] = 0.0
         return
-    # 5. two-sided CUSUM per channel on standardised innovations
+    # 5. two-sided CUSUM per channel on standardised innovations; the scale is the
+    #    long-run standard deviation sigma sqrt((1 + rho) / (1 - rho)) of an AR(1) with the
+    #    measured lag-one correlation rho (clipped to [0, 0.9]), so that correlated
+    #    innovations do not make the sums wander further than white ones
     count = float(ints[K_VAR])
     kappa = cfg[2]
     stat = 0.0
     for i in range(n):
-        sd = math.sqrt(esum[i] / count)
+        var = esum[i] / count
+        rho = elag[i] / esum[i] if esum[i] > 0.0 else 0.0
+        rho = 0.0 if rho < 0.0 else (0.9 if rho > 0.9 else rho)
+        sd = math.sqrt(var * (1.0 + rho) / (1.0 - rho))
         r = ew[i] / sd if sd > 0.0 else 0.0
         out[3 + i] = r
         up = cus[i] + r - kappa

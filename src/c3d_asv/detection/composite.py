@@ -37,13 +37,17 @@ class CompositeDetector:
     >>> det = CompositeDetector(DetectorParams())
     >>> rng = np.random.default_rng(1)
     >>> nu = np.zeros(3)
-    >>> for k in range(100):
+    >>> alarms = []
+    >>> for k in range(1500):
     ...     a = rng.uniform(-1, 1, size=2)
-    ...     nu_next = 0.9 * nu + 0.1 * np.array([a.sum(), 0.0, a[0] - a[1]])
-    ...     _ = det.update(nu, a, nu_next, 0.0)
+    ...     gain = 0.1 if k < 1000 else 0.05  # an actuator loses half its effect at k = 1000
+    ...     nu_next = 0.9 * nu + np.array([gain * a.sum(), 0.0, 0.1 * (a[0] - a[1])])
+    ...     nu_next = nu_next + 0.01 * rng.normal(size=3)
+    ...     if det.update(nu, a, nu_next, 0.0).drift_detected:
+    ...         alarms.append((k, det.alarm_source))
     ...     nu = nu_next
-    >>> det.warmed_up, det.drift_detected
-    (True, False)
+    >>> alarms[0][0] >= 1000, alarms[0][1]
+    (True, 'residual')
     """
 
     def __init__(self, params: DetectorParams | None = None) -> None:

@@ -104,7 +104,8 @@ class DetectorParams:
     n1 : int
         Window size :math:`N_1` of the paper: each of the reference and test windows holds
         :math:`N_1 - 1` regression pairs :math:`(\\xi_j, \\nu_{j+1})`, with one pair between
-        them, exactly as the paper's index ranges. At least 2.
+        them, exactly as the paper's index ranges. :math:`N_1 - 1 \\ge n + m` (full row rank
+        of :math:`Z_k`).
     lam : float
         Ridge regularisation :math:`\\lambda > 0` (on the scaled data).
     w : int
@@ -189,8 +190,8 @@ class DetectorParams:
     c1: float = 2.0
     persistence: int = 1
     rule: str = "cusum"
-    cusum_drift: float = 0.25
-    cusum_h: float = 4.0
+    cusum_drift: float = 0.5
+    cusum_h: float = 6.0
     n2: int = 10
     c2: float = 0.15
     input_delay_steps: int = 0
@@ -243,6 +244,12 @@ class DetectorParams:
             )
         if self.lift is not None and not callable(self.lift):
             raise DetectorInputError("detector.lift: must be callable or None")
+        if self.lift is None and self.n1 - 1 < self.n_state + self.n_input:
+            raise DetectorInputError(
+                f"detector.n1: each window holds n1 - 1 pairs and must determine the "
+                f"{self.n_state + self.n_input} regressors (full row rank), so n1 >= "
+                f"{self.n_state + self.n_input + 1}; got {self.n1}"
+            )
         if self.input_map is not None and not callable(self.input_map):
             raise DetectorInputError("detector.input_map: must be callable or None")
         tests = tuple(self.tests) if isinstance(self.tests, (tuple, list)) else None

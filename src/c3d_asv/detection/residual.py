@@ -143,6 +143,7 @@ class ResidualChangeDetector:
         self._views["sx"][:] = 1.0 if p.state_scale is None else np.asarray(p.state_scale)
         self._views["su"][:] = 1.0 if p.input_scale is None else np.asarray(p.input_scale)
         self._ints[rk.K_INPUTS:rk.K_SETTLE + 1] = 0
+        self._ints[rk.K_PREV] = 0
         self._ints[rk.K_SETTLE] = int(np.ceil(3.0 / p.observer_gain))
         self._ints[rk.C_MODE] = 0
 
@@ -155,6 +156,7 @@ class ResidualChangeDetector:
         self._ints[rk.K_GAPE] = 0
         self._ints[rk.K_OBS] = 0
         self._ints[rk.K_AGE] = 0
+        self._ints[rk.K_PREV] = 0
         self._views["cus"][:] = 0.0
         self._lift_key = None
         self._lift_val = None
