@@ -2,7 +2,8 @@
 
 - ``c3d collect SCENARIO --duration S --out FILE [--seed N]``: random-walk excitation on the
   scenario's plant (its changes and faults included unless ``--nominal``), transitions saved
-  as ``.npz`` or ``.csv`` (format in :mod:`c3d_asv.koopman.data`).
+  as ``.npz`` or ``.csv`` (format in :mod:`c3d_asv.koopman.data`); or
+  ``c3d collect --from-bag RUN.bag --out FILE``: the transitions of a recorded ROS bag.
 - ``c3d train DATA --out MODEL [--model dkr|dmdc|edmdc]`` or ``c3d train --from-bag BAG ...``:
   fit a model and save it; prints a JSON summary.
 - ``c3d evaluate MODEL DATA [--plot FILE]``: multi-step open-loop prediction errors (JSON) and
@@ -73,6 +74,14 @@ def _collect(args: argparse.Namespace) -> int:
     from c3d_asv.koopman.data import collect
 
     out = _check_out(args.out, (".npz", ".csv"), "output")
+    if args.from_bag is not None:
+        data = _read_bag(args.from_bag, args.control_dt)
+        data.save(out)
+        print(json.dumps({"out": str(out), "transitions": len(data), "dt": data.dt, "bag": str(args.from_bag),
+                          "segments": len(data.segments())}))
+        return 0
+    if args.scenario is None or args.duration is None:
+        raise C3DInputError("collect: give SCENARIO and --duration, or --from-bag BAG")
     scenario = load_scenario(args.scenario)
     plant = scenario.make_plant(changes=not args.nominal, faults=not args.nominal)
     seed = scenario.seed if args.seed is None else args.seed
@@ -181,8 +190,11 @@ def _identify(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``collect``, ``train``, ``evaluate`` and ``identify`` to the ``c3d`` command."""
     p = sub.add_parser("collect", help="record random-walk transitions on a scenario's plant")
-    p.add_argument("scenario", help="built-in scenario name or TOML file")
-    p.add_argument("--duration", type=_positive, required=True, help="length of the recording, s")
+    p.add_argument("scenario", nargs="?", default=None, help="built-in scenario name or TOML file")
+    p.add_argument("--duration", type=_positive, default=None, help="length of the recording, s")
+    p.add_argument("--from-bag", default=None, metavar="BAG",
+                   help="turn a recorded ROS bag (state and thrust topics) into transitions instead")
+    p.add_argument("--control-dt", type=_positive, default=0.1, help="control period for --from-bag, s")
     p.add_argument("--out", required=True, help="output file (.npz or .csv)")
     p.add_argument("--seed", type=_nonneg_int, default=None, help="seed (default: the scenario's)")
     p.add_argument("--corner-hz", type=_positive, default=0.2, help="random-walk corner frequency, Hz")
