@@ -415,3 +415,22 @@ def test_cli_and_ros_modules_import_without_ros(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], env=_no_ros_env(tmp_path), capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-2000:]
+
+
+def test_collect_from_bag_writes_the_training_set(tmp_path, capsys):
+    import json as _json
+
+    from c3d_asv.cli import main
+    from c3d_asv.koopman.data import TransitionSet
+
+    states = [(0.1 * k, 0.0, 0.0, 0.0, 0.05 * k, 0.0, 0.0) for k in range(12)]
+    cmds = {L: [(0.1 * k + 0.001, 0.2) for k in range(12)], R: [(0.1 * k + 0.001, 0.4) for k in range(12)]}
+    bag = _write_bag(tmp_path / "run.bag", states=states, commands=cmds)
+    out = tmp_path / "data.npz"
+    assert main(["collect", "--from-bag", str(bag), "--out", str(out)]) == 0
+    summary = _json.loads(capsys.readouterr().out)
+    assert summary["transitions"] == 11 and summary["segments"] == 1
+    data = TransitionSet.load(out)
+    assert len(data) == 11 and np.allclose(data.a, [[0.2, 0.4]] * 11, atol=1e-6)
+    assert main(["collect", "--from-bag", str(tmp_path / "none.bag"), "--out", str(out)]) == 2
+    assert "no such bag" in capsys.readouterr().err

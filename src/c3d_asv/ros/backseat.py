@@ -257,16 +257,30 @@ class BackseatCore:
 
 
 # ---------------------------------------------------------------------------------- controllers
-def resolve_controller(spec: str) -> Controller:
-    """Build a controller from ``"package.module:callable"`` (called with no arguments) or a name.
+def resolve_controller(spec: str, *, plant=None, realtime: bool = True) -> Controller:
+    """Build a controller from a name or from ``"package.module:callable"``.
 
-    A name is passed to ``c3d_asv.control.make_controller(name)`` (the project's factory).
+    Parameters
+    ----------
+    spec : str
+        A name known to :func:`c3d_asv.control.factory.make_controller` (``pid``,
+        ``c3d-nominal``, ``c3d``, ``oracle``), or ``"package.module:callable"``, called with no
+        arguments.
+    plant : Plant, optional
+        What the factory needs to know about the vessel: its ``control_dt`` and nominal
+        ``base_params`` (the backseat passes the scenario's simulator, or a default WAM-V 16
+        one). The backseat never steps it; ``oracle`` therefore knows only the vessel as it is
+        at the start (it cannot see changes of a real or remote vessel).
+    realtime : bool
+        For the C3D supervisor: retrain with a wall-clock budget without blocking the loop
+        (``SupervisorParams.deterministic=False``), as on a boat.
 
     Raises
     ------
     C3DInputError
         If the spec cannot be imported or built, or the result is not a Controller.
     """
+    import dataclasses
     import importlib
 
     if ":" in spec:
@@ -277,11 +291,19 @@ def resolve_controller(spec: str) -> Controller:
             raise C3DInputError(f"--controller: cannot import {spec!r} ({type(exc).__name__}: {exc})") from None
         controller = factory()
     else:
-        control = importlib.import_module("c3d_asv.control")
-        make = getattr(control, "make_controller", None)
-        if make is None:
-            raise C3DInputError(f"--controller {spec!r}: no controller factory yet; pass 'package.module:callable'")
-        controller = make(spec)
+        try:
+            from c3d_asv.control.factory import ControllerSettings, make_controller
+        except ImportError as exc:
+            raise C3DInputError(f"--controller {spec!r}: the controller factory is unavailable ({exc})") from None
+        if plant is None:
+            from c3d_asv.vessel import Simulator
+
+            plant = Simulator()
+        settings = ControllerSettings()
+        if realtime and dataclasses.is_dataclass(getattr(settings, "supervisor", None)):
+            settings = dataclasses.replace(settings,
+                                           supervisor=dataclasses.replace(settings.supervisor, deterministic=False))
+        controller = make_controller(spec, plant=plant, settings=settings)
     if not isinstance(controller, Controller):
         raise C3DInputError(f"--controller {spec!r}: built a {type(controller).__name__}, not a Controller")
     return controller

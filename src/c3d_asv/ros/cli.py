@@ -54,20 +54,32 @@ def _backseat(args: argparse.Namespace) -> int:
 
     require_ros()  # fail fast with the hint, before building a controller
     goal = None
+    plant = None
+    if args.scenario is not None:
+        from c3d_asv.experiments.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
+        goal = scenario.goal
+        plant = scenario.make_plant(changes=False, faults=False)
     if args.goal is not None:
         x, y, heading_deg = args.goal
         goal = (x, y, math.radians(heading_deg))
-    elif args.scenario is not None:
-        from c3d_asv.experiments.scenario import load_scenario
+    rate = args.rate
+    if rate is None:
+        rate = 1.0 / plant.control_dt if plant is not None else 10.0
+    elif plant is not None and abs(1.0 / rate - plant.control_dt) > 1e-9:
+        raise C3DInputError(f"--rate {rate:g} Hz does not match the scenario's control period {plant.control_dt:g} s")
+    if plant is None:
+        from c3d_asv.vessel import Simulator
 
-        goal = load_scenario(args.scenario).goal
+        plant = Simulator(control_dt=1.0 / rate)
     config = BackseatConfig(
-        topics=_topics(args), control_rate_hz=args.rate, mode=args.mode,
+        topics=_topics(args), control_rate_hz=rate, mode=args.mode,
         gate=GateSettings(timeout_s=args.timeout, max_future_s=args.max_future),
         watchdog_hz=args.watchdog_hz, status_rate_hz=args.status_hz, twist_frame=args.twist_frame,
         goal=goal, sim_time=args.sim_time, node_name=args.node_name,
     )
-    controller = resolve_controller(args.controller)
+    controller = resolve_controller(args.controller, plant=plant, realtime=True)
     return run_backseat(controller, config, master_timeout_s=args.master_timeout)
 
 
@@ -107,13 +119,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     b = nodes.add_parser("backseat", help="run a controller as a ROS node (state in, thrust out)")
     b.add_argument("--controller", required=True,
-                   help="controller name for c3d_asv.control.make_controller, or 'package.module:callable'")
+                   help="pid, c3d-nominal, c3d, oracle (c3d_asv.control.factory), or 'package.module:callable'")
     b.add_argument("--goal", nargs=3, type=float, metavar=("X_M", "Y_M", "HEADING_DEG"),
                    help="initial goal (else --scenario's, else wait for the goal topic)")
-    b.add_argument("--scenario", help="take the initial goal from this scenario (name or file)")
+    b.add_argument("--scenario", help="take the initial goal, the vessel and the control period from this "
+                                      "scenario (name or file)")
     b.add_argument("--mode", choices=("timer", "event"), default="timer",
                    help="timer: command on each control tick (default); event: on each state message")
-    b.add_argument("--rate", type=_positive_float, default=10.0, help="control rate, Hz (default 10)")
+    b.add_argument("--rate", type=_positive_float, default=None,
+                   help="control rate, Hz (default: the scenario's, else 10)")
     b.add_argument("--timeout", type=_positive_float, default=0.5,
                    help="no valid state for this long -> zero thrust, s (default 0.5)")
     b.add_argument("--max-future", type=_positive_float, default=0.5,
