@@ -78,6 +78,18 @@ def test_dkr_recovers_linear_system_predictions(linear_data):
     assert prediction_rmse(m, test, horizons=(100,))[100] < 0.02
 
 
+def test_affine_dmdc_recovers_offset(linear_data):
+    plant, train, _ = linear_data
+    offset = np.array([0.05, -0.02, 0.01])
+    nu_next = train.nu @ plant.A.T + train.a @ plant.B.T + offset
+    shifted = TransitionSet(t=train.t, nu=train.nu, a=train.a, nu_next=nu_next, episode=train.episode)
+    m = DMDc(affine=True).fit(shifted)
+    np.testing.assert_allclose(m.C @ m.d, offset, atol=1e-9)
+    np.testing.assert_allclose(m.C @ m.A @ np.linalg.inv(m.C), plant.A, atol=1e-9)
+    plain = DMDc().fit(shifted)  # without d the fit of A is biased by the offset
+    assert np.abs(plain.C @ plain.A @ np.linalg.inv(plain.C) - plant.A).max() > 1e-3
+
+
 def test_edmdc_poly_is_exact_on_polynomial_toy(poly_data):
     train, test = poly_data
     m = EDMDc(EDMDcParams(degree=3)).fit(train)
@@ -146,9 +158,12 @@ def test_fast_koopman_equals_torch(poly_dkr, poly_data):
     assert isinstance(fast, FastKoopman)
     for nu in test.nu[::97]:
         np.testing.assert_allclose(fast.lift(nu), poly_dkr.lift(nu), atol=1e-10, rtol=0)
+        np.testing.assert_allclose(fast._lift1_numpy(nu), poly_dkr.lift(nu), atol=1e-10, rtol=0)  # fallback
     np.testing.assert_allclose(fast.lift(test.nu), poly_dkr.lift(test.nu), atol=1e-10, rtol=0)
     z = fast.lift(test.nu[3])
-    np.testing.assert_allclose(fast.step(z, test.a[3]), poly_dkr.A @ z + poly_dkr.B @ test.a[3], atol=1e-12)
+    np.testing.assert_allclose(fast.step(z, test.a[3]), poly_dkr.A @ z + poly_dkr.B @ test.a[3] + poly_dkr.d,
+                               atol=1e-12)
+    assert np.abs(poly_dkr.d).max() > 0  # the affine term is fitted (default) and carried over
     np.testing.assert_allclose(fast.predict(test.nu[0], test.a[:50]), poly_dkr.predict(test.nu[0], test.a[:50]),
                                atol=1e-10)
 

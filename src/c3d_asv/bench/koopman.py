@@ -5,9 +5,11 @@ the paper's sensor noise, changes and faults left out):
 
 - training data: 120 s of 10 Hz random-walk excitation (default :class:`RandomWalkParams`);
 - held-out data: another 300 s (``--quick``: 120 s) random walk with a different seed;
-- each model (DKR with default :class:`DKRParams`, DMDc, EDMDc) is fitted on the same
-  training data; EDMDc's polynomial degree (2 or 3) is chosen on the last 20 % of the
-  training data, never on the held-out set;
+- each model is fitted on the same training data: the DKR with default :class:`DKRParams`
+  (which include the affine term ``d``), the standard DMDc and EDMDc (no ``d``), and, for a
+  like-for-like reading, the DKR without ``d`` (``dkr_linear``, eq. (3) exactly) and DMDc /
+  EDMDc with ``d`` (``dmdc_affine``, ``edmdc_affine``); EDMDc's polynomial degree (2 or 3) is
+  chosen on the last 20 % of the training data, never on the held-out set;
 - ``rmse_10s``: normalised 100-step open-loop RMSE on the held-out data
   (:func:`~c3d_asv.koopman.metrics.prediction_rmse`), averaged over three training seeds
   (``--quick``: one);
@@ -31,7 +33,7 @@ import torch
 
 from c3d_asv.excitation import RandomWalk
 from c3d_asv.experiments.scenario import load_scenario
-from c3d_asv.koopman import DeepKoopman, DMDc, EDMDc, EDMDcParams, collect, prediction_rmse
+from c3d_asv.koopman import DeepKoopman, DKRParams, DMDc, EDMDc, EDMDcParams, collect, prediction_rmse
 from c3d_asv.koopman.metrics import linear_input_floor
 
 __all__ = ["run"]
@@ -47,17 +49,17 @@ def _record(scenario_name: str, *, seconds: float, seed: int, changes: bool = Fa
     return collect(plant, cmds, seed=seed, initial_pose=sc.initial_pose)
 
 
-def _edmdc_selected(train) -> EDMDc:
+def _edmdc_selected(train, *, affine: bool = False) -> EDMDc:
     fit_part, val_part = train.split(fraction=0.8)
     scores = {}
     for degree in (2, 3):
         try:
-            scores[degree] = prediction_rmse(EDMDc(EDMDcParams(degree=degree)).fit(fit_part), val_part,
-                                             horizons=(50,))[50]
+            scores[degree] = prediction_rmse(EDMDc(EDMDcParams(degree=degree, affine=affine)).fit(fit_part),
+                                             val_part, horizons=(50,))[50]
         except (ValueError, np.linalg.LinAlgError):
             continue
     degree = min(scores, key=scores.get) if scores else 2
-    return EDMDc(EDMDcParams(degree=degree)).fit(train)
+    return EDMDc(EDMDcParams(degree=degree, affine=affine)).fit(train)
 
 
 def _motor_retrain_data(seconds: float, seed: int):
@@ -84,7 +86,8 @@ def run(*, quick: bool = False) -> dict:
 def _run(*, quick: bool) -> dict:
     seeds = (1,) if quick else (1, 3, 5)
     test = _record("nominal", seconds=120.0 if quick else 300.0, seed=1001)
-    results: dict[str, list[dict[int, float]]] = {"dkr": [], "dmdc": [], "edmdc": []}
+    names = ("dkr", "dmdc", "edmdc", "dkr_linear", "dmdc_affine", "edmdc_affine")
+    results: dict[str, list[dict[int, float]]] = {name: [] for name in names}
     train_walls, models = [], []
     edmdc_degrees = []
     for seed in seeds:
@@ -95,7 +98,12 @@ def _run(*, quick: bool) -> dict:
         models.append(dkr)
         edmdc = _edmdc_selected(train)
         edmdc_degrees.append(edmdc.params.degree)
-        for name, model in (("dkr", dkr), ("dmdc", DMDc().fit(train)), ("edmdc", edmdc)):
+        fitted = {
+            "dkr": dkr, "dmdc": DMDc().fit(train), "edmdc": edmdc,
+            "dkr_linear": DeepKoopman(DKRParams(affine=False)).fit(train),
+            "dmdc_affine": DMDc(affine=True).fit(train), "edmdc_affine": _edmdc_selected(train, affine=True),
+        }
+        for name, model in fitted.items():
             results[name].append(prediction_rmse(model, test, horizons=_HORIZONS))
 
     retrain_data = _motor_retrain_data(60.0, seed=77)
@@ -114,9 +122,12 @@ def _run(*, quick: bool) -> dict:
         timeit.repeat(lambda: fast.step(fast.lift(nu), np.zeros(2)), number=number, repeat=5)) / number * 1e6
 
     mean = {name: {h: float(np.mean([r[h] for r in runs])) for h in _HORIZONS} for name, runs in results.items()}
-    rmse_10s = {name: round(v[100], 4) for name, v in mean.items()}
+    all_10s = {name: round(v[100], 4) for name, v in mean.items()}
+    rmse_10s = {name: all_10s[name] for name in ("dkr", "dmdc", "edmdc")}
     best_baseline = min(rmse_10s["dmdc"], rmse_10s["edmdc"])
     improvement = 1.0 - rmse_10s["dkr"] / best_baseline
+    improvement_affine = 1.0 - all_10s["dkr"] / min(all_10s["dmdc_affine"], all_10s["edmdc_affine"])
+    improvement_linear = 1.0 - all_10s["dkr_linear"] / best_baseline
 
     floor_train = _record("nominal", seconds=600.0 if quick else 3000.0, seed=4242)
     floor = linear_input_floor(floor_train, test, horizon=100)
@@ -129,7 +140,10 @@ def _run(*, quick: bool) -> dict:
         "lift_and_step_us": round(step_us, 2),
         "rmse": {name: {str(h): round(v, 4) for h, v in hs.items()} for name, hs in mean.items()},
         "rmse_10s_per_seed": {name: [round(r[100], 4) for r in runs] for name, runs in results.items()},
+        "rmse_10s_all": all_10s,
         "dkr_improvement_10s": round(improvement, 4),
+        "dkr_improvement_10s_vs_affine_baselines": round(improvement_affine, 4),
+        "dkr_linear_improvement_10s": round(improvement_linear, 4),
         "floor_10s": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in floor.items()},
         "edmdc_degree": edmdc_degrees,
         "dkr_epochs": [len(m.history.train_loss) for m in models],

@@ -37,7 +37,8 @@ class LiftedLinearModel(Protocol):
     def lift(self, nu: np.ndarray) -> np.ndarray: ...
 
 
-def closed_form_ab(g: np.ndarray, g_next: np.ndarray, u: np.ndarray, *, ridge: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def closed_form_ab(g: np.ndarray, g_next: np.ndarray, u: np.ndarray, *, ridge: float = 0.0,
+                   affine: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``[A, B] = Gbar [G; U]^+`` (eq. (12)), with an optional relative Tikhonov term.
 
     Parameters
@@ -50,21 +51,25 @@ def closed_form_ab(g: np.ndarray, g_next: np.ndarray, u: np.ndarray, *, ridge: f
     ridge : float
         ``lambda``: solves ``(V^T V + lambda tr(V^T V)/(r+m) I) K = V^T Gbar`` with
         ``V = [G, U]``; 0 gives the pseudo-inverse solution.
+    affine : bool
+        Append a row of ones to ``U`` and return its column as the constant term ``d``.
 
     Returns
     -------
-    A, B : numpy.ndarray
-        (r, r) and (r, m).
+    A, B, d : numpy.ndarray
+        (r, r), (r, m) and (r,) (zeros unless ``affine``).
     """
-    v = np.hstack([g, u])
-    r = g.shape[1]
+    parts = [g, u] + ([np.ones((g.shape[0], 1))] if affine else [])
+    v = np.hstack(parts)
+    r, m = g.shape[1], u.shape[1]
     if ridge > 0:
         gram = v.T @ v
         lam = ridge * np.trace(gram) / gram.shape[0]
         k = np.linalg.solve(gram + lam * np.eye(gram.shape[0]), v.T @ g_next)
     else:
         k = np.linalg.lstsq(v, g_next, rcond=None)[0]
-    return k[:r].T.copy(), k[r:].T.copy()
+    d = k[r + m].copy() if affine else np.zeros(r)
+    return k[:r].T.copy(), k[r:r + m].T.copy(), d
 
 
 def _sv_ratio(m: np.ndarray) -> float:
@@ -105,9 +110,11 @@ def check_training_data(nu: np.ndarray, a: np.ndarray, *, r: int, what: str = "t
         )
 
 
-def check_lifted_rank(g: np.ndarray, u: np.ndarray, *, what: str = "lifted data") -> None:
-    """Raise :class:`DegenerateDataError` unless ``G`` and ``[G; U]`` have full row rank (eqs. (12)-(13))."""
-    for label, mat in (("G", g), ("[G; U]", np.hstack([g, u]))):
+def check_lifted_rank(g: np.ndarray, u: np.ndarray, *, affine: bool = False, what: str = "lifted data") -> None:
+    """Raise :class:`DegenerateDataError` unless ``G`` and ``[G; U]`` (``[G; U; 1]`` when
+    ``affine``) have full row rank (eqs. (12)-(13))."""
+    full = np.hstack([g, u] + ([np.ones((g.shape[0], 1))] if affine else []))
+    for label, mat in (("G", g), ("[G; U; 1]" if affine else "[G; U]", full)):
         scale = np.sqrt(np.mean(mat**2, axis=0))
         if np.any(scale == 0):
             raise DegenerateDataError(f"{what}: {label} has an all-zero row (a lifted feature that is always 0)")
@@ -141,9 +148,16 @@ class PredictorMixin:
         if getattr(self, "_A", None) is None:
             raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(data) first")
 
+    @property
+    def d(self) -> np.ndarray:
+        """Affine term (r,) of eq. (3); zeros for a purely linear model."""
+        self._require_fitted()
+        d = getattr(self, "_d", None)
+        return np.zeros(self.A.shape[0]) if d is None else d
+
     def step(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """One lifted step ``A z + B a`` (eq. (3))."""
-        return self.A @ z + self.B @ a
+        """One lifted step ``A z + B a + d`` (eq. (3))."""
+        return self.A @ z + self.B @ a + self.d
 
     def predict(self, nu0: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Open-loop multi-step prediction (eqs. (3)-(4)).
@@ -172,11 +186,11 @@ class PredictorMixin:
     def rollout(self, nu0: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Batched open-loop predictions: ``nu0`` (M, 3), ``actions`` (M, H, 2) -> (M, H, 3)."""
         self._require_fitted()
-        a_mat, b_mat, c_mat = self.A, self.B, self.C
+        a_mat, b_mat, c_mat, d_vec = self.A, self.B, self.C, self.d
         z = np.asarray(self.lift(np.asarray(nu0, dtype=float)), dtype=float).reshape(len(nu0), -1)
         h = actions.shape[1]
         out = np.empty((len(nu0), h, c_mat.shape[0]))
         for j in range(h):
-            z = z @ a_mat.T + actions[:, j, :] @ b_mat.T
+            z = z @ a_mat.T + actions[:, j, :] @ b_mat.T + d_vec
             out[:, j, :] = z @ c_mat.T
         return out

@@ -23,6 +23,15 @@ Closed form inside every step
     from fresh network outputs at every step (never accumulated across epochs), and the
     gradient flows through the closed form (variable projection).
 
+Affine term (``affine=True``, a documented addition to eq. (3))
+    ``z_{k+1} = A z_k + B a_k + d``, with ``d`` from the same closed form (a row of ones
+    appended to ``U`` in eq. (12)). A vessel driven by zero-mean commands through a thrust
+    curve that is stronger forward than reverse has a non-zero mean speed that no model
+    linear in ``a`` through the origin can produce; without ``d`` the least squares bend
+    ``A`` and ``B`` to explain that offset. The LQR gain depends only on ``A, B, C``; to the
+    controller ``d`` is a constant disturbance, which its integrator rejects. ``affine=False``
+    gives eq. (3) exactly.
+
 Loss
     ``w L1 + (1 - w) L2`` exactly as eqs. (7)-(8) (in the compact forms (11)), *plus* a
     documented addition: ``rollout_weight`` times the mean squared, normalised velocity error
@@ -104,6 +113,9 @@ class DKRParams:
         Rollout length of the validation metric, steps.
     ridge : float
         Relative Tikhonov term in the closed-form eq. (12).
+    affine : bool
+        Add a constant term ``d`` to eq. (3), ``z' = A z + B a + d``, fitted in the same closed
+        form (a row of ones appended to ``U``; see the module docstring).
     grad_clip : float
         Maximum gradient norm (guards against exploding rollouts).
     max_wall_s : float or None
@@ -130,6 +142,7 @@ class DKRParams:
     val_fraction: float = 0.2
     val_horizon: int = 50
     ridge: float = 1e-8
+    affine: bool = True
     grad_clip: float = 10.0
     max_wall_s: float | None = None
     num_threads: int = 1
@@ -167,6 +180,8 @@ class DKRParams:
                 raise C3DInputError(f"DKRParams.{name} must be a positive number, got {v!r}")
         if self.max_wall_s is not None and not (self.max_wall_s > 0):
             raise C3DInputError(f"DKRParams.max_wall_s must be positive or None, got {self.max_wall_s!r}")
+        if not isinstance(self.affine, bool):
+            raise C3DInputError(f"DKRParams.affine must be a bool, got {self.affine!r}")
         if not isinstance(self.include_state, bool):
             raise C3DInputError(f"DKRParams.include_state must be a bool, got {self.include_state!r}")
 
@@ -249,13 +264,17 @@ class _Lifting(torch.nn.Module):
         return torch.cat(parts, dim=1)
 
 
-def _closed_form(g: torch.Tensor, g_next: torch.Tensor, u: torch.Tensor, ridge: float) -> tuple[torch.Tensor, torch.Tensor]:
-    v = torch.cat([g, u], dim=1)
+def _closed_form(g: torch.Tensor, g_next: torch.Tensor, u: torch.Tensor, ridge: float,
+                 affine: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``[A, B, d] = Gbar [G; U; 1]^+`` (eq. (12), with the optional affine row)."""
+    parts = [g, u] + ([torch.ones(g.shape[0], 1, dtype=g.dtype)] if affine else [])
+    v = torch.cat(parts, dim=1)
     gram = v.T @ v
     lam = ridge * torch.trace(gram) / gram.shape[0]
     k = torch.linalg.solve(gram + lam * torch.eye(gram.shape[0], dtype=gram.dtype), v.T @ g_next)
-    r = g.shape[1]
-    return k[:r].T, k[r:].T
+    r, m = g.shape[1], u.shape[1]
+    d = k[r + m] if affine else torch.zeros(r, dtype=g.dtype)
+    return k[:r].T, k[r:r + m].T, d
 
 
 def _closed_form_c(x: torch.Tensor, g: torch.Tensor, ridge: float) -> torch.Tensor:
@@ -318,7 +337,7 @@ class DeepKoopman(PredictorMixin):
         if not isinstance(self.params, DKRParams):
             raise C3DInputError(f"params must be DKRParams, got {type(self.params).__name__}")
         self._net: _Lifting | None = None
-        self._A = self._B = self._C = None
+        self._A = self._B = self._C = self._d = None
         self.history: TrainingHistory | None = None
         self.meta: dict[str, Any] = {}
 
@@ -340,6 +359,12 @@ class DeepKoopman(PredictorMixin):
         """Output matrix (3, r), eq. (4)."""
         self._require_fitted()
         return self._C
+
+    @property
+    def d(self) -> np.ndarray:
+        """Affine term (r,) of eq. (3) (zeros unless ``params.affine``)."""
+        self._require_fitted()
+        return self._d
 
     @property
     def r(self) -> int:
@@ -372,7 +397,7 @@ class DeepKoopman(PredictorMixin):
         mean, scale = self.normalisation
         return FastKoopman.from_mlp(weights=weights, biases=biases, activation=self.params.activation,
                                     mean=mean, scale=scale, include_state=self.params.include_state,
-                                    A=self._A, B=self._B, C=self._C)
+                                    A=self._A, B=self._B, C=self._C, d=self._d)
 
     # ------------------------------------------------------------------ training
     def fit(self, data: TransitionSet, *, progress: bool = False) -> "DeepKoopman":
@@ -448,7 +473,7 @@ class DeepKoopman(PredictorMixin):
                 bar = tqdm(total=epochs, desc="DKR training", unit="epoch", leave=False)
             for epoch in range(epochs):
                 opt.zero_grad(set_to_none=True)
-                loss, l1, a_m, b_m, c_m = self._loss(net, tr, inv_scale)
+                loss, l1 = self._loss(net, tr, inv_scale)
                 if not torch.isfinite(loss):
                     raise DegenerateDataError(
                         "DKR training diverged (non-finite loss); the data may be degenerate or the learning"
@@ -499,27 +524,29 @@ class DeepKoopman(PredictorMixin):
         p = self.params
         g = net(b.nu)
         gn = net(b.nu_next)
-        a_m, b_m = _closed_form(g, gn, b.a, p.ridge)
+        a_m, b_m, d_m = _closed_form(g, gn, b.a, p.ridge, p.affine)
         if p.include_state:
             c_m = torch.cat([torch.diag(net.scale), torch.zeros(3, p.n_lift, dtype=torch.float64)], dim=1)
         else:
             c_m = _closed_form_c(b.nu, g, p.ridge)
-        return g, gn, a_m, b_m, c_m
+        return g, gn, (a_m, b_m, d_m), c_m
 
-    def _rollout_loss(self, g: torch.Tensor, b: _Batch, a_m, b_m, c_m, inv_scale) -> torch.Tensor:
+    def _rollout_loss(self, g: torch.Tensor, b: _Batch, abd, c_m, inv_scale) -> torch.Tensor:
+        a_m, b_m, d_m = abd
         z = g[b.starts]
         total = torch.zeros((), dtype=torch.float64)
         for j in range(b.h):
-            z = z @ a_m.T + b.win_a[:, j, :] @ b_m.T
+            z = z @ a_m.T + b.win_a[:, j, :] @ b_m.T + d_m
             err = (z @ c_m.T - b.win_nu[:, j, :]) * inv_scale
             total = total + (err * err).mean()
         return total / b.h
 
     def _loss(self, net: _Lifting, b: _Batch, inv_scale) -> tuple[torch.Tensor, ...]:
         p = self.params
-        g, gn, a_m, b_m, c_m = self._matrices(net, b)
+        g, gn, abd, c_m = self._matrices(net, b)
+        a_m, b_m, d_m = abd
         n = g.shape[0]
-        resid1 = gn - (g @ a_m.T + b.a @ b_m.T)
+        resid1 = gn - (g @ a_m.T + b.a @ b_m.T + d_m)
         l1 = (resid1 * resid1).sum() / n  # eq. (11), first line
         if p.include_state:
             l2 = torch.zeros((), dtype=torch.float64)  # exact by construction, C = [diag(s), 0]
@@ -528,22 +555,23 @@ class DeepKoopman(PredictorMixin):
             l2 = (resid2 * resid2).sum() / n  # eq. (11), second line (normalised units)
         loss = p.w * l1 + (1.0 - p.w) * l2
         if p.rollout_weight > 0 and b.starts is not None:
-            loss = loss + p.rollout_weight * self._rollout_loss(g, b, a_m, b_m, c_m, inv_scale)
-        return loss, l1, a_m, b_m, c_m
+            loss = loss + p.rollout_weight * self._rollout_loss(g, b, abd, c_m, inv_scale)
+        return loss, l1
 
     def _validate(self, net: _Lifting, tr: _Batch, va: _Batch, inv_scale) -> float:
         with torch.no_grad():
-            _, _, a_m, b_m, c_m = self._matrices(net, tr)
+            _, _, abd, c_m = self._matrices(net, tr)
             g = net(va.nu)
-            return float(self._rollout_loss(g, va, a_m, b_m, c_m, inv_scale))
+            return float(self._rollout_loss(g, va, abd, c_m, inv_scale))
 
     def _finalise(self, data: TransitionSet) -> None:
         b = _Batch(data, 1)
         with torch.no_grad():
-            g, gn, a_m, b_m, c_m = self._matrices(self._net, b)
+            g, gn, (a_m, b_m, d_m), c_m = self._matrices(self._net, b)
         g_np = g.numpy()
-        check_lifted_rank(g_np, data.a, what="DKR lifted training data")
+        check_lifted_rank(g_np, data.a, affine=self.params.affine, what="DKR lifted training data")
         self._A, self._B, self._C = a_m.numpy().copy(), b_m.numpy().copy(), c_m.numpy().copy()
+        self._d = d_m.numpy().copy()
         if not (np.isfinite(self._A).all() and np.isfinite(self._B).all() and np.isfinite(self._C).all()):
             raise DegenerateDataError("DKR closed-form A, B, C are not finite; the data are degenerate")
 
@@ -562,6 +590,7 @@ class DeepKoopman(PredictorMixin):
             "params": self.params.to_dict(),
             "state_dict": {k: v.detach().clone() for k, v in self._net.state_dict().items()},
             "A": torch.as_tensor(self._A), "B": torch.as_tensor(self._B), "C": torch.as_tensor(self._C),
+            "d": torch.as_tensor(self._d),
             "meta": {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.meta.items()},
             "history": None if h is None else {
                 "train_loss": list(h.train_loss), "l1": list(h.l1), "val_epochs": list(h.val_epochs),
@@ -605,15 +634,16 @@ class DeepKoopman(PredictorMixin):
             model = cls(params)
             net = _Lifting(params).double()
             net.load_state_dict(payload["state_dict"])
-            a_m, b_m, c_m = (payload[k].numpy().astype(np.float64) for k in ("A", "B", "C"))
+            a_m, b_m, c_m, d_m = (payload[k].numpy().astype(np.float64) for k in ("A", "B", "C", "d"))
         except (KeyError, TypeError, RuntimeError, ValueError, AttributeError) as exc:
             raise ModelFileError(f"{path}: incomplete or inconsistent DKR model ({type(exc).__name__}: {exc})") from None
         r = params.r
-        if a_m.shape != (r, r) or b_m.shape != (r, 2) or c_m.shape != (3, r):
-            raise ModelFileError(f"{path}: matrix shapes A {a_m.shape}, B {b_m.shape}, C {c_m.shape} do not match r = {r}")
-        if not all(np.isfinite(m).all() for m in (a_m, b_m, c_m)):
+        if a_m.shape != (r, r) or b_m.shape != (r, 2) or c_m.shape != (3, r) or d_m.shape != (r,):
+            raise ModelFileError(f"{path}: matrix shapes A {a_m.shape}, B {b_m.shape}, C {c_m.shape}, d {d_m.shape}"
+                                 f" do not match r = {r}")
+        if not all(np.isfinite(m).all() for m in (a_m, b_m, c_m, d_m)):
             raise ModelFileError(f"{path}: A, B or C holds non-finite values")
-        model._net, model._A, model._B, model._C = net, a_m, b_m, c_m
+        model._net, model._A, model._B, model._C, model._d = net, a_m, b_m, c_m, d_m
         model.meta = dict(payload.get("meta") or {})
         hist = payload.get("history")
         if isinstance(hist, dict):

@@ -59,6 +59,9 @@ class DMDc(PredictorMixin):
     ----------
     ridge : float
         Relative Tikhonov weight in eq. (12) (0: plain pseudo-inverse).
+    affine : bool
+        Fit ``nu' = A nu + B a + d`` (a row of ones appended to ``U`` in eq. (12)); the
+        standard DMDc (default) has no ``d``.
 
     Examples
     --------
@@ -74,9 +77,10 @@ class DMDc(PredictorMixin):
 
     name = "dmdc"
 
-    def __init__(self, *, ridge: float = 0.0) -> None:
+    def __init__(self, *, ridge: float = 0.0, affine: bool = False) -> None:
         self.ridge = float(ridge)
-        self._A = self._B = self._C = None
+        self.affine = bool(affine)
+        self._A = self._B = self._C = self._d = None
         self._scale = None
 
     @property
@@ -113,8 +117,8 @@ class DMDc(PredictorMixin):
         check_training_data(data.nu, data.a, r=3)
         self._scale = _scale_of(data.nu)
         g, gn = data.nu / self._scale, data.nu_next / self._scale
-        check_lifted_rank(g, data.a)
-        self._A, self._B = closed_form_ab(g, gn, data.a, ridge=self.ridge)
+        check_lifted_rank(g, data.a, affine=self.affine)
+        self._A, self._B, self._d = closed_form_ab(g, gn, data.a, ridge=self.ridge, affine=self.affine)
         self._C = np.diag(self._scale)
         return self
 
@@ -122,13 +126,14 @@ class DMDc(PredictorMixin):
         """Write the model atomically as ``.npz``."""
         self._require_fitted()
         return _save_npz(Path(path), {"format": np.array(_NPZ_FORMAT), "kind": np.array("dmdc"),
-                                      "A": self._A, "B": self._B, "C": self._C, "scale": self._scale,
-                                      "ridge": np.array(self.ridge)})
+                                      "A": self._A, "B": self._B, "C": self._C, "d": self._d,
+                                      "scale": self._scale, "ridge": np.array(self.ridge),
+                                      "affine": np.array(self.affine)})
 
     @classmethod
     def _from_arrays(cls, z: dict) -> "DMDc":
-        m = cls(ridge=float(z["ridge"]))
-        m._A, m._B, m._C, m._scale = z["A"], z["B"], z["C"], z["scale"]
+        m = cls(ridge=float(z["ridge"]), affine=bool(z["affine"]))
+        m._A, m._B, m._C, m._d, m._scale = z["A"], z["B"], z["C"], z["d"], z["scale"]
         return m
 
 
@@ -149,6 +154,8 @@ class EDMDcParams:
         Relative Tikhonov weight in eq. (12).
     seed : int
         Seed for the choice of RBF centres.
+    affine : bool
+        Add the constant term ``d`` to eq. (3) (see :class:`DMDc`).
     """
 
     kind: str = "poly"
@@ -156,6 +163,7 @@ class EDMDcParams:
     n_rbf: int = 20
     ridge: float = 1e-8
     seed: int = 0
+    affine: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in ("poly", "rbf"):
@@ -183,7 +191,7 @@ class EDMDc(DMDc):
         self.params = params if params is not None else EDMDcParams()
         if not isinstance(self.params, EDMDcParams):
             raise C3DInputError(f"params must be EDMDcParams, got {type(self.params).__name__}")
-        super().__init__(ridge=self.params.ridge)
+        super().__init__(ridge=self.params.ridge, affine=self.params.affine)
         self._exponents: np.ndarray | None = None
         self._centres: np.ndarray | None = None
         self._width = 1.0
@@ -242,8 +250,8 @@ class EDMDc(DMDc):
             self._exponents = None
         check_training_data(data.nu, data.a, r=self.r)
         g, gn = self._lift_impl(data.nu), self._lift_impl(data.nu_next)
-        check_lifted_rank(g, data.a, what="EDMDc dictionary on the training data")
-        self._A, self._B = closed_form_ab(g, gn, data.a, ridge=self.ridge)
+        check_lifted_rank(g, data.a, affine=self.affine, what="EDMDc dictionary on the training data")
+        self._A, self._B, self._d = closed_form_ab(g, gn, data.a, ridge=self.ridge, affine=self.affine)
         self._C = np.hstack([np.diag(self._scale), np.zeros((3, self.r - 3))])
         return self
 
@@ -252,7 +260,7 @@ class EDMDc(DMDc):
         self._require_fitted()
         p = self.params
         arrays = {"format": np.array(_NPZ_FORMAT), "kind": np.array("edmdc"), "A": self._A, "B": self._B,
-                  "C": self._C, "scale": self._scale, "dict_kind": np.array(p.kind), "degree": np.array(p.degree),
+                  "C": self._C, "d": self._d, "affine": np.array(p.affine), "scale": self._scale, "dict_kind": np.array(p.kind), "degree": np.array(p.degree),
                   "n_rbf": np.array(p.n_rbf), "ridge": np.array(p.ridge), "seed": np.array(p.seed),
                   "width": np.array(self._width)}
         if self._exponents is not None:
@@ -265,8 +273,8 @@ class EDMDc(DMDc):
     @classmethod
     def _from_arrays(cls, z: dict) -> "EDMDc":
         m = cls(EDMDcParams(kind=str(z["dict_kind"]), degree=int(z["degree"]), n_rbf=int(z["n_rbf"]),
-                            ridge=float(z["ridge"]), seed=int(z["seed"])))
-        m._A, m._B, m._C, m._scale = z["A"], z["B"], z["C"], z["scale"]
+                            ridge=float(z["ridge"]), seed=int(z["seed"]), affine=bool(z["affine"])))
+        m._A, m._B, m._C, m._d, m._scale = z["A"], z["B"], z["C"], z["d"], z["scale"]
         m._width = float(z["width"])
         if "exponents" in z:
             m._exponents = z["exponents"]
