@@ -307,6 +307,7 @@ def calibration_report(
     margin: float = 1.1,
     delay_candidates: Sequence[int] | None = None,
     set_scales: bool = True,
+    prime_streams: Sequence[object] | None = None,
 ) -> CalibrationReport:
     """Calibrate thresholds (and scales, optionally the input delay) on nominal streams.
 
@@ -331,6 +332,10 @@ def calibration_report(
     set_scales : bool
         Set ``state_scale`` / ``input_scale`` to the data's standard deviations
         (only where ``base`` leaves them ``None``; not for a lifted state).
+    prime_streams : sequence, optional
+        Streams that prime the reference (e.g. the excitation data a model was trained on);
+        then every stream of ``nominal_streams`` is monitored (e.g. station keeping) and
+        ``prime_fraction`` is not used. Scales and delay come from ``prime_streams``.
 
     Returns
     -------
@@ -347,9 +352,12 @@ def calibration_report(
     if not (0.0 < prime_fraction < 1.0):
         raise DetectorInputError(f"prime_fraction: must be in (0, 1), got {prime_fraction!r}")
     streams = _as_streams(nominal_streams, params)
+    primers = None if prime_streams is None else _as_streams(prime_streams, params)
     dt = streams[0].dt
+    if primers is not None and primers[0].dt != dt:
+        raise DetectorInputError("prime_streams: must share dt with nominal_streams")
     if set_scales:
-        sx, su = _scales(streams)
+        sx, su = _scales(streams if primers is None else primers)
         changes: dict = {}
         if params.state_scale is None and params.lift is None:
             changes["state_scale"] = sx
@@ -357,7 +365,9 @@ def calibration_report(
             changes["input_scale"] = su
         if changes:
             params = dataclasses.replace(params, **changes)
-    if len(streams) == 1:
+    if primers is not None:
+        prime, monitor = primers, streams
+    elif len(streams) == 1:
         prime, monitor = streams, streams
     else:
         n_prime = min(max(1, int(round(prime_fraction * len(streams)))), len(streams) - 1)
@@ -404,7 +414,8 @@ def calibrate(nominal_streams: Sequence[object], target_per_hour: float, *,
               base: DetectorParams | None = None, prime_fraction: float = 0.5,
               block_s: float = 60.0, margin: float = 1.1,
               delay_candidates: Sequence[int] | None = None,
-              set_scales: bool = True) -> DetectorParams:
+              set_scales: bool = True,
+              prime_streams: Sequence[object] | None = None) -> DetectorParams:
     """Settings whose thresholds give ``target_per_hour`` false alarms on nominal data.
 
     See :func:`calibration_report` (this returns its ``params``) and the module docstring
@@ -428,4 +439,5 @@ def calibrate(nominal_streams: Sequence[object], target_per_hour: float, *,
     """
     return calibration_report(nominal_streams, target_per_hour, base=base,
                               prime_fraction=prime_fraction, block_s=block_s, margin=margin,
-                              delay_candidates=delay_candidates, set_scales=set_scales).params
+                              delay_candidates=delay_candidates, set_scales=set_scales,
+                              prime_streams=prime_streams).params

@@ -44,6 +44,8 @@ __all__ = [
     "StreamResult",
     "evaluate",
     "EvaluationSummary",
+    "nominal_model_controller",
+    "matched_filter_delay",
 ]
 
 #: Change kinds evaluated, and the vessel change class each maps to.
@@ -416,3 +418,48 @@ def evaluate(template, *, change_streams: Sequence[Stream], nominal_streams: Seq
         false_alarms_per_hour=round(fa / hours, 4) if hours > 0 else math.nan,
         update_us=round(1e6 * wall / max(updates, 1), 3),
     )
+
+
+def matched_filter_delay(*, seed: int, kind: str, change_time_s: float, duration_s: float,
+                         snr: float = 5.0, excitation=None, scenario="nominal",
+                         change_scenario="motor_rudder_load") -> float:
+    """Reference delay of an ideal detector that knows the nominal and the changed vessel.
+
+    The stream of :func:`excited_stream` is simulated twice with the same seed and
+    commands, with and without the change; the true velocities differ by
+    :math:`\\delta_k`. A matched filter for that known signature, on measurements with the
+    scenario's sensor noise :math:`\\sigma` (per channel), has a signal-to-noise ratio
+    :math:`\\sqrt{\\sum_{j \\le k} \\|\\delta_j / \\sigma\\|^2}` at step k. The returned delay is
+    when it first reaches ``snr`` (5 by default, about what a false-alarm rate below one per
+    hour at 10 Hz requires). This is a reference, not a bound for detectors that do not know
+    the change: they must also search over changes and learn the nominal model from data.
+
+    Returns
+    -------
+    float
+        Seconds after the change (``inf`` if never reached within ``duration_s``).
+    """
+    from c3d_asv.excitation import RandomWalk
+
+    sc = _load(scenario)
+    plants = [_plant(sc, ()), _plant(sc, scenario_changes(kind=kind, time_s=change_time_s,
+                                                          scenario=change_scenario))]
+    n = int(round(duration_s / plants[0].control_dt))
+    ex = excitation if excitation is not None else RandomWalk()
+    a = ex.generate(n_steps=n, control_dt=plants[0].control_dt, seed=int(seed) + 1_000_003)
+    truths = []
+    for plant in plants:
+        plant.reset(seed=int(seed), initial_pose=sc.initial_pose)
+        rows = np.empty((n, 3))
+        times = np.empty(n)
+        for k in range(n):
+            plant.step(a[k])
+            rows[k] = plant.truth.nu
+            times[k] = plant.truth.t
+        truths.append(rows)
+    sigma = np.array([sc.sensors.velocity_std_mps, sc.sensors.velocity_std_mps, sc.sensors.yaw_rate_std_radps])
+    sigma = np.where(sigma > 0, sigma, 1e-12)
+    dev = (truths[1] - truths[0]) / sigma
+    cum = np.sqrt(np.cumsum(np.sum(dev * dev, axis=1)))
+    hit = np.nonzero(cum >= snr)[0]
+    return float(times[hit[0]] - change_time_s) if hit.size else math.inf
