@@ -81,16 +81,20 @@ def plot_excitation(commands: np.ndarray, *, control_dt: float, path: str | os.P
     ax1.legend(loc="upper right", fontsize=8)
     ax1.set_title("Random-walk excitation")
     freqs = np.fft.rfftfreq(len(a), d=control_dt)
+    tops = [1e-12]
     for j, name in enumerate(("port", "starboard")):
         x = a[:, j] - a[:, j].mean()
         psd = (np.abs(np.fft.rfft(x)) ** 2) * control_dt / len(a)  # one-sided periodogram / 2, 1/Hz
         ax2.loglog(freqs[1:], psd[1:], lw=0.7, alpha=0.7, label=f"{name} (periodogram)")
+        tops.append(float(psd[1:].max()))
     if params is not None:
         f = freqs[1:]
         ax2.loglog(f, params.spectrum(f), "k", lw=1.5, label="design spectrum")
         ax2.axvline(params.corner_hz, color="k", ls=":", lw=1.0)
     for i, p in enumerate(poles_hz):
-        ax2.axvline(p, color="C3", ls="--", lw=1.0, label="vessel poles" if i == 0 else None)
+        ax2.axvline(p, color="C3", ls="--", lw=1.0, label="identified poles" if i == 0 else None)
+    top = max(tops)
+    ax2.set_ylim(top * 1e-6, top * 3.0)  # hide the hold's sinc zeros
     ax2.set_xlabel("frequency (Hz)")
     ax2.set_ylabel("power spectral density (1/Hz)")
     ax2.legend(loc="lower left", fontsize=8)

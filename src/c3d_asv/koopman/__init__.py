@@ -5,7 +5,10 @@ fast numpy inference and linear baselines.
 - :class:`DeepKoopman`, :class:`DKRParams`: the DKR with closed-form ``A, B, C`` (eqs. (3)-(13)).
 - :class:`FastKoopman`: numpy-only lifting and step for the control loop.
 - :class:`DMDc`, :class:`EDMDc`, :class:`EDMDcParams`: baselines with the same interface.
-- :func:`prediction_rmse`, :func:`prediction_report`: multi-step open-loop errors.
+- :func:`prediction_rmse`, :func:`prediction_report`: multi-step open-loop errors;
+  :func:`linear_input_floor`: the lowest error any model linear in the inputs can reach.
+- :mod:`c3d_asv.koopman.plots`: :func:`~c3d_asv.koopman.plots.plot_predictions`,
+  :func:`~c3d_asv.koopman.plots.plot_training`.
 - :func:`load_model`: read any saved model.
 """
 
@@ -15,7 +18,7 @@ from c3d_asv.koopman.dkr import DeepKoopman, DKRParams, TrainingHistory
 from c3d_asv.koopman.fast import FastKoopman
 from c3d_asv.koopman.io import load_model
 from c3d_asv.koopman.linear import DMDc, EDMDc, EDMDcParams
-from c3d_asv.koopman.metrics import prediction_report, prediction_rmse
+from c3d_asv.koopman.metrics import linear_input_floor, prediction_report, prediction_rmse
 
 __all__ = [
     "CSV_HEADER",
@@ -29,6 +32,7 @@ __all__ = [
     "TrainingHistory",
     "TransitionSet",
     "collect",
+    "linear_input_floor",
     "load_model",
     "prediction_report",
     "prediction_rmse",

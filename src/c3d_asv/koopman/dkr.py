@@ -136,7 +136,7 @@ class DKRParams:
     lr: float = 3e-3
     weight_decay: float = 0.0
     epochs: int = 300
-    retrain_epochs: int = 150
+    retrain_epochs: int = 100
     patience: int = 60
     eval_every: int = 5
     val_fraction: float = 0.2
