@@ -16,7 +16,9 @@ the paper's sensor noise, changes and faults left out):
 - ``train_wall_s``: wall time of ``DeepKoopman.fit`` on the 120 s (one torch thread), median;
 - ``retrain_wall_s``: wall time of ``retrain`` (warm start) on 60 s of data recorded after the
   ``motor`` scenario's change (right motor efficiency 0.8), median;
-- ``lift_us``: ``FastKoopman.lift`` of one velocity, median per call, microseconds;
+- ``lift_us``: ``FastKoopman.lift`` of one velocity, per call, microseconds: the best of 7
+  timing runs (the usual estimate of the intrinsic cost on a shared machine; the median is
+  reported as ``lift_us_median``);
 - ``floor_10s``: the error floor of *any* model linear in the inputs
   (:func:`~c3d_asv.koopman.metrics.linear_input_floor`, fitted on 3000 s of data), for
   reading the goal "dkr 30 % below the better baseline" against what eq. (3) allows.
@@ -117,9 +119,10 @@ def _run(*, quick: bool) -> dict:
     nu = test.nu[len(test) // 2].copy()
     fast.lift(nu)
     number = 2000 if quick else 20000
-    lift_us = statistics.median(timeit.repeat(lambda: fast.lift(nu), number=number, repeat=5)) / number * 1e6
-    step_us = statistics.median(
-        timeit.repeat(lambda: fast.step(fast.lift(nu), np.zeros(2)), number=number, repeat=5)) / number * 1e6
+    lift_runs = [t / number * 1e6 for t in timeit.repeat(lambda: fast.lift(nu), number=number, repeat=7)]
+    step_runs = [t / number * 1e6 for t in
+                 timeit.repeat(lambda: fast.step(fast.lift(nu), np.zeros(2)), number=number, repeat=7)]
+    lift_us, step_us = min(lift_runs), min(step_runs)
 
     mean = {name: {h: float(np.mean([r[h] for r in runs])) for h in _HORIZONS} for name, runs in results.items()}
     all_10s = {name: round(v[100], 4) for name, v in mean.items()}
@@ -137,6 +140,7 @@ def _run(*, quick: bool) -> dict:
         "retrain_wall_s": round(statistics.median(retrain_walls), 3),
         "lift_us": round(lift_us, 2),
         "rmse_10s": rmse_10s,
+        "lift_us_median": round(statistics.median(lift_runs), 2),
         "lift_and_step_us": round(step_us, 2),
         "rmse": {name: {str(h): round(v, 4) for h, v in hs.items()} for name, hs in mean.items()},
         "rmse_10s_per_seed": {name: [round(r[100], 4) for r in runs] for name, runs in results.items()},
