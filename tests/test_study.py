@@ -217,7 +217,7 @@ def test_problem_list_names_each_kind_of_trouble():
     probs = [p["problem"] for p in run_problems(runs, [], detecting=("c3d",))]
     assert any("never within 2 m" in p for p in probs)
     assert any("3 invalid" in p for p in probs)
-    assert any("1 false alarm(s) at 50.0 s" in p for p in probs)
+    assert any("1 false alarm(s) (detections at 50.0 s)" in p for p in probs)
     assert any("change at 2.0 s not detected" in p for p in probs)
     assert any("retrain(s) rejected (worse fit)" in p for p in probs)
     assert any("failsafe" in p for p in probs) and any("riccati_failed" in p for p in probs)

@@ -124,13 +124,14 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def plot_before_after(logs: dict[str, dict[str, np.ndarray]], *, goal: Sequence[float], path: str | Path,
-                      title: str, radii: Sequence[float] = (2.0, 4.0)) -> Path:
+                      title: str, radii: Sequence[float] = (2.0, 4.0),
+                      emphasis_from_s: dict[str, float] | None = None) -> Path:
     """Paths of several runs of one test on one axis, with the goal and the circles.
 
     Parameters
     ----------
     logs : dict of label to log columns
-        Each with ``x``, ``y`` (m).
+        Each with ``t`` (s), ``x``, ``y`` (m).
     goal : (x, y, psi)
         Goal pose (m, m, rad).
     path : path
@@ -138,21 +139,34 @@ def plot_before_after(logs: dict[str, dict[str, np.ndarray]], *, goal: Sequence[
     title : str
     radii : sequence of float
         Circles about the goal, m.
+    emphasis_from_s : dict of label to float, optional
+        Draw a run's path thin before this time and thick after it (e.g. after its last
+        model swap: the path flown with the retrained model), s.
     """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.0, 6.0))
+    emphasis_from_s = emphasis_from_s or {}
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
     for i, (label, log) in enumerate(logs.items()):
-        ax.plot(log["x"], log["y"], lw=1.2, color=_colour(label, i), label=label)
-        ax.plot(log["x"][:1], log["y"][:1], "o", color=_colour(label, i), ms=4)
+        colour = _colour(label, i)
+        t0 = emphasis_from_s.get(label)
+        if t0 is not None and "t" in log and np.any(log["t"] >= t0):
+            k = int(np.searchsorted(log["t"], t0))
+            ax.plot(log["x"][: k + 1], log["y"][: k + 1], lw=0.8, color=colour, alpha=0.45,
+                    label=f"{label} until {t0:.0f} s")
+            ax.plot(log["x"][k:], log["y"][k:], lw=1.8, color=colour, label=f"{label} after {t0:.0f} s")
+        else:
+            ax.plot(log["x"], log["y"], lw=1.4, color=colour, label=label)
+        ax.plot(log["x"][:1], log["y"][:1], "o", color=colour, ms=4)
     gx, gy, gpsi = goal
-    for radius, colour in zip(radii, ("tab:red", "tab:green", "tab:purple")):
-        ax.add_patch(plt.Circle((gx, gy), radius, fill=False, color=colour, ls="--", label=f"{radius:g} m"))
+    for radius, style in zip(radii, ("--", ":", "-.")):
+        ax.add_patch(plt.Circle((gx, gy), radius, fill=False, color="black", ls=style, lw=1.0,
+                                label=f"{radius:g} m"))
     ax.plot([gx], [gy], marker="*", color="k", ms=12, ls="none", label="goal")
     ax.arrow(gx, gy, 1.5 * math.cos(gpsi), 1.5 * math.sin(gpsi), width=0.06, color="k")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -162,6 +176,7 @@ def plot_before_after(logs: dict[str, dict[str, np.ndarray]], *, goal: Sequence[
 
 
 def _external(module: str, attr: str):
+    """``module.attr`` if the module and the attribute exist, else None."""
     try:
         return getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError):
@@ -225,35 +240,127 @@ def make_figures(config, *, results: dict[str, Any], out_dir: str | Path, scenar
                     logs[c] = read_log(p)
             if not logs:
                 return f"no log of c3d-nominal or c3d on {test} (seed {artefact_seed})"
-            return plot_before_after(logs, goal=by_name[test].goal, path=figdir / name,
-                                     title=f"{test}: C3D before (c3d-nominal) and after retraining (c3d)")
+            run = next((r for r in results["runs"] if r["test"] == test and r["controller"] == "c3d"
+                        and r["seed"] == artefact_seed), None)
+            swaps = (run or {}).get("model_swaps_s") or []
+            emphasis = {"c3d": max(swaps)} if swaps else {}
+            return plot_before_after(logs, goal=by_name[test].goal, path=figdir / name, emphasis_from_s=emphasis,
+                                     title=f"{test}, seed {artefact_seed}: C3D before (c3d-nominal) and after "
+                                           f"retraining (c3d)")
 
         attempt(name, before_after)
 
     attempt("detector_*.png", lambda: _detector_figures(config, results=results, out=out, scenarios=scenarios,
                                                         seed=artefact_seed))
-    attempt("excitation.png", lambda: _excitation_figure(figdir / "excitation.png"))
+    attempt("excitation.png", lambda: _excitation_figure(figdir / "excitation.png", scenario=scenarios[0]))
     attempt("step_response.png", lambda: _step_response_figure(figdir / "step_response.png",
                                                                scenario=scenarios[0]))
     return figs
+
+
+def _close(fig) -> None:
+    if fig is not None and hasattr(fig, "savefig"):
+        _plt().close(fig)
 
 
 def _detector_figures(config, *, results, out: Path, scenarios, seed) -> list[Path] | str:
     plot = _external("c3d_asv.detection", "plot_detector")
     if plot is None:
         return "c3d_asv.detection.plot_detector is not available"
-    return "detector figure not wired yet"
+    from c3d_asv.experiments.study import run_dir
+
+    detecting = [c for c in results["config"]["detecting_controllers"] if c in results["config"]["controllers"]]
+    if not detecting:
+        return "no detecting controller in this study"
+    if seed is None:
+        return "no artefact seed among the study's seeds (no logs)"
+    ctrl = detecting[0]
+    written: list[Path] = []
+    missing: list[str] = []
+    for sc in scenarios:
+        info = results["tests"][sc.name]
+        during = [c for c in info["change_times_s"] if 0.0 < c < info["duration_s"]]
+        if not during:
+            continue
+        log_path = run_dir(out, test=sc.name, controller=ctrl, seed=seed) / "log.csv"
+        if not log_path.is_file():
+            missing.append(sc.name)
+            continue
+        log = read_log(log_path)
+        if "detector_statistic" not in log or "detector_threshold" not in log:
+            missing.append(f"{sc.name} (no detector columns in the log)")
+            continue
+        run = next((r for r in results["runs"] if r["test"] == sc.name and r["controller"] == ctrl
+                    and r["seed"] == seed), None)
+        detections = [d for d in (run or {}).get("detection_times_s") or [] if d >= during[0]]
+        detection = detections[0] if detections else None
+        thr = log["detector_threshold"]
+        t = log["t"]
+        # the threshold in force at the alarm (or at the change, when there was none)
+        at = detection if detection is not None else during[0]
+        k = int(min(np.searchsorted(t, at), len(t) - 1))
+        threshold = float(thr[k]) if math.isfinite(thr[k]) else float(np.nanmedian(thr))
+        path = out / "figures" / f"detector_{sc.name}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig = plot(t, log["detector_statistic"], threshold, during[0], detection, path,
+                   title=f"{sc.name}: change point detector of {ctrl} (seed {seed})")
+        _close(fig)
+        written.append(path)
+    if missing and not written:
+        return f"no {ctrl} log with a detector statistic for {', '.join(missing)}"
+    return written
 
 
-def _excitation_figure(path: Path) -> Path | str:
-    plot = _external("c3d_asv.excitation", "plot_excitation")
+def _excitation_figure(path: Path, *, scenario) -> Path | str:
+    """The random walk that trained the nominal model, its spectrum and the vessel's poles."""
+    plot = _external("c3d_asv.excitation", "plot_excitation") or _external("c3d_asv.excitation.plots",
+                                                                          "plot_excitation")
     if plot is None:
         return "c3d_asv.excitation.plot_excitation is not available"
-    return "excitation figure not wired yet"
+    from c3d_asv.control.factory import ControllerSettings
+    from c3d_asv.excitation import RandomWalk
+
+    training = ControllerSettings().nominal
+    _, rw = training.resolved()
+    n = int(round(training.duration_s / scenario.control_dt))
+    commands = RandomWalk(rw).generate(n_steps=n, control_dt=scenario.control_dt, seed=training.seed)
+    poles: tuple[float, ...] = ()
+    fit = _step_fit(scenario)
+    if not isinstance(fit, str):
+        poles = tuple(float(p) for p in fit[1].poles_hz)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return plot(commands, control_dt=scenario.control_dt, path=path, params=rw, poles_hz=poles)
+
+
+_STEP_CACHE: dict[str, Any] = {}
+
+
+def _step_fit(scenario):
+    """A forward-thrust step test on the nominal vessel in calm water, and its fit."""
+    key = repr((scenario.params, scenario.physics_dt, scenario.control_dt, scenario.sensors))
+    if key in _STEP_CACHE:
+        return _STEP_CACHE[key]
+    run_step_test = _external("c3d_asv.excitation.step_response", "run_step_test")
+    fit_step_response = _external("c3d_asv.excitation.step_response", "fit_step_response")
+    if run_step_test is None or fit_step_response is None:
+        return "c3d_asv.excitation.step_response (run_step_test, fit_step_response) is not available"
+    from c3d_asv.vessel import Simulator
+
+    plant = Simulator(params=scenario.params, physics_dt=scenario.physics_dt, control_dt=scenario.control_dt,
+                      sensors=scenario.sensors)
+    test = run_step_test(plant, command=1.0, before=0.0, seed=0)
+    _STEP_CACHE[key] = (test, fit_step_response(test))
+    return _STEP_CACHE[key]
 
 
 def _step_response_figure(path: Path, *, scenario) -> Path | str:
-    plot = _external("c3d_asv.excitation", "plot_step_response")
+    plot = _external("c3d_asv.excitation", "plot_step_response") or _external("c3d_asv.excitation.plots",
+                                                                             "plot_step_response")
     if plot is None:
         return "c3d_asv.excitation.plot_step_response is not available"
-    return "step response figure not wired yet"
+    got = _step_fit(scenario)
+    if isinstance(got, str):
+        return got
+    test, fit = got
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return plot(test, fit, path=path)

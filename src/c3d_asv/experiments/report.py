@@ -199,7 +199,7 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
         if r.get("invalid_commands"):
             add(r, f"{r['invalid_commands']} invalid (non-finite) commands replaced by zero thrust")
         if r.get("false_alarms"):
-            add(r, f"{r['false_alarms']} false alarm(s) at {_fmt_times(r.get('detection_times_s'))}")
+            add(r, f"{r['false_alarms']} false alarm(s) (detections at {_fmt_times(r.get('detection_times_s'))})")
         if r.get("controller") in detecting and _changes_during_run(r) and r.get("detection_delay_s") is None:
             add(r, f"change at {_fmt_times(_changes_during_run(r))} not detected")
         rejected = [x for x in r.get("retrains") or [] if not x.get("accepted")]

@@ -336,19 +336,28 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     ----------
     name : {"pid", "c3d-nominal", "c3d", "oracle"}
     scenario : Scenario
-        The test (vessel, control period, manual retrain times).
+        The test: its vessel *before* any change is the nominal vessel of the Koopman model.
     plant : Simulator
-        The plant of this run (the oracle reads its true configuration).
+        The plant of this run (its control period; the oracle reads its true configuration).
     seed : int
-        Evaluation seed; the controller derives its own randomness (excitation) from it.
+        Evaluation seed: also seeds the supervisor's random-walk excitation, so that the
+        seeds are independent repetitions of the whole closed loop.
     quick : bool
-        Shortened settings for CI.
+        Unused: quick studies shorten the runs, not the controllers' settings.
+
+    Notes
+    -----
+    The nominal model and the detector calibration are cached on disk by the control layer
+    (:func:`c3d_asv.control.supervisor.nominal_model`); :func:`prepare` fills the cache
+    before a study fans out, so every worker loads them.
     """
-    try:
-        from c3d_asv.control import make_controller
-    except ImportError as exc:
-        raise C3DInputError(f"controllers are not available in this installation ({exc})") from None
-    return make_controller(name, scenario=scenario, plant=plant, seed=seed, quick=quick)
+    del quick
+    from c3d_asv.control.factory import ControllerSettings, make_controller
+
+    settings = ControllerSettings()
+    if name == "c3d":
+        settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed)))
+    return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
 
 
 def execute_run(spec: RunSpec) -> RunOutput:
@@ -562,15 +571,27 @@ def _prepare(config: StudyConfig, *, scenarios: Sequence[Scenario], controllers:
 
 
 def prepare(controllers: Sequence[str], *, scenarios: Sequence[Scenario], quick: bool = False) -> None:
-    """Build what the project's controllers share before a study fans out.
+    """Build what the project's controllers share, once, before a study fans out.
 
-    Calls ``c3d_asv.control.prepare`` when the control layer provides one (it trains the
-    nominal Koopman model once and caches it on disk, where every worker finds it).
+    For each distinct nominal vessel (and control and physics periods) among ``scenarios``,
+    building a ``c3d`` controller trains the nominal deep Koopman model and calibrates the
+    detector, both cached on disk by the control layer; the workers then load them instead
+    of each training its own.
     """
-    try:
-        control = importlib.import_module("c3d_asv.control")
-    except ImportError:  # pragma: no cover - control is part of the package
+    del quick
+    learning = [c for c in ("c3d", "c3d-nominal") if c in controllers]
+    if not learning:
         return
-    hook = getattr(control, "prepare", None)
-    if hook is not None:
-        hook(tuple(controllers), scenarios=tuple(scenarios), quick=quick)
+    seen = set()
+    for sc in scenarios:
+        if sc.plant_path is not None:
+            continue
+        key = (repr(sc.params), sc.control_dt, sc.physics_dt)
+        if key in seen:
+            continue
+        seen.add(key)
+        plant = sc.make_plant(changes=False, faults=False)
+        controller = build_controller(learning[0], scenario=sc, plant=plant, seed=0)
+        close = getattr(controller, "close", None)
+        if close is not None:
+            close()

@@ -1,0 +1,120 @@
+"""``c3d run`` and ``c3d reproduce --quick`` with the project's own controllers, on the simulator.
+
+The quick study here is cut to two tests (one unchanged, one with a change during the run) to
+keep the suite fast; the CI entry runs the whole quick study the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import pytest
+
+from c3d_asv.cli import main
+from c3d_asv.experiments.report import SCHEMA, STATISTICS
+
+CONTROLLERS = ("pid", "c3d-nominal", "c3d", "oracle")
+
+
+def _png(path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", path
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("quick")
+    code = main(["reproduce", "--quick", "--tests", "nominal,motor", "--jobs", "1", "--no-progress",
+                 "--out", str(out)])
+    return out, code
+
+
+def test_run_command_writes_metrics_log_and_figure(tmp_path, capsys):
+    assert main(["run", "motor", "--controller", "pid", "--seed", "3", "--duration", "40",
+                 "--out", str(tmp_path)]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["seed"] == 3 and metrics["controller"] == "pid" and metrics["scenario"] == "motor"
+    assert metrics["duration_s"] == 40.0 and metrics["change_times_s"] == [2.0]
+    assert shown["mean_distance_error_m"] == metrics["mean_distance_error_m"]
+    header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
+    assert header[:4] == ["t", "x", "y", "psi"] and "a_port" in header
+    assert len((tmp_path / "log.csv").read_text().splitlines()) == 402  # header + 0..40 s at 10 Hz
+    assert _png(tmp_path / "trajectory.png")[0] > 200
+
+
+def test_run_command_rejects_an_unknown_controller_in_one_line(tmp_path, capsys):
+    assert main(["run", "motor", "--controller", "lqg", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lqg" in err[0] and "c3d-nominal" in err[0]
+
+
+def test_reproduce_rejects_tuning_seeds_and_a_lonely_scheduler(tmp_path, capsys):
+    assert main(["reproduce", "--seeds", "1001", "--out", str(tmp_path)]) == 2
+    assert "below 1000" in capsys.readouterr().err
+    assert main(["reproduce", "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path)]) == 2
+    assert "--executor dask" in capsys.readouterr().err
+    assert not (tmp_path / "results.json").exists()
+
+
+def test_quick_study_json_schema(quick):
+    out, code = quick
+    assert code == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["schema"] == SCHEMA and res["seeds"] == [0] and res["config"]["quick"] is True
+    assert res["config"]["duration_s"] == 80.0
+    assert {(r["test"], r["controller"]) for r in res["runs"]} == {
+        (t, c) for t in ("nominal", "motor") for c in CONTROLLERS}
+    for r in res["runs"]:
+        assert r["duration_s"] == 80.0 and r["seed"] == 0 and r["invalid_commands"] == 0
+    for t in ("nominal", "motor"):
+        for c in CONTROLLERS:
+            entry = res["summary"][t][c]
+            for stat in STATISTICS:
+                assert set(entry[stat]) == {"mean", "sem", "n"}
+                assert entry[stat]["sem"] is None  # one seed: no standard error
+            assert entry["runs"] == 1
+    # the oracle, a cascade on the true model, holds station within 2 m on the unchanged test
+    assert res["summary"]["nominal"]["oracle"]["mean_distance_error_m"]["mean"] < 2.0
+    # the motor change happens during the run: c3d's detector sees it (a delay, or a listed miss)
+    motor = res["summary"]["motor"]["c3d"]
+    assert motor["detection_delay_s"]["n"] == 1 or motor["missed_detections"] == 1
+    assert res["timing"]["computed"] == 8 and res["timing"]["reused"] == 0
+
+
+def test_quick_study_figures_are_non_empty_pngs(quick):
+    out, _ = quick
+    res = json.loads((out / "results.json").read_text())
+    names = {p.split("/")[-1] for p in res["figures"]}
+    assert {"errors_simulation.png", "trajectories_motor.png", "detector_motor.png", "excitation.png",
+            "step_response.png"} <= names, res["figure_problems"]
+    for rel in res["figures"]:
+        w, h = _png(out / rel)
+        assert w > 300 and h > 200 and (out / rel).stat().st_size > 10_000
+
+
+def test_quick_study_report_tables_are_filled(quick):
+    out, _ = quick
+    text = (out / "report.md").read_text()
+    res = json.loads((out / "results.json").read_text())
+    rows = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 9 and cells[0] in ("nominal", "motor"):
+            rows[(cells[0], cells[1])] = cells
+    assert set(rows) == {(t, c) for t in ("nominal", "motor") for c in CONTROLLERS}
+    problems = {(p["test"], p["controller"]) for p in res["problems"]}
+    for (t, c), cells in rows.items():
+        scored = res["summary"][t][c]["scored"]
+        assert cells[-1] == f"{scored} / 1"
+        if scored:
+            float(cells[2]), float(cells[4])  # numbers in the error columns
+        else:
+            assert cells[2] == "n/a" and (t, c) in problems  # and the report says why
+    goal_rows = [ln for ln in text.split("## Goals")[1].split("##")[0].splitlines() if ln.startswith("| `")
+                 or ln.startswith("| no false") or ln.startswith("| whole")]
+    assert len(goal_rows) == len(res["goals"]) >= 10
+    assert all(("**pass**" in ln) or ("**FAIL**" in ln) or ("| n/a |" in ln) for ln in goal_rows)
+    assert "| detection delay, motor | 3.6 s |" in text
