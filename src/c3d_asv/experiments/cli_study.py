@@ -50,6 +50,10 @@ def _duration(text: str) -> float:
     return v
 
 
+def _seed_list(text: str) -> tuple[int, ...]:
+    return tuple(_seed(x.strip()) for x in text.split(",") if x.strip())
+
+
 def _names(text: str) -> tuple[str, ...]:
     out = tuple(x.strip() for x in text.split(",") if x.strip())
     if not out:
@@ -88,6 +92,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         controllers=args.controllers or PAPER_CONTROLLERS,
         seeds=tuple(range(n_seeds)),
         duration_s=duration,
+        artefact_seeds=args.artefact_seeds,
         quick=bool(args.quick),
     )
     executor = make_executor(args.executor, jobs=args.jobs, scheduler=args.scheduler)
@@ -132,5 +137,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--tests", type=_names, default=None, help="comma-separated subset of tests (default: all 8)")
     q.add_argument("--controllers", type=_names, default=None, help="comma-separated subset of controllers")
     q.add_argument("--duration", type=_duration, default=None, help="override every run's duration, s")
+    q.add_argument("--artefact-seeds", type=_seed_list, default=(0,),
+                   help="comma-separated seeds whose runs also write log.csv and trajectory.png (default 0)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     q.set_defaults(func=_reproduce)

@@ -17,7 +17,8 @@ Resuming. Each finished run is stored atomically (temporary file, then rename), 
 ``metrics.json`` last; ``metrics.json`` carries a key of what was run (scenario contents,
 controller, seed, duration, package version). A later call with the same ``DIR`` skips every
 run whose ``metrics.json`` is readable and has the matching key, so an interrupted study
-(Ctrl-C, a killed process, a power cut) loses only the runs that were in progress.
+(Ctrl-C, a killed process, a power cut) loses only the runs that were in progress. A finished
+run of an artefact seed without its ``log.csv`` (the artefact seeds changed) is run again.
 
 Workers return their outputs (metrics, and for artefact seeds the log and figure as bytes) to
 the calling process, which is the only writer; a Dask cluster therefore needs no shared file
@@ -499,6 +500,8 @@ def run_study(
         folder = run_dir(out, test=spec.test, controller=spec.controller, seed=spec.seed)
         _clean_stale(folder)
         done = load_finished(folder / "metrics.json", key=spec.key)
+        if done is not None and spec.artefacts and not (folder / "log.csv").is_file():
+            done = None  # asked for its log and figure now: run it again
         if done is not None:
             finished[i] = done
         else:
