@@ -21,14 +21,19 @@ one at a time):
 4. **Baselines**: river's ADWIN, PageHinkley and KSWIN on the standardised one-step
    residual of the same reference model, each tuned on the *calibrate* seeds for the same
    false-alarm target; also on the observer innovations.
-5. **Reference**: the delay at which a matched filter that knows the nominal and the changed
+5. **Ours with the known thrust curve** as the residual test's input features
+   (``input_map``; the vessel's GLF curve is in its parameters), 8 input lags: what a better
+   reference model buys (its Python ``input_map`` makes it slower per update).
+6. **Reference**: the delay at which a matched filter that knows the nominal and the changed
    vessel reaches SNR 5 (:func:`~c3d_asv.detection.evaluation.matched_filter_delay`).
-6. **Station keeping**: the same changes, 10 s into a run in which a cascade on the nominal
+7. **Station keeping**: the same changes, 10 s into a run in which a cascade on the nominal
    true model drives the vessel to the scenario's goal (about 15 m away) and keeps station
    there (its tracking error goes to the tracking test); thresholds recalibrated on
    station-keeping nominal runs of the calibrate seeds, reference primed on the prime data.
-7. ``update_us``: mean wall time of one ``CompositeDetector.update`` over all evaluation
-   streams (Python call included), with the 99th percentile from a dedicated loop.
+8. ``update_us``: mean wall time of one ``CompositeDetector.update`` (Python call included)
+   over a 200-s nominal stream, best of 5 passes (percentiles in ``ours.update_us_timing``;
+   the mean over every evaluation stream, with whatever else ran on the machine, is
+   ``ours.update_us_all_evaluation_streams``).
 
 ``quick=True`` uses fewer and shorter streams (numbers are then indicative only).
 """
@@ -68,19 +73,36 @@ SEEDS = {
 }
 
 
-def _timing(det, stream) -> dict:
-    """Per-update wall times (microseconds) of a copy of ``det`` over one stream."""
+def _timing(det, stream, *, repeats: int = 5) -> dict:
+    """Wall time of ``update`` on copies of ``det`` over one stream, microseconds.
+
+    ``mean`` is the best (smallest) over ``repeats`` passes of the mean per update (the
+    usual way to read a timing on a machine shared with other work: interference only adds
+    time); ``p50``/``p99``/``max`` are per-update percentiles of that best pass.
+    """
     nu, a, e = stream.nu, stream.a, stream.tracking_error
-    samples = []
     clock = time.perf_counter_ns
-    d = copy.deepcopy(det)
-    for k in range(a.shape[0]):
-        t0 = clock()
-        d.update(nu[k], a[k], nu[k + 1], float(e[k]))
-        samples.append(clock() - t0)
-    arr = np.asarray(samples, dtype=float) / 1000.0
+    best = None
+    for _ in range(repeats):
+        d = copy.deepcopy(det)
+        samples = np.empty(a.shape[0])
+        for k in range(a.shape[0]):
+            t0 = clock()
+            d.update(nu[k], a[k], nu[k + 1], float(e[k]))
+            samples[k] = clock() - t0
+        if best is None or samples.mean() < best.mean():
+            best = samples
+    arr = best / 1000.0
     return {"mean": round(float(arr.mean()), 3), "p50": round(float(np.median(arr)), 3),
-            "p99": round(float(np.quantile(arr, 0.99)), 3), "max": round(float(arr.max()), 3)}
+            "p99": round(float(np.quantile(arr, 0.99)), 3), "max": round(float(arr.max()), 3),
+            "repeats": repeats, "updates_per_pass": int(a.shape[0])}
+
+
+def prime_plant_curve():
+    """The thrust curve of the scenario's vessel (for the known-curve variant)."""
+    from c3d_asv.experiments.scenario import load_scenario
+
+    return load_scenario("nominal").params.curve
 
 
 def _summary(s) -> dict:
@@ -111,6 +133,21 @@ def run(*, quick: bool = False) -> dict:
     ours.prime(prime_pairs)
     res = evaluate(ours, change_streams=changes, nominal_streams=nominal)
     timing = _timing(ours, nominal[0])
+
+    # -- ours with the vessel's known thrust curve as input features (an option) ----------
+    curve = prime_plant_curve()
+    t_max = float(curve.thrust(1.0))
+
+    def thrust_features(a: np.ndarray) -> np.ndarray:
+        return curve.thrust(a) / t_max
+
+    curve_base = dataclasses.replace(DetectorParams(), input_map=thrust_features, residual_lags=8,
+                                     input_delay_steps=params.input_delay_steps)
+    rep_curve = calibration_report([s.as_triple() for s in cal], TARGET_PER_HOUR, base=curve_base,
+                                   prime_streams=[s.as_triple() for s in prime])
+    ours_curve = CompositeDetector(rep_curve.params)
+    ours_curve.prime(prime_pairs)
+    res_curve = evaluate(ours_curve, change_streams=changes, nominal_streams=nominal)
 
     # -- the paper's detector as written, and its statistic with a calibrated CUSUM ----------
     paper = CompositeDetector(DetectorParams.paper())
@@ -159,9 +196,13 @@ def run(*, quick: bool = False) -> dict:
         "delays_s": res.delays_s,
         "false_alarms_per_hour": res.false_alarms_per_hour,
         "nominal_hours": res.nominal_hours,
-        "update_us": res.update_us,
+        "update_us": timing["mean"],
         "baselines": baselines,
-        "ours": {**_summary(res), "update_us_loop": timing},
+        "ours": {**_summary(res), "update_us_timing": timing,
+                 "update_us_all_evaluation_streams": res.update_us},
+        "ours_known_thrust_curve": {**_summary(res_curve), "update_us": res_curve.update_us,
+                                    "residual_h": rep_curve.params.residual_h,
+                                    "settings": "input_map = thrust curve / T_max, residual_lags = 8"},
         "paper_rule_as_written": {**_summary(res_paper), "settings": "window test rho >= 2 OR tracking"},
         "paper_statistic_calibrated_cusum": {**_summary(res_theta), "cusum_h": rep_theta.params.cusum_h},
         "matched_filter_reference_delays_s": oracle,

@@ -208,7 +208,7 @@ class DetectorParams:
     residual_drift: float = 1.0
     residual_h: float = 12.0
     gap: int = 50
-    refit_every: int = 25
+    refit_every: int = 50
     min_reference: int = 300
     min_variance: int = 100
     forgetting: float = 1.0
