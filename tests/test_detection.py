@@ -381,3 +381,13 @@ def test_tracking_threshold_is_calibrated_from_recorded_errors():
     p = calibrate(streams, 1.0, base=DetectorParams(tests=("tracking",), n2=10))
     assert 0.0 < p.c2 < 0.05  # the window-mean difference of U(0, 0.02) noise is small
     assert dataclasses.replace(p, c2=0.15) != p
+
+
+def test_settings_round_trip_through_json():
+    import json
+
+    p = DetectorParams(tests=("theta", "residual"), c2=math.inf, state_scale=(0.5, 0.4, 0.2), residual_h=7.5)
+    q = DetectorParams.from_dict(json.loads(json.dumps(p.to_dict())))
+    assert q == p and q.c2 == math.inf and q.tests == ("theta", "residual")
+    with pytest.raises(DetectorInputError, match="window"):
+        DetectorParams.from_dict({"window": 3})

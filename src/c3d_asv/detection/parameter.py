@@ -272,6 +272,8 @@ class ParameterChangeDetector:
     @property
     def theta(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the last :math:`(\\hat\\Theta^{ref}_k, \\hat\\Theta^{test}_k)` on scaled data."""
+        if self._allocated_dim < 0:
+            raise DetectorInputError("theta: no data yet")
         return self._views["theta_ref"].copy(), self._views["theta_test"].copy()
 
     def __deepcopy__(self, memo: dict) -> "ParameterChangeDetector":

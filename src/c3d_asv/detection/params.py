@@ -302,3 +302,24 @@ class DetectorParams:
         out["lift"] = self.lift is not None
         out["input_map"] = self.input_map is not None
         return out
+
+    @classmethod
+    def from_dict(cls, data: dict, *, lift: Callable | None = None,
+                  input_map: Callable | None = None) -> "DetectorParams":
+        """Inverse of :meth:`to_dict` (``"inf"`` strings and lists accepted; callables given
+        separately). Unknown keys raise :class:`~c3d_asv.errors.DetectorInputError`."""
+        if not isinstance(data, dict):
+            raise DetectorInputError(f"detector: expected a mapping, got {type(data).__name__}")
+        known = set(cls.__dataclass_fields__) - {"lift", "input_map"}
+        values = {}
+        for key, value in data.items():
+            if key in ("lift", "input_map"):
+                continue
+            if key not in known:
+                raise DetectorInputError(f"detector.{key}: unknown setting; allowed: {', '.join(sorted(known))}")
+            if value == "inf":
+                value = math.inf
+            if key in ("tests", "state_scale", "input_scale") and isinstance(value, list):
+                value = tuple(value)
+            values[key] = value
+        return cls(**values, lift=lift, input_map=input_map)
