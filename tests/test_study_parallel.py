@@ -1,5 +1,6 @@
 """Executors and interruption: a study killed with SIGKILL resumes without recomputing or
-corrupting anything; the process pool and a real Dask cluster give the serial results.
+corrupting anything; the process pool (before the kill) and a real Dask cluster give the
+serial results.
 
 Runs use the test-only stand-in controllers of ``study_support`` on the real simulator.
 """
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from c3d_asv.experiments.executors import DaskExecutor, LocalExecutor, SerialExecutor
+from c3d_asv.experiments.executors import DaskExecutor, SerialExecutor
 from c3d_asv.experiments.study import StudyConfig, run_study
 
 import study_support
@@ -27,7 +28,7 @@ SRC = HERE.parent / "src"
 
 
 def _config(**kw) -> StudyConfig:
-    base = dict(tests=("motor",), controllers=("pid", "c3d"), seeds=tuple(range(3)), duration_s=20.0,
+    base = dict(tests=("motor",), controllers=("pid", "c3d"), seeds=tuple(range(8)), duration_s=20.0,
                 controller_factory=study_support.FACTORY, quick=True)
     base.update(kw)
     return StudyConfig(**base)
@@ -51,7 +52,7 @@ def _env() -> dict[str, str]:
     return env
 
 
-def test_sigkill_mid_study_then_resume_recomputes_nothing_finished(tmp_path):
+def test_sigkill_mid_study_then_resume_recomputes_nothing_finished(serial, tmp_path):
     out = tmp_path / "study"
     script = textwrap.dedent(f"""
         from c3d_asv.experiments.executors import LocalExecutor
@@ -82,8 +83,7 @@ def test_sigkill_mid_study_then_resume_recomputes_nothing_finished(tmp_path):
         assert json.loads(p.read_text())["study_key"]
     assert not (out / "results.json").exists()
 
-    cfg = _config(seeds=tuple(range(8)))
-    again = run_study(cfg, out_dir=out, executor=SerialExecutor(), progress=False)
+    again = run_study(_config(), out_dir=out, executor=SerialExecutor(), progress=False)
     assert again.reused == len(finished)
     assert again.computed == 16 - len(finished) and not again.failures
     for p, stamp in finished.items():
@@ -93,12 +93,8 @@ def test_sigkill_mid_study_then_resume_recomputes_nothing_finished(tmp_path):
     assert len(res["runs"]) == 16 and res["timing"]["reused"] == len(finished)
     resumed = next(g for g in res["goals"] if "whole default study" in g["goal"])
     assert resumed["pass"] is None
-
-
-def test_process_pool_gives_the_serial_results(serial, tmp_path):
-    pooled = run_study(_config(), out_dir=tmp_path, executor=LocalExecutor(jobs=2), progress=False, report=False)
-    assert pooled.computed == 6 and not pooled.failures
-    assert _comparable(pooled.runs) == _comparable(serial.runs)
+    # runs done by the pool before the kill and by this process after it: the serial results
+    assert _comparable(again.runs) == _comparable(serial.runs)
 
 
 def test_dask_local_cluster_gives_the_serial_results(serial, tmp_path, monkeypatch):
@@ -109,8 +105,8 @@ def test_dask_local_cluster_gives_the_serial_results(serial, tmp_path, monkeypat
         ex = DaskExecutor(scheduler=cluster.scheduler_address)
         got = run_study(_config(), out_dir=tmp_path, executor=ex, progress=False, report=False)
         assert ex.workers == 2
-    assert got.computed == 6 and not got.failures
+    assert got.computed == 16 and not got.failures
     assert _comparable(got.runs) == _comparable(serial.runs)
     # written by this process from what the workers returned
-    assert len(list(tmp_path.glob("runs/**/metrics.json"))) == 6
+    assert len(list(tmp_path.glob("runs/**/metrics.json"))) == 16
     assert len(list(tmp_path.glob("runs/**/log.csv"))) == 2  # seed 0 of each controller
