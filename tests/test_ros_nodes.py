@@ -2,7 +2,7 @@
 
 Each run starts its own ``rosmaster`` on a free loopback port (ROS_HOME / ROS_LOG_DIR in a
 temporary folder) and the frontseat, the backseat and ``rosbag record`` as separate processes,
-under simulated time (``/clock`` from the frontseat, accelerated 6x). Every process is stopped
+under simulated time (``/clock`` from the frontseat, accelerated 6-8x). Every process is stopped
 at teardown (SIGINT, then SIGKILL). Without ROS these tests fail with the install hint.
 
 Runs (module fixtures, each used by several tests):
@@ -41,6 +41,8 @@ FAILSAFE_S = 40.0
 DROPOUT = (20.0, 2.0)  # start, duration, s
 NAN = (32.0, 2.0)
 RETRAIN_AT_S = 10.0
+C3D_S = 400.0  # at most; the run ends at the retrain decision
+C3D_RETRAIN_AT_S = 1.0
 TOPICS = {
     "odom": "/wamv/sensors/position/p3d_wamv",
     "left": "/wamv/thrusters/left_thrust_cmd",
@@ -109,7 +111,13 @@ def _read_bag(path: Path) -> dict:
 
 
 def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str, mode: str,
-               retrain_at_s: float | None = None) -> dict:
+               retrain_at_s: float | None = None, until_event: str | None = None,
+               backseat_scenario: str = "nominal", speed: float = SPEED) -> dict:
+    """Run master, recorder, backseat, frontseat (and the retrain button); return log, bag, pids.
+
+    With ``until_event`` the run ends (SIGINT to the frontseat) as soon as the backseat's status
+    counts that controller event, at the latest after ``duration_s`` simulated seconds.
+    """
     from c3d_asv.ros.testing import RosMaster, c3d_argv
 
     work.mkdir(parents=True, exist_ok=True)
@@ -121,7 +129,7 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
         master.set_param("/use_sim_time", True)
         recorder = master.spawn(["rosbag", "record", "-O", str(bag), "/clock", *TOPICS.values()], name="rosbag")
         master.wait_for(subscribed=[TOPICS["odom"], TOPICS["left"], TOPICS["status"]], by=recorder, timeout_s=30)
-        backseat = master.spawn(c3d_argv("ros", "backseat", "--controller", controller, "--scenario", "nominal",
+        backseat = master.spawn(c3d_argv("ros", "backseat", "--controller", controller, "--scenario", backseat_scenario,
                                          "--sim-time", "--mode", mode), name="backseat", extra_env=env)
         # the recorder must be connected to the backseat's outputs before the run starts
         master.wait_for_connections(node="/c3d_backseat", topics=[TOPICS["left"], TOPICS["right"], TOPICS["status"]],
@@ -129,32 +137,46 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
         helper = None
         if retrain_at_s is not None:
             code = textwrap.dedent(f"""
-                import time, rospy
-                from std_msgs.msg import Empty
+                import json, threading, time, rospy
+                from std_msgs.msg import Empty, String
+                done = threading.Event()
+                def on_status(msg):
+                    if {until_event!r} and json.loads(msg.data)["event_counts"].get({until_event!r}):
+                        done.set()
                 rospy.init_node("retrain_button")
-                pub = rospy.Publisher("/c3d/retrain", Empty, queue_size=1, latch=False)
+                pub = rospy.Publisher("/c3d/retrain", Empty, queue_size=1)
+                rospy.Subscriber("/c3d/status", String, on_status)
                 deadline = time.monotonic() + 60
                 while pub.get_num_connections() < 1 and time.monotonic() < deadline:
                     time.sleep(0.02)
                 while rospy.get_rostime().to_sec() - 1000.0 < {retrain_at_s} and time.monotonic() < deadline:
                     time.sleep(0.01)
                 pub.publish(Empty())
+                if {until_event!r}:
+                    done.wait(timeout=90)
                 time.sleep(0.5)
             """)
             helper = master.spawn([sys.executable, "-c", code], name="retrain_button")
         frontseat = master.spawn(
-            c3d_argv("ros", "frontseat", scenario, "--seed", str(SEED), "--sim-time", "--speed", str(SPEED),
+            c3d_argv("ros", "frontseat", scenario, "--seed", str(SEED), "--sim-time", "--speed", str(speed),
                      "--duration", str(duration_s), "--wait-for-backseat", "60", "--min-subscribers", "2",
                      "--epoch", "1000", "--log", str(log)),
             name="frontseat")
         children = [recorder, backseat, frontseat] + ([helper] if helper else [])
         pids += master.pids()
-        rc = frontseat.wait(timeout_s=60 + 3 * duration_s / SPEED)
+        timeout_s = 60 + 3 * duration_s / speed
+        if until_event is not None:
+            helper.wait(timeout_s=timeout_s)
+            rc = frontseat.stop()  # interrupted: it writes its log and exits with 130
+            expected = (0, 130)
+        else:
+            rc = frontseat.wait(timeout_s=timeout_s)
+            expected = (0,)
         outputs = {c.name: c.output() for c in children}
         if helper is not None:
             helper.wait(timeout_s=10)
     # the master and every child have been stopped (SIGINT, then SIGKILL) by now
-    assert rc == 0, outputs
+    assert rc in expected, outputs
     assert bag.is_file(), f"no bag written: {sorted(p.name for p in work.iterdir())}\n{outputs['rosbag']}"
     return {"log": dict(np.load(log)), "bag": bag, "messages": _read_bag(bag), "pids": pids, "outputs": outputs}
 
@@ -189,6 +211,14 @@ def failsafe_run(tmp_path_factory):
     path.write_text(text)
     return _run_stack(work / "run", scenario=str(path), duration_s=FAILSAFE_S,
                       controller="test_ros_nodes:VersionedOracle", mode="timer", retrain_at_s=RETRAIN_AT_S)
+
+
+@pytest.fixture(scope="module")
+def c3d_run(tmp_path_factory):
+    _require_ros()
+    return _run_stack(tmp_path_factory.mktemp("c3d"), scenario="motor", duration_s=C3D_S, controller="c3d",
+                      mode="timer", retrain_at_s=C3D_RETRAIN_AT_S, until_event="retrain_done",
+                      backseat_scenario="nominal", speed=8.0)
 
 
 def _pairs(messages: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -317,8 +347,38 @@ def test_manual_retrain_over_ros_swaps_the_model(failsafe_run):
     assert after[-1]["event_counts"].get("model_swap") == 1
 
 
-def test_every_process_is_stopped(station_run, failsafe_run):
-    for run in (station_run, failsafe_run):
+def test_manual_retrain_over_ros_runs_algorithm_1_on_the_c3d_supervisor(c3d_run):
+    """The retrain topic starts the C3D supervisor's excitation and retraining; the status shows it.
+
+    Whether the retrained model is accepted (and swapped in) is the supervisor's decision,
+    checked by its own tests; here the ROS path is: trigger -> EXCITING -> RETRAINING -> a
+    ``retrain_done`` decision, with the model version reported throughout.
+    """
+    msgs = c3d_run["messages"]
+    status = [(t, json.loads(m.data)) for t, m in msgs[TOPICS["status"]]]
+    assert {s["controller"] for _, s in status} == {"c3d"}
+    before = [s for t, s in status if t < C3D_RETRAIN_AT_S - 1e-6 and s["supervisor_state"] is not None]
+    assert before and {s["supervisor_state"] for s in before} == {"STATION_KEEPING"}
+    states = [s["supervisor_state"] for _, s in status]
+    assert "EXCITING" in states and "RETRAINING" in states
+    assert states.index("EXCITING") < states.index("RETRAINING")
+    exciting = [t for t, s in status if s["supervisor_state"] == "EXCITING"]
+    assert min(exciting) <= C3D_RETRAIN_AT_S + 0.3  # the trigger acted at once
+    final = status[-1][1]
+    assert final["retrain_requests"] == 1
+    counts = final["event_counts"]
+    assert counts.get("manual_trigger") == 1 and counts.get("excitation_start") == 1
+    assert counts.get("retrain_done") == 1, counts
+    assert isinstance(final["model_version"], int)
+    assert final["model_version"] == counts.get("model_swap", 0)
+    # during the excitation the random walk drives the thrusters: commands change every period
+    t, a = _pairs(msgs)
+    exc = (t > min(exciting) + 1.0) & (t < min(exciting) + 30.0)
+    assert exc.sum() > 100 and np.std(a[exc], axis=0).min() > 0.05
+
+
+def test_every_process_is_stopped(station_run, failsafe_run, c3d_run):
+    for run in (station_run, failsafe_run, c3d_run):
         for pid in run["pids"]:
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)

@@ -180,6 +180,20 @@ def test_core_timer_mode_observation_uses_tick_time_and_state_stamps():
     assert math.isclose(ctl.observations[-1].t, 0.3) and math.isclose(ctl.observations[-1].pose_stamp, 0.3)
 
 
+def test_core_timer_ticks_at_one_instant_run_the_controller_once():
+    ctl = _Recorder()
+    core = BackseatCore(controller=ctl, config=BackseatConfig(goal=(0.0, 0.0, 0.0), control_rate_hz=10.0))
+    core.on_state(stamp=5.0, eta=Z, nu=Z, now=5.0)
+    a1 = core.tick(now=5.1)
+    a2 = core.tick(now=5.1)  # simulated time has not moved
+    a3 = core.tick(now=5.13)
+    assert len(ctl.observations) == 1 and np.array_equal(a1, a2) and np.array_equal(a1, a3)
+    core.tick(now=5.2)
+    assert len(ctl.observations) == 2
+    times = [o.t for o in ctl.observations]
+    assert times == sorted(set(times))
+
+
 def test_core_fail_safe_zeroes_thrust_and_resumes_by_itself():
     ctl = _Recorder(output=(2.0, -5.0))  # out of range: clipped
     core = BackseatCore(controller=ctl, config=BackseatConfig(goal=(0.0, 0.0, 0.0)))

@@ -26,7 +26,8 @@ Goal. The first goal calls ``controller.reset(goal=...)``; a later, different go
 Manual retrain. A message on the retrain topic calls ``controller.trigger_retrain(reason=...)``
 when the controller has that method (the C3D supervisor); otherwise it is logged and ignored.
 
-Status (JSON): ``t``, ``controller``, ``mode``, ``failsafe`` (bool), ``failsafe_reason``,
+Status (JSON; published at ``status_rate_hz`` and at once on every fail-safe, resume, goal,
+retrain request and controller event): ``t``, ``controller``, ``mode``, ``failsafe`` (bool), ``failsafe_reason``,
 ``supervisor_state``, ``detector_statistic``, ``model_version`` (from the controller's
 ``status()`` when it reports them, else null), ``goal``, ``command``, ``state_age_s``,
 ``states_accepted``, ``states_rejected`` (counts by reason), ``event_counts`` (the controller's
@@ -54,7 +55,7 @@ __all__ = ["BackseatCore", "run_backseat", "resolve_controller", "STATUS_KEYS"]
 
 #: Keys looked up (in order) in ``controller.status()`` for the status topic's summary fields.
 STATUS_KEYS: dict[str, tuple[str, ...]] = {
-    "supervisor_state": ("supervisor_state", "state", "mode"),
+    "supervisor_state": ("supervisor_state", "state"),
     "detector_statistic": ("detector_statistic", "statistic", "detector_stat"),
     "model_version": ("model_version", "version"),
 }
@@ -119,6 +120,8 @@ class BackseatCore:
         self.retrain_requests = 0
         self.status_dirty = True
         self._latest: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._controller_events = 0
+        self._last_tick: float | None = None
         self._lock = threading.RLock()
         if config.goal is not None:
             self.set_goal(config.goal, now=0.0)
@@ -160,6 +163,7 @@ class BackseatCore:
             supported = callable(trigger)
             if supported:
                 trigger(reason=reason)
+                self._watch_controller_events()
             self._event(now, "retrain_request", {"reason": reason, "supported": supported})
             return supported
 
@@ -188,6 +192,11 @@ class BackseatCore:
             if self.check(now=now) is not None:
                 self.command = np.zeros(2)
                 return self.command.copy()
+            if not event and self._last_tick is not None and now < self._last_tick + 0.5 * self.config.control_dt:
+                # a timer can fire twice at one instant of simulated time: one control step per period
+                return self.command.copy()
+            if not event:
+                self._last_tick = now
             stamp, eta, nu = self._latest
             t_rel = (stamp if event else max(now, stamp)) - self.origin
             s_rel = stamp - self.origin
@@ -206,6 +215,7 @@ class BackseatCore:
                 return self.command.copy()
             self.commands_computed += 1
             self.command = np.clip(a, -1.0, 1.0)
+            self._watch_controller_events()
             return self.command.copy()
 
     def status(self, *, now: float) -> dict[str, Any]:
@@ -241,6 +251,12 @@ class BackseatCore:
             return _jsonable(out)
 
     # ------------------------------------------------------------------ internals
+    def _watch_controller_events(self) -> None:
+        n = len(getattr(self.controller, "events", ()))
+        if n != self._controller_events:  # a detection, retrain or swap: publish the status now
+            self._controller_events = n
+            self.status_dirty = True
+
     def _set_failsafe(self, reason: str | None, now: float) -> None:
         if reason == self.failsafe_reason:
             return

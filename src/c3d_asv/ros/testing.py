@@ -115,7 +115,8 @@ class NodeProcess:
 
     def output(self, *, tail: int = 4000) -> str:
         """The last ``tail`` characters of the process's log."""
-        self._fh.flush()
+        if not self._fh.closed:
+            self._fh.flush()
         try:
             return self.log.read_text(errors="replace")[-tail:]
         except OSError:
