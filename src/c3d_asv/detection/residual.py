@@ -25,6 +25,21 @@ ridge regression; test whether recent data still follow it) but
    :math:`\\max S \\ge h`. The threshold :math:`h` sets the false-alarm rate; see
    :func:`~c3d_asv.detection.calibrate`.
 
+Broken streams and outliers (sensor faults). The observer and the delay line assume that
+each update continues the previous one. An update whose ``nu_k`` is not the previous
+update's ``nu_next`` (the caller skipped samples, e.g. during a sensor dropout) starts a new
+stream: delay line, observer and CUSUM restart (the reference model is kept), exactly as
+between the streams of :meth:`ResidualChangeDetector.prime`. A single sample that is
+both surprising (standardised innovation above :data:`OUTLIER_SIGMA` on some channel) and a
+jump no reference transition came near (a one-step change of the state above
+:data:`OUTLIER_STEP` times its RMS over the reference pairs) is taken as a measurement
+outlier, not a change of the plant: a change of thrust or mass changes the acceleration, not
+the velocity itself, so the steps stay in their usual range (on the simulator's changed
+vessels the innovations stay below 8 standard deviations, while one 1 m/s surge outlier
+gives about 70 and a step about 25 times the RMS). Such a sample raises no alarm, the
+stream restarts, and the pair never joins the reference. A second one within two warm-up
+lengths of the first is processed normally, so a persistent error still raises the alarm.
+
 Cost per update: one rank-one update of a :math:`D \\times D` Gram matrix (lower triangle),
 one :math:`n \\times D` product, and every ``refit_every`` updates a Cholesky solve;
 nothing depends on how many samples the reference holds.
@@ -41,7 +56,12 @@ from c3d_asv.detection.parameter import _as_vector, check_vector
 from c3d_asv.detection.params import DetectorParams
 from c3d_asv.errors import DegenerateDataError, DetectorInputError
 
-__all__ = ["ResidualChangeDetector"]
+__all__ = ["ResidualChangeDetector", "OUTLIER_SIGMA", "OUTLIER_STEP"]
+
+#: Standardised innovation above which a single sample may be a measurement outlier.
+OUTLIER_SIGMA = 20.0
+#: One-step state change, in RMS steps of the reference pairs, above which it may be one.
+OUTLIER_STEP = 10.0
 
 
 class ResidualChangeDetector:
@@ -94,6 +114,10 @@ class ResidualChangeDetector:
         self._lift_val: np.ndarray | None = None
         self._phi_dummy = np.zeros(1)
         self._n_updates = 0
+        self._last_next: np.ndarray | None = None
+        self._since_outlier = 1 << 30
+        self._step_sq = np.zeros(self._params.n_state)
+        self._step_n = 0
         if self._params.lift is None and self._params.input_map is None:
             self._allocate(self._params.n_state, rk.n_input_features(
                 self._params.n_input, self._params.residual_features == "poly"))
@@ -136,6 +160,10 @@ class ResidualChangeDetector:
         self._n_updates = 0
         self._lift_key = None
         self._lift_val = None
+        self._last_next = None
+        self._since_outlier = 1 << 30
+        self._step_sq = np.zeros(self._params.n_state)
+        self._step_n = 0
         if not self._allocated:
             return
         p = self._params
@@ -149,6 +177,7 @@ class ResidualChangeDetector:
 
     def _restart_stream(self) -> None:
         """Start a new, unconnected stream: delay line, gaps, observer and CUSUM restart."""
+        self._last_next = None
         if not self._allocated:
             return
         self._ints[rk.K_INPUTS] = 0
@@ -182,6 +211,11 @@ class ResidualChangeDetector:
         s_k = _as_vector("nu_k", nu_k, p.n_state)
         a = _as_vector("a_k", a_k, p.n_input)
         s_n = _as_vector("nu_next", nu_next, p.n_state)
+        raw_k, raw_next = s_k, s_n
+        last = self._last_next
+        if (mode == 0 and last is not None and not np.array_equal(s_k, last) and np.all(np.isfinite(s_k))
+                and np.all(np.isfinite(a)) and np.all(np.isfinite(s_n))):
+            self._restart_stream()  # not a continuation of the last update: a new stream
         custom = p.lift is not None or p.input_map is not None
         if custom:
             for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
@@ -212,6 +246,31 @@ class ResidualChangeDetector:
             raise DegenerateDataError(
                 "detector: reference Gram matrix is not positive definite; increase residual_lam"
             )
+        if mode == 2:
+            return
+        step = raw_next - raw_k
+        if mode == 0:
+            self._last_next = raw_next.copy()
+            self._since_outlier += 1
+            if self._is_outlier(step):  # no alarm, and the observer does not follow it
+                self._restart_stream()
+                self._out[0] = 0.0
+                self._out[1] = 0.0
+                self._out[2] = 0.0
+                self._out[3:] = np.nan
+                self._since_outlier = 0
+                return
+        self._step_sq += step * step
+        self._step_n += 1
+
+    def _is_outlier(self, step: np.ndarray) -> bool:
+        if self._out[2] < 0.5 or self._step_n < 50 or not float(np.max(np.abs(self._out[3:]))) > OUTLIER_SIGMA:
+            return False
+        rms = np.sqrt(self._step_sq / self._step_n)
+        if not np.any(np.abs(step) > OUTLIER_STEP * np.maximum(rms, 1e-12)):
+            return False
+        p = self._params
+        return self._since_outlier > 2 * (p.input_delay_steps + p.residual_lags + int(self._ints[rk.K_SETTLE]) + 1)
 
     # ------------------------------------------------------------------ public
     def update(self, nu_k, a_k, nu_next, tracking_error: float = 0.0) -> "ResidualChangeDetector":
