@@ -3,8 +3,8 @@
 - quick: the CI study (8 tests x 4 controllers x 1 seed, runs of 80 s);
 - full: 8 tests x 4 controllers x 2 seeds at the scenarios' own 200 s.
 
-It prints the measured wall times and an estimate for the default study (10 seeds) scaled
-from the measured time per run (same parallelism); the default study's own measurement is
+It prints the measured wall times and (full mode) an estimate for the default study (10 seeds)
+scaled from the measured time per run (same parallelism); the default study's own measurement is
 ``timing.total_wall_s`` in the ``results.json`` of ``c3d reproduce``. The controllers' shared
 set-up (the nominal Koopman model, cached on disk) is done before the clock starts, as a
 warm cache, and timed separately.
@@ -35,8 +35,9 @@ def run(*, quick: bool) -> dict:
     n = outcome.computed
     per_run = outcome.wall_s / n if n else None
     full_runs = len(config.tests) * len(config.controllers) * 10
-    scale = 1.0 if duration is None else 200.0 / duration
-    estimate = None if per_run is None else prepare_s + full_runs * per_run * scale + (
+    # only the full-length runs scale to the default study (a quick run is not a shorter full run:
+    # retraining costs the same in both)
+    estimate = None if (per_run is None or quick) else prepare_s + full_runs * per_run + (
         outcome.total_wall_s - outcome.wall_s)
     return {
         "runs": n,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -474,6 +475,7 @@ def build_results(config, outcome, *, scenarios, workers: int, total_wall_s: flo
             "planned": len(tests) * len(config.controllers) * len(config.seeds),
             "workers": int(workers),
             "cores": available_cores(),
+            "load_average_1min": _load(),
         },
         "summary": summary,
         "runs": list(outcome.runs),
@@ -482,6 +484,14 @@ def build_results(config, outcome, *, scenarios, workers: int, total_wall_s: flo
     }
     refresh_assessment(results, goals=goals, claims=claims)
     return results
+
+
+def _load() -> float | None:
+    """The 1-minute load average (other work sharing the cores), if the OS reports it."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
 
 
 def refresh_assessment(results: dict[str, Any], *, goals: StudyGoals = StudyGoals(),
@@ -529,7 +539,9 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
         f"Wall time: {timing['total_wall_s']:.1f} s in all ({timing['runs_wall_s']:.1f} s of runs; "
         f"{timing['computed']} runs computed, {timing['reused']} reused from an earlier call, "
         f"{timing['failed']} failed) with {timing['workers']} worker(s) on {timing['cores']} cores. "
-        f"Sum of the runs' own wall times: {timing['run_wall_s_sum']:.1f} s.",
+        f"Sum of the runs' own wall times: {timing['run_wall_s_sum']:.1f} s."
+        + (f" Load average when the runs ended: {timing['load_average_1min']:.1f}."
+           if timing.get("load_average_1min") is not None else ""),
         "",
         "Errors are over 60 s from the first time the vessel is within 2 m of the goal (for `c3d`, after "
         "its last model swap), computed on the true trajectory; values are mean ± standard error over "
