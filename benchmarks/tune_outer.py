@@ -16,6 +16,7 @@ import dataclasses
 import json
 import sys
 
+from c3d_asv.control.factory import ControllerSettings
 from c3d_asv.control.oracle import OracleController
 from c3d_asv.control.outer import OuterLoopParams
 from c3d_asv.control.tuning import FIRST_TUNING_SEED, coordinate_search
@@ -43,7 +44,7 @@ def main(argv=None) -> int:
 
     def make(p: OuterLoopParams):
         p = dataclasses.replace(p, r_min=-p.r_max)
-        return lambda sim: OracleController(plant=sim, outer=p)
+        return lambda sim: OracleController(plant=sim, outer=p, lqr=ControllerSettings().oracle_lqr)
 
     best, cost = coordinate_search(make_controller=make, start=OuterLoopParams(), grid=GRID, seeds=seeds,
                                    passes=args.passes, log=log)

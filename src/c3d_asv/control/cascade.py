@@ -59,18 +59,27 @@ def observation_problem(obs, *, stale_after_s: float) -> str | None:
     stale_after_s : float
         Maximum age of a sample, s.
     """
-    eta = np.asarray(obs.eta, dtype=float)
-    nu = np.asarray(obs.nu, dtype=float)
-    if eta.shape != (3,) or nu.shape != (3,):
+    try:
+        eta = obs.eta.tolist() if isinstance(obs.eta, np.ndarray) else list(obs.eta)
+        nu = obs.nu.tolist() if isinstance(obs.nu, np.ndarray) else list(obs.nu)
+        t = float(obs.t)
+        pose_age = t - float(obs.pose_stamp)
+        vel_age = t - float(obs.velocity_stamp)
+    except (TypeError, ValueError, AttributeError):
+        return "bad measurement"
+    if len(eta) != 3 or len(nu) != 3:
         return "bad shape"
-    if not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu))):
-        return "non-finite measurement"
-    t = float(obs.t)
+    try:
+        for v in eta + nu:
+            if not math.isfinite(v):
+                return "non-finite measurement"
+    except TypeError:
+        return "bad measurement"
     if not math.isfinite(t):
         return "non-finite time"
-    if not (t - float(obs.pose_stamp) <= stale_after_s):
+    if not (pose_age <= stale_after_s):
         return "stale pose"
-    if not (t - float(obs.velocity_stamp) <= stale_after_s):
+    if not (vel_age <= stale_after_s):
         return "stale velocity"
     return None
 
@@ -125,19 +134,22 @@ class CascadeController:
         self.inner.reset()
         self.events = []
         self._failsafe = False
+        self._tracking_error = 0.0
         self._status = {"u_ref": 0.0, "r_ref": 0.0, "u_err": 0.0, "r_err": 0.0,
                         "tracking_error": 0.0, "mode": "idle", "d_g": float("nan")}
 
     def command(self, obs) -> np.ndarray:
         """``(a_port, a_starboard)`` in [-1, 1] for this control period; never NaN."""
-        self._last_t = float(obs.t) if math.isfinite(float(obs.t)) else self._last_t
-        problem = observation_problem(obs, stale_after_s=self.cascade_params.stale_after_s)
+        return self.command_checked(obs, observation_problem(obs, stale_after_s=self.cascade_params.stale_after_s))
+
+    def command_checked(self, obs, problem: str | None) -> np.ndarray:
+        """:meth:`command` for a measurement already checked by :func:`observation_problem`."""
+        t = float(obs.t)
+        if math.isfinite(t):
+            self._last_t = t
         if problem is not None:
             return self._safe(obs, problem)
-        if self._failsafe:
-            self._failsafe = False
-            self.inner.reset()
-            self._event(obs.t, "resume", {})
+        self.resume_if_failsafe(t)
         eta = np.asarray(obs.eta, dtype=float)
         nu = np.asarray(obs.nu, dtype=float)
         self._before_step(obs)
@@ -145,21 +157,33 @@ class CascadeController:
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
             return self._safe(obs, "non-finite reference (measurement out of range)")
         z = self.inner.model.lift(nu)
-        if not np.all(np.isfinite(z)):
+        if not math.isfinite(float(np.sum(z))):
             return self._safe(obs, "non-finite lifted state")
-        nu_ref = np.array([u_ref, r_ref])
-        inner_out = self.inner.step(nu=nu, nu_ref=nu_ref, z=z)
-        a = self._to_command(inner_out)
-        if not np.all(np.isfinite(a)):  # cannot happen with finite inputs; kept as a guard
-            a = np.zeros(2)
-        a = np.clip(a, -1.0, 1.0)
+        inner_out = self.inner.step(nu=nu, nu_ref=np.array([u_ref, r_ref]), z=z)
+        a0, a1 = (float(v) for v in self._to_command(inner_out))
+        if not (math.isfinite(a0) and math.isfinite(a1)):  # cannot happen with finite inputs
+            a0 = a1 = 0.0
+        a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
         self._after_command(nu=nu, inner_output=inner_out, command=a)
-        u_err = float(nu[0] - u_ref)
-        r_err = float(nu[2] - r_ref)
+        u_err = float(nu[0]) - u_ref
+        r_err = float(nu[2]) - r_ref
+        self._tracking_error = math.hypot(u_err, r_err)
         self._status = {"u_ref": u_ref, "r_ref": r_ref, "u_err": u_err, "r_err": r_err,
-                        "tracking_error": math.hypot(u_err, r_err), "mode": self.outer.mode,
+                        "tracking_error": self._tracking_error, "mode": self.outer.mode,
                         "d_g": float(self.outer.last.get("d_g", float("nan")))}
         return a
+
+    def resume_if_failsafe(self, t: float) -> None:
+        """Leave the failsafe (event ``"resume"``, integrator zeroed) if it is active."""
+        if self._failsafe:
+            self._failsafe = False
+            self.inner.reset()
+            self._event(t, "resume", {})
+
+    @property
+    def tracking_error(self) -> float:
+        """:math:`\\|(u, r) - (u_{ref}, r_{ref})\\|` of the last valid step (0 before any)."""
+        return self._tracking_error
 
     def status(self) -> dict[str, Any]:
         """``u_ref`` (m/s), ``r_ref`` (rad/s), ``u_err``, ``r_err``, ``tracking_error``, ``mode``,

@@ -380,15 +380,15 @@ class KoopmanLQR:
             z = model.lift(nu)
         i = self.integrator
         a_raw = -(Ki @ i) - (Kz @ z)
-        a = np.minimum(np.maximum(a_raw, self._lo), self._hi)
-        e = CiC @ z - np.asarray(nu_ref, dtype=float)
-        if self._conditional:
-            hi = a_raw > self._hi
-            lo = a_raw < self._lo
-            if hi.any() or lo.any():
-                push = -(Ki @ e)
-                if np.any(hi & (push > 0.0)) or np.any(lo & (push < 0.0)):
-                    e = np.zeros(2)
+        lo, hi = self._lo, self._hi
+        r0, r1 = float(a_raw[0]), float(a_raw[1])
+        a = np.array([min(max(r0, lo), hi), min(max(r1, lo), hi)])
+        e = CiC @ z - nu_ref
+        if self._conditional and (r0 > hi or r1 > hi or r0 < lo or r1 < lo):
+            push = -(Ki @ e)
+            p0, p1 = float(push[0]), float(push[1])
+            if (r0 > hi and p0 > 0.0) or (r1 > hi and p1 > 0.0) or (r0 < lo and p0 < 0.0) or (r1 < lo and p1 < 0.0):
+                e = np.zeros(2)
         i_new = i + e
         if self._limit < math.inf:
             i_new = np.minimum(np.maximum(i_new, -self._limit), self._limit)

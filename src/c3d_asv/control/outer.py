@@ -152,6 +152,13 @@ class OuterLoopParams:
         sideways in a turn: in the far mode the forward speed limit is at most
         ``lateral_accel_max / |r_ref|``; in the near mode the yaw-rate limits are at most
         ``lateral_accel_max / |u|`` (measured surge speed). ``inf`` disables it.
+    exit_heading_tol : float
+        The near mode is left at ``d_bar + hysteresis`` only once the heading error to the goal
+        heading is within this tolerance, rad (``inf``: distance only). While the vessel is
+        still turning to the goal heading, the skid of the turn must not throw it back into
+        the far mode (which turns it away again).
+    exit_distance_max : float
+        ... but always at this distance, m (``inf``: never).
     singular_eps : float
         Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
     d_eps : float
@@ -170,12 +177,15 @@ class OuterLoopParams:
     approach_slowdown: bool = True
     slowdown_power: float = 4.0
     lateral_accel_max: float = 0.25
+    exit_heading_tol: float = math.inf
+    exit_distance_max: float = math.inf
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
     def __post_init__(self) -> None:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
-                     "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max"):
+                     "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
+                     "exit_distance_max"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ScenarioError(f"outer.{name}: must be a number, got {value!r}")
@@ -183,6 +193,10 @@ class OuterLoopParams:
             value = getattr(self, name)
             if not (0.0 < value < math.inf):
                 raise ScenarioError(f"outer.{name}: must be finite and > 0, got {value!r}")
+        if not self.exit_heading_tol > 0.0:
+            raise ScenarioError(f"outer.exit_heading_tol: must be > 0, got {self.exit_heading_tol!r}")
+        if not self.exit_distance_max >= self.d_bar + self.hysteresis:
+            raise ScenarioError("outer.exit_distance_max: must be >= d_bar + hysteresis")
         if not self.lateral_accel_max > 0.0:
             raise ScenarioError(f"outer.lateral_accel_max: must be > 0, got {self.lateral_accel_max!r}")
         if not (0.0 <= self.hysteresis < math.inf):
@@ -437,7 +451,9 @@ class LyapunovOuterLoop:
         elif self._mode == FAR and d < p.d_bar:
             self._mode = NEAR
         elif self._mode == NEAR and d >= p.d_bar + p.hysteresis:
-            self._mode = FAR
+            settled = abs(wrap_angle(float(eta[2]) - float(goal[2]))) <= p.exit_heading_tol
+            if settled or d >= p.exit_distance_max:
+                self._mode = FAR
         u_hi, r_lo, r_hi = p.u_max, p.r_min, p.r_max
         if self._mode == NEAR:
             u_d, r_d, r_lo, r_hi = _near(eta, nu, goal, p)

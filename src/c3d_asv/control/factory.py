@@ -1,0 +1,123 @@
+"""Controllers by name: ``pid``, ``c3d-nominal``, ``c3d``, ``oracle``."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+
+from c3d_asv.control.cascade import CascadeController, CascadeParams
+from c3d_asv.control.lqr import KoopmanLQRParams
+from c3d_asv.control.oracle import OracleController, OracleParams
+from c3d_asv.control.outer import OuterLoopParams
+from c3d_asv.control.pid import PIDController, PIDParams
+from c3d_asv.control.supervisor import (
+    C3DSupervisor,
+    DetectorCalibration,
+    NominalTraining,
+    SupervisorParams,
+    calibrated_detector,
+    nominal_model,
+    training_key,
+)
+from c3d_asv.errors import ScenarioError
+
+__all__ = ["ControllerSettings", "CONTROLLER_NAMES", "make_controller"]
+
+#: The controllers :func:`make_controller` builds.
+CONTROLLER_NAMES = ("pid", "c3d-nominal", "c3d", "oracle")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Every controller setting in one frozen object.
+
+    Parameters
+    ----------
+    outer : OuterLoopParams
+        Outer loop (shared by ``c3d-nominal``, ``c3d`` and ``oracle``).
+    lqr : KoopmanLQRParams
+        Inner loop weights.
+    cascade : CascadeParams
+        Failsafe settings (also used by ``pid``).
+    pid : PIDParams
+        PID baseline gains.
+    oracle : OracleParams
+        Oracle linearisation.
+    oracle_lqr : KoopmanLQRParams
+        The oracle's LQR weights. Its model holds the delay and lag states, so it takes the
+        faster weights the outer loop was tuned with (``benchmarks/tune_outer.py``); ``lqr``
+        (tuned for the learned model, which has no delay states) would slow it down.
+    supervisor : SupervisorParams
+        Algorithm 1 state machine.
+    nominal : NominalTraining
+        How the nominal deep Koopman model is trained.
+    calibration : DetectorCalibration
+        How the detector thresholds are calibrated (when ``supervisor.detector`` is None).
+    """
+
+    outer: OuterLoopParams = OuterLoopParams()
+    lqr: KoopmanLQRParams = KoopmanLQRParams()
+    cascade: CascadeParams = CascadeParams()
+    pid: PIDParams = PIDParams()
+    oracle: OracleParams = OracleParams()
+    oracle_lqr: KoopmanLQRParams = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.0, 20.0), r=(1.0, 1.0))
+    supervisor: SupervisorParams = SupervisorParams()
+    nominal: NominalTraining = NominalTraining()
+    calibration: DetectorCalibration = DetectorCalibration()
+
+
+def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettings = ControllerSettings(),
+                    cache_dir: str | os.PathLike | None = None):
+    """Build a controller for ``plant``.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`CONTROLLER_NAMES`.
+    plant : Plant
+        The plant the controller will drive (its ``control_dt``; the oracle also reads its
+        true, current configuration).
+    vessel : VesselParams, optional
+        The *nominal* vessel, for the nominal Koopman model (default: ``plant.base_params``
+        of the built-in simulator, else the WAM-V 16 preset).
+    settings : ControllerSettings
+        All settings.
+    cache_dir : path, optional
+        Where the nominal model is cached (default: the user cache folder).
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name.
+    """
+    if name not in CONTROLLER_NAMES:
+        raise ScenarioError(f"controller: must be one of {', '.join(CONTROLLER_NAMES)}; got {name!r}")
+    if not isinstance(settings, ControllerSettings):
+        raise ScenarioError(f"settings: expected ControllerSettings, got {type(settings).__name__}")
+    control_dt = float(getattr(plant, "control_dt", 0.1))
+    if name == "pid":
+        return PIDController(params=replace(settings.pid, control_dt=control_dt), cascade=settings.cascade)
+    if name == "oracle":
+        return OracleController(plant=plant, outer=settings.outer, lqr=settings.oracle_lqr,
+                                cascade=settings.cascade, oracle=settings.oracle)
+    if vessel is None:
+        vessel = getattr(plant, "base_params", None)
+    if vessel is None:
+        from c3d_asv.vessel import wamv16
+
+        vessel = wamv16()
+    physics_dt = float(getattr(plant, "physics_dt", 0.01))
+    model, data = nominal_model(vessel=vessel, training=settings.nominal, control_dt=control_dt,
+                                physics_dt=physics_dt, cache_dir=cache_dir)
+    if name == "c3d-nominal":
+        return CascadeController(model=model.to_fast(), outer=settings.outer, lqr=settings.lqr,
+                                 cascade=settings.cascade, name="c3d-nominal")
+    sup = settings.supervisor
+    if sup.detector is None and settings.calibration.enabled:
+        key = training_key(vessel=vessel, training=settings.nominal, control_dt=control_dt, physics_dt=physics_dt)
+        det = calibrated_detector(model=model, nominal_data=data, calibration=settings.calibration,
+                                  outer=settings.outer, lqr=settings.lqr, vessel=vessel, control_dt=control_dt,
+                                  physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key)
+        sup = replace(sup, detector=det)
+    return C3DSupervisor(model=model, nominal_data=data, outer=settings.outer, lqr=settings.lqr,
+                         cascade=settings.cascade, supervisor=sup, control_dt=control_dt, name="c3d")

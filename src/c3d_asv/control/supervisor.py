@@ -1,0 +1,935 @@
+"""The C3D supervisor: Algorithm 1 of the paper as a Controller.
+
+State machine (``state`` in :meth:`C3DSupervisor.status`)::
+
+    STATION_KEEPING --alarm or trigger_retrain()--> EXCITING --excitation_s--> RETRAINING
+          ^                                                                        |
+          +------ new model accepted (swap, reset integrator and detector) --------+
+          +------ new model rejected (keep the old one) ----------------------------+
+
+- ``STATION_KEEPING``: the cascade (outer loop, lift, LQR) on the current model; the change
+  point detector is fed every step with ``(nu_{k-1}, a_{k-1}, nu_k)`` and the tracking error.
+- ``EXCITING``: the random walk drives the thrusters for ``excitation_s`` seconds and the
+  measured transitions are recorded (Algorithm 1: "Collect dataset D_retrain using random walk").
+- ``RETRAINING``: a background thread warm-starts the deep Koopman model on the new data
+  (``DeepKoopman.retrain``) while the loop keeps station with the *old* model (the loop
+  never waits for training). The new model is accepted only if its open-loop predictions of
+  held-out new data (the last ``holdout_fraction`` of the excitation, not used for training)
+  are better than the old model's, and if the cascade designed on it passes a closed-loop
+  station-keeping simulation on the model itself (:func:`validate_in_simulation`). Accepted: the
+  model is swapped atomically and the integrator is reset. Accepted or rejected, the detector
+  is reset and primed with the excitation data (they describe the vessel as it is now; the
+  old reference would keep alarming on the same change), and station keeping resumes.
+  The paper's "validate the cascade controller in simulation" step is that closed-loop
+  simulation (no simulator of the changed vessel is available on board but the model).
+
+Timing. With ``deterministic=True`` (default; for tests and studies) the retrain result is
+collected exactly ``retrain_budget_s`` *simulated* seconds after the retrain started, the
+training has no wall-clock limit (only its epoch limits), and the loop joins the thread at
+that step if it is still running, so runs are reproducible bit for bit. With
+``deterministic=False`` (real time, e.g. on the boat) the thread gets ``retrain_budget_s``
+of wall time and the loop polls it each step without blocking.
+
+Every transition is an :class:`~c3d_asv.control.base.Event` with its time: ``detection``
+(detail: ``test``, ``statistic``), ``manual_trigger``, ``excitation_start``,
+``excitation_end``, ``retrain_start``, ``retrain_done`` (``start_s``, ``end_s``, ``wall_s``,
+``accepted``, ``reason``, ``old_error``, ``new_error``), ``model_swap`` (``version``), and the
+cascade's ``failsafe``/``resume``/``riccati_failed``.
+
+The nominal model (Algorithm 1, lines 1-3) comes from :func:`nominal_model`: random-walk
+data of the nominal vessel, a DKR fitted to them, cached on disk under a hash of every
+setting that affects it (reproducible by seed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from c3d_asv.control.base import Event
+from c3d_asv.control.cascade import CascadeController, CascadeParams, observation_problem
+from c3d_asv.control.lqr import KoopmanLQRParams, solve_gain
+from c3d_asv.control.outer import OuterLoopParams
+from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError, RiccatiError, ScenarioError
+
+__all__ = [
+    "STATION_KEEPING",
+    "EXCITING",
+    "RETRAINING",
+    "NominalTraining",
+    "SupervisorParams",
+    "C3DSupervisor",
+    "nominal_data",
+    "nominal_model",
+    "default_cache_dir",
+    "training_key",
+    "DetectorCalibration",
+    "calibrated_detector",
+    "validate_in_simulation",
+]
+
+STATION_KEEPING = "STATION_KEEPING"
+EXCITING = "EXCITING"
+RETRAINING = "RETRAINING"
+
+_CACHE_FORMAT = "c3d-nominal-1"
+
+
+# --------------------------------------------------------------------------- nominal model
+@dataclass(frozen=True)
+class NominalTraining:
+    """How the nominal deep Koopman model is obtained (Algorithm 1, lines 1-3).
+
+    Parameters
+    ----------
+    duration_s : float
+        Length of the random-walk data set, s.
+    seed : int
+        Seed of the excitation and of the simulator's noise.
+    dkr : DKRParams or None
+        Deep Koopman hyper-parameters (``None``: the defaults of ``DKRParams``).
+    excitation : RandomWalkParams or None
+        Random-walk parameters (``None``: the defaults of ``RandomWalkParams``).
+    """
+
+    duration_s: float = 600.0
+    seed: int = 0
+    dkr: Any = None
+    excitation: Any = None
+
+    def __post_init__(self) -> None:
+        v = self.duration_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
+            raise ScenarioError(f"nominal.duration_s: must be a finite number > 0, got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ScenarioError(f"nominal.seed: must be an integer >= 0, got {self.seed!r}")
+
+    def resolved(self):
+        """``(DKRParams, RandomWalkParams)`` with defaults filled in."""
+        from c3d_asv.excitation import RandomWalkParams
+        from c3d_asv.koopman import DKRParams
+
+        return (self.dkr if self.dkr is not None else DKRParams(),
+                self.excitation if self.excitation is not None else RandomWalkParams())
+
+
+def default_cache_dir() -> Path:
+    """``$C3D_CACHE_DIR``, else ``$XDG_CACHE_HOME/c3d-asv``, else ``~/.cache/c3d-asv``."""
+    env = os.environ.get("C3D_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg) if xdg else Path.home() / ".cache"
+    return base / "c3d-asv"
+
+
+def _jsonable(obj: Any) -> Any:
+    if hasattr(obj, "__dataclass_fields__"):
+        return {k: _jsonable(v) for k, v in asdict(obj).items()}
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in sorted(obj.items())}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float):
+        return repr(obj)
+    if isinstance(obj, (int, str, bool)) or obj is None:
+        return obj
+    return repr(obj)
+
+
+def training_key(*, vessel, training: NominalTraining, control_dt: float, physics_dt: float) -> str:
+    """Hex digest identifying a nominal model: vessel, data, training settings, periods."""
+    dkr, rw = training.resolved()
+    payload = {"format": _CACHE_FORMAT, "vessel": _jsonable(vessel), "duration_s": training.duration_s,
+               "seed": training.seed, "dkr": _jsonable(dkr), "excitation": _jsonable(rw),
+               "control_dt": repr(float(control_dt)), "physics_dt": repr(float(physics_dt))}
+    text = json.dumps(payload, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def nominal_data(*, vessel, training: NominalTraining, control_dt: float = 0.1, physics_dt: float = 0.01):
+    """Random-walk transitions of the nominal vessel (calm water, the paper's sensor noise)."""
+    from c3d_asv.excitation import RandomWalk
+    from c3d_asv.koopman import collect
+    from c3d_asv.vessel import Simulator
+
+    _, rw = training.resolved()
+    n = int(round(training.duration_s / control_dt))
+    cmds = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
+    sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt)
+    return collect(sim, cmds, seed=training.seed)
+
+
+def nominal_model(*, vessel, training: NominalTraining = NominalTraining(), control_dt: float = 0.1,
+                  physics_dt: float = 0.01, cache_dir: str | os.PathLike | None = None,
+                  use_cache: bool = True):
+    """The nominal deep Koopman model, trained once and cached.
+
+    Parameters
+    ----------
+    vessel : VesselParams
+        The nominal vessel (before any change).
+    training : NominalTraining
+        Data and training settings.
+    control_dt, physics_dt : float
+        Periods of the simulator that produces the data, s.
+    cache_dir : path, optional
+        Cache folder (default :func:`default_cache_dir`).
+    use_cache : bool
+        Read and write the cache.
+
+    Returns
+    -------
+    (DeepKoopman, TransitionSet)
+        The model and the data it was trained on.
+    """
+    from c3d_asv.koopman import DeepKoopman
+
+    dkr_params, _ = training.resolved()
+    data = nominal_data(vessel=vessel, training=training, control_dt=control_dt, physics_dt=physics_dt)
+    key = training_key(vessel=vessel, training=training, control_dt=control_dt, physics_dt=physics_dt)
+    path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"nominal-{key}.dkr"
+    if use_cache and path.is_file():
+        try:
+            return DeepKoopman.load(path), data
+        except ModelFileError:
+            pass  # a corrupted cache entry is rebuilt below
+    model = DeepKoopman(dkr_params).fit(data)
+    model.meta["nominal_key"] = key
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+    return model, data
+
+
+# --------------------------------------------------------------------------- detector calibration
+@dataclass(frozen=True)
+class DetectorCalibration:
+    """How the change point detector's thresholds are set (Algorithm 1, line 4).
+
+    The detector is primed with the nominal random-walk data (as in every run) and then
+    watches closed-loop station keeping of the *nominal* vessel by the nominal cascade, on
+    random problems from tuning seeds (>= 1000, never evaluation seeds; see
+    :mod:`c3d_asv.control.tuning`); :func:`c3d_asv.detection.calibrate` sets each test's
+    threshold for ``false_alarms_per_hour`` and picks the input delay of the residual test.
+
+    Parameters
+    ----------
+    enabled : bool
+        Calibrate (else the detector's defaults, or ``SupervisorParams.detector``, are used).
+    false_alarms_per_hour : float
+        Target false-alarm rate on nominal operation, 1/h.
+    n_runs : int
+        Closed-loop runs monitored.
+    run_s : float
+        Length of each run, s.
+    first_seed : int
+        First tuning seed.
+    max_delay_steps : int
+        Input delays 0..max tried for the residual test, control periods.
+    """
+
+    enabled: bool = True
+    false_alarms_per_hour: float = 0.5
+    n_runs: int = 10
+    run_s: float = 150.0
+    first_seed: int = 1000
+    max_delay_steps: int = 6
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ScenarioError("calibration.enabled: must be true or false")
+        for name in ("false_alarms_per_hour", "run_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
+                raise ScenarioError(f"calibration.{name}: must be a finite number > 0, got {v!r}")
+        for name, lo in (("n_runs", 1), ("first_seed", 1000), ("max_delay_steps", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ScenarioError(f"calibration.{name}: must be an integer >= {lo}, got {v!r}")
+
+
+def _detector_fields(params) -> dict[str, Any]:
+    """The plain-data fields of DetectorParams (callables excluded)."""
+    out = {}
+    for f in params.__dataclass_fields__.values():
+        if f.name in ("lift", "input_map"):
+            continue
+        v = getattr(params, f.name)
+        out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def calibrated_detector(*, model, nominal_data, base=None, calibration: DetectorCalibration = DetectorCalibration(),
+                        outer: OuterLoopParams = OuterLoopParams(), lqr: KoopmanLQRParams = KoopmanLQRParams(),
+                        vessel=None, control_dt: float = 0.1, physics_dt: float = 0.01,
+                        cache_dir: str | os.PathLike | None = None, cache_key: str | None = None):
+    """Detector settings calibrated for a target false-alarm rate on nominal closed-loop runs.
+
+    Parameters
+    ----------
+    model : DeepKoopman
+        The nominal model (its cascade produces the monitored runs).
+    nominal_data : TransitionSet
+        The nominal random-walk data (primes the residual test).
+    base : DetectorParams, optional
+        Settings to start from.
+    calibration : DetectorCalibration
+        Target rate and runs.
+    outer, lqr : OuterLoopParams, KoopmanLQRParams
+        The cascade used in the runs.
+    vessel : VesselParams, optional
+        Nominal vessel (default WAM-V 16).
+    control_dt, physics_dt : float
+        Simulator periods, s.
+    cache_dir : path, optional
+        Cache folder; with ``cache_key``, the result is stored there as JSON.
+    cache_key : str, optional
+        Key of the nominal model (see :func:`training_key`).
+
+    Returns
+    -------
+    DetectorParams
+    """
+    from c3d_asv.control.tuning import tuning_case
+    from c3d_asv.detection import DetectorParams, NominalStream, calibrate
+    from c3d_asv.io import atomic_write_text
+    from c3d_asv.vessel import Simulator, wamv16
+
+    base = base if base is not None else DetectorParams()
+    vessel = vessel if vessel is not None else wamv16()
+    path = None
+    if cache_key is not None:
+        payload = {"format": _CACHE_FORMAT, "model": cache_key, "base": _jsonable(_detector_fields(base)),
+                   "calibration": _jsonable(calibration), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
+                   "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt)}
+        key = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
+        path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"detector-{key}.json"
+        if path.is_file():
+            try:
+                fields_ = json.loads(path.read_text())
+                fields_ = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fields_.items()}
+                return DetectorParams(**fields_, lift=base.lift, input_map=base.input_map)
+            except (ValueError, TypeError, C3DInputError):
+                pass  # unreadable cache entry: recompute
+    fast = model.to_fast()
+    monitored = []
+    n = int(round(calibration.run_s / control_dt))
+    for i in range(calibration.n_runs):
+        case = tuning_case(calibration.first_seed + i)
+        sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt, environment=case.environment)
+        ctl = CascadeController(model=fast, outer=outer, lqr=lqr)
+        obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)
+        ctl.reset(goal=case.goal)
+        nus, acts, errs = [np.asarray(obs.nu, dtype=float).copy()], [], []
+        for _ in range(n):
+            a = ctl.command(obs)
+            acts.append(a)
+            errs.append(float(ctl.status()["tracking_error"]))
+            obs = sim.step(a)
+            nus.append(np.asarray(obs.nu, dtype=float).copy())
+        monitored.append(NominalStream(np.array(nus), np.array(acts), np.array(errs), dt=control_dt))
+    prime = [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(nominal_data)]
+    params = calibrate(prime + monitored, calibration.false_alarms_per_hour, base=base,
+                       prime_fraction=len(prime) / (len(prime) + len(monitored)),
+                       delay_candidates=range(0, calibration.max_delay_steps + 1))
+    if path is not None:
+        # thresholds can be inf (a test that never produced a statistic): JSON's Infinity
+        atomic_write_text(path, json.dumps(_jsonable_plain(_detector_fields(params)), indent=2, allow_nan=True))
+    return params
+
+
+def _jsonable_plain(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (float(v) if isinstance(v, (np.floating,)) else int(v) if isinstance(v, np.integer) else v)
+            for k, v in d.items()}
+
+
+# --------------------------------------------------------------------------- supervisor
+@dataclass(frozen=True)
+class SupervisorParams:
+    """Settings of Algorithm 1's supervisor.
+
+    Parameters
+    ----------
+    excitation_s : float
+        Duration of the random-walk excitation after an alarm, s.
+    excitation : RandomWalkParams or None
+        Random-walk parameters (``None``: defaults).
+    excitation_seed : int
+        Seed of the first excitation (the n-th uses ``excitation_seed + n``).
+    retrain_budget_s : float
+        Deterministic mode: simulated seconds after which the retrain result is collected;
+        real-time mode: wall-clock limit of the training, s.
+    deterministic : bool
+        See the module notes.
+    holdout_fraction : float
+        Tail of the excitation data held out for the acceptance test, in (0, 0.5].
+    accept_horizon : int
+        Prediction horizon of the acceptance test, control periods.
+    accept_margin : float
+        The new model must have ``new_error < (1 - accept_margin) * old_error``.
+    max_retrains : int
+        Alarms after this many retrains are logged but ignored (1, as in each of the paper's
+        tests: one change, one retrain; raise it for long missions with several changes).
+    relearn_s : float
+        After a retrain ends, the detector is off for this long while the supervisor records
+        closed-loop transitions; then a fresh detector is primed with the excitation data and
+        these transitions (60 s of random walk alone are too few for its reference model), s.
+    rehearsal_s : tuple of float
+        Retrain candidates, tried in turn in the background: each warm-starts from the current
+        model on the new excitation data plus the first ``rehearsal_s`` seconds of the nominal
+        data (0: the new data alone, the paper's retrain). The best candidate on the held-out
+        new data among those that pass the validation is the one considered for acceptance.
+        Rehearsing some old data keeps the lifting well-behaved where 45 s of new data do not
+        reach (a retrain on the new data alone often yields a lifted model that is unstable
+        in closed loop); the acceptance test on new data only still decides.
+    validate : bool
+        Run :func:`validate_in_simulation` on a new model before accepting it (Algorithm 1,
+        "validate the cascade controller in simulation"); without it only the Riccati
+        equation is checked.
+    excitation_mode : {"random_walk", "dither"}
+        ``"random_walk"``: the random walk alone drives the thrusters (the paper); the vessel
+        drifts away meanwhile. ``"dither"``: the random walk is added to the station-keeping
+        command (clipped to [-1, 1]), so the vessel stays near the goal; the data are then
+        closed-loop data.
+    detector : DetectorParams or None
+        Change point detector settings (``None``: defaults).
+    """
+
+    excitation_s: float = 60.0
+    excitation: Any = None
+    excitation_seed: int = 0
+    retrain_budget_s: float = 10.0
+    deterministic: bool = True
+    holdout_fraction: float = 0.25
+    accept_horizon: int = 20
+    accept_margin: float = 0.0
+    max_retrains: int = 1
+    relearn_s: float = 60.0
+    rehearsal_s: tuple[float, ...] = (150.0, 300.0, 0.0)
+    validate: bool = True
+    excitation_mode: str = "random_walk"
+    detector: Any = None
+
+    def __post_init__(self) -> None:
+        for name in ("excitation_s", "retrain_budget_s", "relearn_s", "accept_margin", "holdout_fraction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ScenarioError(f"supervisor.{name}: must be a finite number >= 0, got {v!r}")
+        if self.excitation_s <= 0 or self.retrain_budget_s <= 0:
+            raise ScenarioError("supervisor.excitation_s and supervisor.retrain_budget_s: must be > 0")
+        if not (0.0 < self.holdout_fraction <= 0.5):
+            raise ScenarioError(f"supervisor.holdout_fraction: must be in (0, 0.5], got {self.holdout_fraction!r}")
+        if self.accept_margin >= 1.0:
+            raise ScenarioError(f"supervisor.accept_margin: must be < 1, got {self.accept_margin!r}")
+        for name in ("accept_horizon", "max_retrains", "excitation_seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "accept_horizon" else 0):
+                raise ScenarioError(f"supervisor.{name}: must be a non-negative integer, got {v!r}")
+        reh = self.rehearsal_s
+        if (not isinstance(reh, tuple) or not reh or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                                                          or not (0.0 <= v < math.inf) for v in reh)):
+            raise ScenarioError(f"supervisor.rehearsal_s: must be a non-empty tuple of seconds >= 0, got {reh!r}")
+        for name in ("deterministic", "validate"):
+            if not isinstance(getattr(self, name), bool):
+                raise ScenarioError(f"supervisor.{name}: must be true or false")
+        if self.excitation_mode not in ("random_walk", "dither"):
+            raise ScenarioError(f"supervisor.excitation_mode: must be 'random_walk' or 'dither', "
+                                f"got {self.excitation_mode!r}")
+
+
+@dataclass
+class _Job:
+    """One background retrain."""
+
+    start_t: float
+    version: int
+    thread: threading.Thread | None = None
+    wall0: float = 0.0
+    result: dict[str, Any] = field(default_factory=dict)
+
+
+def _streams(data) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Contiguous ``(nu (T+1, 3), a (T, 2))`` streams of a TransitionSet."""
+    out = []
+    for s, e in data.segments():
+        nu = np.vstack([data.nu[s:e], data.nu_next[e - 1:e]])
+        out.append((nu, np.asarray(data.a[s:e])))
+    return out
+
+
+def _prediction_error(model, data, horizon: int) -> float:
+    """Mean normalised open-loop RMSE over horizons 1..horizon on ``data`` (inf if unusable)."""
+    from c3d_asv.koopman.metrics import multistep_predictions
+
+    pred, true, valid = multistep_predictions(model, data, horizon=horizon)
+    std = np.std(data.nu, axis=0)
+    std = np.where(std > 1e-9, std, 1.0)
+    ok = valid[..., None] & np.isfinite(pred) & np.isfinite(true)
+    if not ok.any():
+        return math.inf
+    err = np.where(ok, (pred - np.where(ok, true, 0.0)) / std, 0.0)
+    return float(np.sqrt(np.sum(err**2) / ok.sum()))
+
+
+def validate_in_simulation(*, model, outer: OuterLoopParams, lqr: KoopmanLQRParams, control_dt: float,
+                           duration_s: float = 90.0, goal_distance_m: float = 10.0,
+                           final_fraction: float = 0.5,
+                           speed_limit: tuple[float, float, float] = (5.0, 5.0, 2.0)) -> tuple[bool, str]:
+    """Algorithm 1's "validate the cascade controller in simulation", on the learned model.
+
+    The only simulator of the changed vessel on board is the learned model itself: the
+    cascade (with its LQR designed on ``model``) station-keeps a simulated vessel whose
+    velocity follows the model's one-step map, re-lifted every step,
+    :math:`\\nu_{k+1} = C(A\\,g(\\nu_k) + B a_k)`, and whose pose follows the kinematics
+    (paper eq. (1)), toward three goals ``goal_distance_m`` away (bearings 0, 120 and 240 deg,
+    goal headings 90 deg off the bearing). A model passes if every run stays finite and
+    within ``speed_limit`` (m/s, m/s, rad/s) and ends closer to its goal than
+    ``final_fraction`` times the start distance. This checks the inner loop on the model
+    (bounded, making progress), not the outer loop's final accuracy, which even an exact
+    model does not guarantee for an underactuated hull. A lifted model that is unstable
+    outside its data, or whose LQR drives it into a spin, fails here even when its one-step
+    predictions are good.
+
+    Returns
+    -------
+    (ok, reason) : tuple of bool and str
+    """
+    from c3d_asv.vessel.observation import Observation
+
+    lim = np.asarray(speed_limit, dtype=float)
+    n = int(round(duration_s / control_dt))
+    for k_goal, bearing in enumerate((0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)):
+        goal = (goal_distance_m * math.cos(bearing), goal_distance_m * math.sin(bearing), bearing + math.pi / 2)
+        try:
+            ctl = CascadeController(model=model, outer=outer, lqr=lqr)
+        except RiccatiError as exc:
+            return False, f"no stabilising LQR: {exc}"
+        ctl.reset(goal=goal)
+        eta = np.zeros(3)
+        nu = np.zeros(3)
+        for k in range(n):
+            t = k * control_dt
+            a = ctl.command(Observation(t, eta.copy(), nu.copy(), t, t))
+            nu_next = model.C @ (model.A @ model.lift(nu) + model.B @ a)
+            c, s_ = math.cos(eta[2]), math.sin(eta[2])
+            eta = eta + control_dt * np.array([c * nu[0] - s_ * nu[1], s_ * nu[0] + c * nu[1], nu[2]])
+            nu = nu_next
+            if not (np.all(np.isfinite(nu)) and np.all(np.abs(nu) <= lim)):
+                return False, f"simulated velocity left the limits at {t:.1f} s (goal {k_goal})"
+        d = math.hypot(eta[0] - goal[0], eta[1] - goal[1])
+        if not d <= final_fraction * goal_distance_m:
+            return False, f"simulated vessel ended {d:.1f} m from goal {k_goal} ({goal_distance_m:g} m at start)"
+    return True, ""
+
+
+class C3DSupervisor:
+    """Algorithm 1: station keeping, change point detection, excitation, retraining, swap.
+
+    Parameters
+    ----------
+    model : DeepKoopman
+        The nominal deep Koopman model (warm-start point of every retrain).
+    nominal_data : TransitionSet, optional
+        The data the nominal model was trained on (primes the detector's reference model).
+    outer, lqr, cascade : OuterLoopParams, KoopmanLQRParams, CascadeParams
+        Settings of the cascade.
+    supervisor : SupervisorParams
+        Settings of the state machine (``supervisor.detector``: the detector's settings,
+        e.g. from :func:`calibrated_detector`; ``None``: the detector's defaults).
+    control_dt : float
+        Control period, s (random-walk hold and timing).
+    name : str
+        Name in the run log.
+    """
+
+    def __init__(self, *, model, nominal_data=None, outer: OuterLoopParams = OuterLoopParams(),
+                 lqr: KoopmanLQRParams = KoopmanLQRParams(), cascade: CascadeParams = CascadeParams(),
+                 supervisor: SupervisorParams = SupervisorParams(), control_dt: float = 0.1,
+                 name: str = "c3d") -> None:
+        from c3d_asv.detection import CompositeDetector, DetectorParams
+
+        if not isinstance(supervisor, SupervisorParams):
+            raise ScenarioError(f"supervisor: expected SupervisorParams, got {type(supervisor).__name__}")
+        if isinstance(control_dt, bool) or not isinstance(control_dt, (int, float)) or not control_dt > 0:
+            raise ScenarioError(f"control_dt: must be > 0, got {control_dt!r}")
+        self.name = name
+        self.params = supervisor
+        self.control_dt = float(control_dt)
+        self._nominal = model
+        self._nominal_fast = model.to_fast()
+        self._nominal_data = nominal_data
+        self.cascade = CascadeController(model=self._nominal_fast, outer=outer, lqr=lqr, cascade=cascade,
+                                         name=name)
+        self._detector_params = supervisor.detector if supervisor.detector is not None else DetectorParams()
+        self._detector_class = CompositeDetector
+        self.events: list[Event] = []
+        self._job: _Job | None = None
+        self.reset(goal=(0.0, 0.0, 0.0))
+
+    # -- Controller contract --------------------------------------------------------------
+    def reset(self, *, goal) -> None:
+        """Start a run: the nominal model, a fresh detector, station keeping toward ``goal``."""
+        self._join_job()
+        self._job = None
+        if self.cascade.inner.model is not self._nominal_fast:
+            self.cascade.inner.set_model(self._nominal_fast)
+        self.cascade.reset(goal=goal)
+        self._dkr = self._nominal
+        self._version = 0
+        self.events = []
+        self.state = STATION_KEEPING
+        self._new_detector([self._nominal_data])
+        self._prev: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._pending_trigger: str | None = None
+        self._retrains = 0
+        self._relearn_until = -math.inf
+        self._relearning = False
+        self._exc_source = None
+        self._exc_start = 0.0
+        self._exc_data = None
+        self._rec_t: list[float] = []
+        self._rec_nu: list[np.ndarray] = []
+        self._rec_a: list[np.ndarray | None] = []
+        self._t = 0.0
+        self._last_ignored_t = -math.inf
+
+    def command(self, obs) -> np.ndarray:
+        """One control period of Algorithm 1; ``(a_port, a_starboard)`` in [-1, 1], never NaN."""
+        t = float(obs.t) if math.isfinite(float(obs.t)) else self._t
+        self._t = t
+        problem = observation_problem(obs, stale_after_s=self.cascade.cascade_params.stale_after_s)
+        valid = problem is None
+        nu = np.asarray(obs.nu, dtype=float) if valid else None
+
+        if self.state == STATION_KEEPING:
+            if self._relearning:
+                if t >= self._relearn_until - 1e-9:
+                    self._end_relearning()
+            elif valid and self._prev is not None:
+                nu_prev, a_prev, e_prev = self._prev
+                try:
+                    self.detector.update(nu_prev, a_prev, nu, e_prev)
+                except C3DInputError:
+                    pass  # a malformed sample is skipped; the detector state is unchanged
+                else:
+                    if self.detector.drift_detected:
+                        self._on_alarm(t)
+            if self._pending_trigger is not None and self.state == STATION_KEEPING:
+                reason = self._pending_trigger
+                self._pending_trigger = None
+                self._event(t, "manual_trigger", {"reason": reason})
+                self._start_excitation(t)
+
+        if self.state == EXCITING and t - self._exc_start >= self.params.excitation_s - 1e-9:
+            if valid:
+                self._record(t, nu, None)
+            self._event(t, "excitation_end", {"samples": self._n_recorded()})
+            self._exc_data = self._recorded_data()
+            self._start_retrain(t, self._exc_data)
+            self.cascade.inner.reset()
+            self.cascade.outer.reset()
+
+        if self.state == EXCITING:
+            if valid:
+                self.cascade.resume_if_failsafe(t)
+                self._take_cascade_events()
+                a = self._excite(obs)
+            else:                                # invalid data: zero thrust, a break in the record
+                a = self.cascade.command_checked(obs, problem)
+                self._take_cascade_events()
+                self._record_break()
+        else:
+            if self.state == RETRAINING:
+                self._poll_job(t)
+            a = self.cascade.command_checked(obs, problem)
+            self._take_cascade_events()
+        a0, a1 = float(a[0]), float(a[1])
+        if not (math.isfinite(a0) and math.isfinite(a1)):
+            a0 = a1 = 0.0
+        a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
+        if self._relearning:
+            if valid:
+                self._record(t, nu, a)
+            else:
+                self._record_break()
+        if valid:
+            e = self.cascade.tracking_error if self.state == STATION_KEEPING else 0.0
+            self._prev = (nu, a, e if math.isfinite(e) else 0.0)
+        else:
+            self._prev = None
+        return a
+
+    def status(self) -> dict[str, Any]:
+        """The cascade's status plus ``state``, ``model_version`` and detector statistics."""
+        s = self.cascade.status()
+        s["state"] = self.state
+        s["model_version"] = self._version
+        det = self.detector
+        s["detector_statistic"] = float(det.decision_statistic)
+        s["detector_threshold"] = float(det.threshold)
+        s["tracking_statistic"] = float(det.tracking_statistic)
+        s["detector_active"] = float(self.state == STATION_KEEPING and not self._relearning)
+        return s
+
+    def trigger_retrain(self, *, reason: str = "manual") -> None:
+        """Ask for a retrain at the next step (the paper's manual trigger in the lake tests)."""
+        self._pending_trigger = str(reason)
+
+    def close(self) -> None:
+        """Wait for a background retrain, if any (call at the end of a run)."""
+        self._join_job()
+
+    @property
+    def model(self):
+        """The deep Koopman model in use."""
+        return self._dkr
+
+    @property
+    def model_version(self) -> int:
+        """0 for the nominal model, n after the n-th accepted retrain."""
+        return self._version
+
+    # -- alarms and excitation ------------------------------------------------------------
+    def _on_alarm(self, t: float) -> None:
+        det = self.detector
+        detail = {"test": det.alarm_source, "statistic": float(det.decision_statistic),
+                  "tracking_statistic": float(det.tracking_statistic)}
+        if self._retrains >= self.params.max_retrains:
+            if t - self._last_ignored_t > 10.0:
+                detail["ignored"] = "max_retrains reached"
+                self._event(t, "detection", detail)
+                self._last_ignored_t = t
+            return
+        self._event(t, "detection", detail)
+        self._start_excitation(t)
+
+    def _start_excitation(self, t: float) -> None:
+        from c3d_asv.excitation import RandomWalkParams, RandomWalkSource
+
+        rw = self.params.excitation if self.params.excitation is not None else RandomWalkParams()
+        self._exc_source = RandomWalkSource(rw, seed=self.params.excitation_seed + self._retrains,
+                                            control_dt=self.control_dt)
+        self.state = EXCITING
+        self._relearning = False
+        self._exc_start = t
+        self._clear_recording()
+        self._event(t, "excitation_start", {"duration_s": self.params.excitation_s,
+                                            "mode": self.params.excitation_mode})
+
+    def _excite(self, obs) -> np.ndarray:
+        walk = self._exc_source.next()
+        if self.params.excitation_mode == "dither":
+            base = self.cascade.command_checked(obs, None)
+            self._take_cascade_events()
+            a = np.clip(np.asarray(base, dtype=float) + walk, -1.0, 1.0)
+        else:
+            a = walk
+        self._record(float(obs.t), np.asarray(obs.nu, dtype=float), a)
+        return a
+
+    # -- recording of transitions ---------------------------------------------------------
+    def _clear_recording(self) -> None:
+        self._rec_t, self._rec_nu, self._rec_a = [], [], []
+
+    def _n_recorded(self) -> int:
+        return sum(1 for a in self._rec_a if a is not None)
+
+    def _record(self, t: float, nu: np.ndarray, a: np.ndarray | None) -> None:
+        self._rec_t.append(t)
+        self._rec_nu.append(np.array(nu, dtype=float))
+        self._rec_a.append(None if a is None else np.array(a, dtype=float))
+
+    def _record_break(self) -> None:
+        self._rec_t.append(math.nan)
+        self._rec_nu.append(np.full(3, np.nan))
+        self._rec_a.append(None)
+
+    def _recorded_data(self):
+        """The recorded samples as a TransitionSet (a break or a missing command splits it)."""
+        from c3d_asv.koopman import TransitionSet
+
+        parts = []
+        t_seg: list[float] = []
+        nu_seg: list[np.ndarray] = []
+        a_seg: list[np.ndarray] = []
+
+        def flush() -> None:
+            if len(a_seg) >= 1 and len(nu_seg) == len(a_seg) + 1:
+                parts.append(TransitionSet.from_trajectory(t=np.array(t_seg), nu=np.array(nu_seg),
+                                                           a=np.array(a_seg), episode=len(parts)))
+
+        for tt, nu, a in zip(self._rec_t, self._rec_nu, self._rec_a):
+            if not math.isfinite(tt):
+                flush()
+                t_seg, nu_seg, a_seg = [], [], []
+                continue
+            t_seg.append(tt)
+            nu_seg.append(nu)
+            if a is None:                       # no command after this sample: end of a segment
+                flush()
+                t_seg, nu_seg, a_seg = [], [], []
+                continue
+            a_seg.append(a)
+        # a segment whose last sample has a command but no successor: drop that command
+        if nu_seg and len(nu_seg) == len(a_seg):
+            a_seg = a_seg[:-1]
+        flush()
+        return TransitionSet.concat(parts)
+
+    # -- retraining -----------------------------------------------------------------------
+    def _start_retrain(self, t: float, data) -> None:
+        from c3d_asv.koopman import TransitionSet
+
+        self.state = RETRAINING
+        self._retrains += 1
+        job = _Job(start_t=t, version=self._version + 1)
+        self._event(t, "retrain_start", {"samples": len(data), "version": job.version})
+        old = self._dkr
+        budget = None if self.params.deterministic else self.params.retrain_budget_s
+        params = self.params
+        lqr_params = self.cascade.inner.params
+        outer_params = self.cascade.outer.params
+        control_dt = self.control_dt
+
+        nominal = self._nominal_data
+        rehearsal = params.rehearsal_s
+
+        def work() -> None:
+            res = job.result
+            try:
+                n = len(data)
+                n_hold = max(params.accept_horizon + 1, int(round(params.holdout_fraction * n)))
+                if n - n_hold < 20:
+                    raise DegenerateDataError(f"only {n} excitation samples")
+                train = data.subset(np.arange(0, n - n_hold))
+                hold = data.subset(np.arange(n - n_hold, n))
+                old_err = _prediction_error(old.to_fast(), hold, params.accept_horizon)
+                res.update(old_error=old_err, candidates=[])
+                best = None
+                for seconds in rehearsal:
+                    parts = [train]
+                    if seconds > 0 and nominal is not None and len(nominal):
+                        k = min(len(nominal), int(round(seconds / control_dt)))
+                        parts.append(nominal.subset(np.arange(k)))
+                    try:
+                        new = old.retrain(TransitionSet.concat(parts), max_wall_s=budget)
+                        new_fast = new.to_fast()
+                    except (C3DInputError, ArithmeticError, RuntimeError, ValueError) as exc:
+                        res["candidates"].append({"rehearsal_s": seconds, "error": f"{type(exc).__name__}: {exc}"})
+                        continue
+                    err = _prediction_error(new_fast, hold, params.accept_horizon)
+                    if params.validate:
+                        ok, why = validate_in_simulation(model=new_fast, outer=outer_params, lqr=lqr_params,
+                                                         control_dt=control_dt)
+                    else:
+                        try:
+                            solve_gain(A=new_fast.A, B=new_fast.B, C=new_fast.C, params=lqr_params)
+                            ok, why = True, ""
+                        except RiccatiError as exc:
+                            ok, why = False, f"no stabilising LQR: {exc}"
+                    res["candidates"].append({"rehearsal_s": seconds, "error": err, "valid": ok, "why": why})
+                    if ok and math.isfinite(err) and (best is None or err < best[0]):
+                        best = (err, new, new_fast)
+                if best is None:
+                    res.update(accepted=False, reason="no candidate passed the validation in simulation"
+                               if params.validate else "no candidate has a stabilising LQR")
+                    return
+                res.update(new_error=best[0], model=best[1], fast=best[2])
+                if not best[0] < (1.0 - params.accept_margin) * old_err:
+                    res.update(accepted=False, reason="new model does not predict the new data better")
+                    return
+                res.update(accepted=True, reason=None)
+            except (C3DInputError, ArithmeticError, RuntimeError, ValueError) as exc:
+                res.update(accepted=False, reason=f"{type(exc).__name__}: {exc}")
+
+        job.wall0 = time.perf_counter()
+        job.thread = threading.Thread(target=work, name="c3d-retrain", daemon=True)
+        job.thread.start()
+        self._job = job
+
+    def _poll_job(self, t: float) -> None:
+        job = self._job
+        if job is None:
+            return
+        if self.params.deterministic:
+            if t - job.start_t < self.params.retrain_budget_s - 1e-9:
+                return
+            job.thread.join()
+        elif job.thread.is_alive():
+            return
+        self._finish_job(t, job)
+
+    def _finish_job(self, t: float, job: _Job) -> None:
+        res = job.result
+        wall = time.perf_counter() - job.wall0
+        accepted = bool(res.get("accepted", False))
+        reason = res.get("reason")
+        self._job = None
+        if accepted:
+            ok = self.cascade.set_model(res["fast"], t=t, version=f"retrain-{job.version}")
+            self._take_cascade_events()
+            if ok:
+                self._dkr = res["model"]
+                self._version = job.version
+                self.cascade.inner.reset()
+            else:
+                accepted, reason = False, "no stabilising LQR"
+        self._event(t, "retrain_done", {
+            "start_s": job.start_t, "end_s": t, "wall_s": wall, "accepted": accepted, "reason": reason,
+            "old_error": res.get("old_error"), "new_error": res.get("new_error"), "version": job.version,
+            "candidates": res.get("candidates", [])})
+        self.state = STATION_KEEPING
+        self._prev = None
+        # accepted or not, the vessel is now described by the new data: the detector relearns
+        self._relearning = True
+        self._relearn_until = t + self.params.relearn_s
+        self._clear_recording()
+        if self.params.relearn_s <= 0.0:
+            self._end_relearning()
+
+    def _end_relearning(self) -> None:
+        streams = [self._exc_data]
+        recorded = self._recorded_data()
+        if len(recorded):
+            streams.append(recorded)
+        self._new_detector(streams)
+        self._relearning = False
+        self._clear_recording()
+        self._prev = None
+        self._event(self._t, "detector_reset", {"samples": int(sum(len(s) for s in streams if s is not None))})
+
+    def _join_job(self) -> None:
+        job = self._job
+        if job is not None and job.thread is not None:
+            job.thread.join()
+
+    # -- helpers --------------------------------------------------------------------------
+    def _new_detector(self, datasets) -> None:
+        self.detector = self._detector_class(self._detector_params)
+        streams = []
+        for data in datasets:
+            if data is not None and len(data):
+                streams.extend(_streams(data))
+        if streams:
+            try:
+                self.detector.prime(streams)
+            except (C3DInputError, ArithmeticError):
+                pass  # too little data: the detector learns its reference online instead
+
+    def _take_cascade_events(self) -> None:
+        if self.cascade.events:
+            self.events.extend(self.cascade.events)
+            self.cascade.events.clear()
+
+    def _event(self, t: float, kind: str, detail: dict) -> None:
+        self.events.append(Event(float(t), kind, dict(detail)))
