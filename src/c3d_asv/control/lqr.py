@@ -31,6 +31,12 @@ Choices (documented here because the paper leaves them open):
   of the origin. The integrator supplies the steady command for any constant reference
   (zero steady-state error whenever the closed loop is stable), so a lifting with a
   non-zero :math:`g(0)` or a thrust-curve offset is absorbed by :math:`i`.
+- *Static input map.* If the model has ``input_inverse`` (a Hammerstein model
+  :math:`z_{k+1} = A z_k + B h(a_k)`, e.g. the DKR with a learned monotone input map), the
+  LQR plans in the virtual input :math:`w = h(a)`: :math:`w` is saturated to
+  :math:`[h(a_{min}), h(a_{max})]` per channel (``model.input_bounds`` for the default
+  limits), anti-windup acts on :math:`w`, and the command sent is
+  :math:`a = h^{-1}(w)` (``model.input_inverse``).
 - *Stabilising solution.* A solution is accepted only if it is finite and the closed loop
   :math:`\\tilde A - \\tilde B K` has spectral radius below ``1 - stability_margin``;
   otherwise :class:`~c3d_asv.errors.RiccatiError` is raised and the controller keeps its
@@ -334,8 +340,17 @@ class KoopmanLQR:
         Ki = np.ascontiguousarray(K[:, :2])
         Kz = np.ascontiguousarray(K[:, 2:])
         CiC = np.ascontiguousarray(C_I @ C)
+        inverse = getattr(model, "input_inverse", None)
+        input_map = getattr(model, "input_map", None)
+        if callable(inverse) and callable(input_map):  # plan in w = h(a), send h^{-1}(w)
+            lo_w = np.asarray(input_map(np.full(2, self._lo)), dtype=float).reshape(2)
+            hi_w = np.asarray(input_map(np.full(2, self._hi)), dtype=float).reshape(2)
+            bounds = (float(lo_w[0]), float(lo_w[1]), float(hi_w[0]), float(hi_w[1]))
+        else:
+            inverse = None
+            bounds = (self._lo, self._lo, self._hi, self._hi)
         # one assignment: a concurrent reader sees either the old or the new bundle
-        self._bundle = (model, K, P, Ki, Kz, CiC)
+        self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse)
 
     @property
     def model(self) -> LiftedLinearModel:
@@ -373,25 +388,25 @@ class KoopmanLQR:
         Returns
         -------
         numpy.ndarray (2,)
-            Saturated command ``(a_port, a_starboard)``.
+            Saturated command ``(a_port, a_starboard)`` (``model.input_inverse`` of the
+            saturated virtual input for a model with an input map).
         """
-        model, _, _, Ki, Kz, CiC = self._bundle
+        model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse = self._bundle
         if z is None:
             z = model.lift(nu)
         i = self.integrator
         a_raw = -(Ki @ i) - (Kz @ z)
-        lo, hi = self._lo, self._hi
         r0, r1 = float(a_raw[0]), float(a_raw[1])
-        a = np.array([min(max(r0, lo), hi), min(max(r1, lo), hi)])
+        a = np.array([min(max(r0, lo0), hi0), min(max(r1, lo1), hi1)])
         e = CiC @ z - nu_ref
-        if self._conditional and (r0 > hi or r1 > hi or r0 < lo or r1 < lo):
+        if self._conditional and (r0 > hi0 or r1 > hi1 or r0 < lo0 or r1 < lo1):
             push = -(Ki @ e)
             p0, p1 = float(push[0]), float(push[1])
-            if (r0 > hi and p0 > 0.0) or (r1 > hi and p1 > 0.0) or (r0 < lo and p0 < 0.0) or (r1 < lo and p1 < 0.0):
+            if (r0 > hi0 and p0 > 0.0) or (r1 > hi1 and p1 > 0.0) or (r0 < lo0 and p0 < 0.0) or (r1 < lo1 and p1 < 0.0):
                 e = np.zeros(2)
         i_new = i + e
         if self._limit < math.inf:
             i_new = np.minimum(np.maximum(i_new, -self._limit), self._limit)
         self.integrator = i_new
         self.last_unsaturated = a_raw
-        return a
+        return a if inverse is None else np.asarray(inverse(a), dtype=float)
