@@ -147,3 +147,38 @@ def test_plot_detector_draws_threshold_change_and_alarm(tmp_path):
         plot_detector(t, y[:-1], 2.0, None, None, path)
     with pytest.raises(C3DInputError):
         plot_detector(t, y, 2.0, None, None, tmp_path / "missing" / "x.png")
+
+
+def _alarms(det, nu, a, pairs):
+    hits = []
+    for i, (k_from, k_to) in enumerate(pairs):
+        det.update(nu[k_from], a[k_from], nu[k_to], 0.0)
+        if det.drift_detected:
+            hits.append(i)
+    return hits
+
+
+def test_dropout_restarts_the_stream_instead_of_alarming(primed):
+    det, _, _ = primed
+    s = excited_stream(seed=51, duration_s=60.0)
+    # samples 300..339 never arrive: the update after the gap pairs nu[340] -> nu[341]
+    pairs = [(k, k + 1) for k in range(0, 299)] + [(k, k + 1) for k in range(340, 599)]
+    d = det.copy()
+    assert _alarms(d, s.nu, s.a, pairs[:299]) == []
+    assert d.warmed_up
+    d.update(s.nu[340], s.a[340], s.nu[341], 0.0)
+    assert not d.warmed_up  # a new stream: delay line and observer refill
+    assert _alarms(d, s.nu, s.a, pairs[300:]) == [] and d.warmed_up
+
+
+def test_single_measurement_outlier_is_ignored_but_a_lasting_offset_alarms(primed):
+    det, _, _ = primed
+    s = excited_stream(seed=52, duration_s=60.0)
+    pairs = [(k, k + 1) for k in range(599)]
+    one = s.nu.copy()
+    one[400, 0] += 1.0  # a single 1 m/s surge outlier
+    assert _alarms(det.copy(), one, s.a, pairs) == []
+    lasting = s.nu.copy()
+    lasting[400:, 0] += 1.0  # the surge reading is off by 1 m/s from sample 400 on
+    hits = _alarms(det.copy(), lasting, s.a, pairs)
+    assert hits and 400 <= hits[0] <= 460

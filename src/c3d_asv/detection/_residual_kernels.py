@@ -19,12 +19,14 @@ __all__ = ["residual_layout", "residual_update", "residual_refit", "n_state_feat
 C_N, C_M, C_Q, C_J, C_D, C_G, C_R, C_MINREF, C_MINVAR, C_MODE, C_SFEAT, C_DZ = range(12)
 K_INPUTS, K_SINCE, K_REF, K_VAR, K_GAPP, K_GAPE, K_THETA, K_OBS, K_AGE, K_SETTLE = range(12, 22)
 C_UFEAT = 22
-I_OFF = 24
-I_CFG_SIZE = 24
-_FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
-           "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev")
 K_PREV = 23  # 1 when eprev holds the previous innovation of this stream
-# cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting
+K_HASLAST, K_STEPN, K_SINCEOUT, C_OUTLIM = 24, 25, 26, 27
+I_OFF = 32
+I_CFG_SIZE = 32
+_FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
+           "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev", "xlast", "stepsq")
+# cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting, 5 outlier sigma,
+#      6 outlier step (in RMS reference steps)
 # out: 0 statistic (max CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
 #      -1 not positive definite), 3.. 3+n standardised innovations
 
@@ -45,7 +47,7 @@ def residual_layout(n: int, m: int, q: int, lags: int, delay: int, gap: int, dz:
         "sx": (n,), "su": (m,), "ubuf": (delay + lags, q), "gz": (gap, dz), "gx": (gap, n),
         "ge": (gap, n), "szz": (dz, dz), "sxz": (n, dz), "chol": (dz, dz), "theta": (n, dz),
         "xhat": (n,), "zw": (dz,), "xw": (n,), "ew": (n,), "esum": (n,), "cus": (2 * n,),
-        "out": (3 + n,), "elag": (n,), "eprev": (n,),
+        "out": (3 + n,), "elag": (n,), "eprev": (n,), "xlast": (n,), "stepsq": (n,),
     }
     layout = {}
     off = 0
@@ -125,6 +127,26 @@ def _add_innovation(e: np.ndarray, esum: np.ndarray, elag: np.ndarray, eprev: np
 
 
 @numba.njit(cache=True, nogil=True)
+def _restart(ints: np.ndarray, cus: np.ndarray) -> None:
+    """A new, unconnected stream: delay line, gaps, observer and CUSUM restart."""
+    ints[K_INPUTS] = 0
+    ints[K_GAPP] = 0
+    ints[K_GAPE] = 0
+    ints[K_OBS] = 0
+    ints[K_AGE] = 0
+    ints[K_PREV] = 0
+    for i in range(cus.shape[0]):
+        cus[i] = 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _add_step(stepsq: np.ndarray, step: np.ndarray, ints: np.ndarray) -> None:
+    for i in range(step.shape[0]):
+        stepsq[i] += step[i] * step[i]
+    ints[K_STEPN] += 1
+
+
+@numba.njit(cache=True, nogil=True)
 def _finite(v: np.ndarray) -> bool:
     for i in range(v.shape[0]):
         if not math.isfinite(v[i]):
@@ -169,7 +191,21 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     cus = fs[ints[o + 15]:ints[o + 15] + 2 * n]
     elag = fs[ints[o + 17]:ints[o + 17] + n]
     eprev = fs[ints[o + 18]:ints[o + 18] + n]
+    xlast = fs[ints[o + 19]:ints[o + 19] + n]
+    stepsq = fs[ints[o + 20]:ints[o + 20] + n]
     out[1] = 0.0
+    if mode == 0:
+        # an update that does not continue the previous one (skipped samples) starts a new
+        # stream; the reference model is kept
+        if ints[K_HASLAST] == 1:
+            for i in range(n):
+                if x_k[i] != xlast[i]:
+                    _restart(ints, cus)
+                    break
+        for i in range(n):
+            xlast[i] = x_next[i]
+        ints[K_HASLAST] = 1
+        ints[K_SINCEOUT] += 1
 
     # 1. input features into the delay line
     k = ints[K_INPUTS]
@@ -199,6 +235,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     if mode == 1:
         _add_pair(szz, sxz, zw, xw, beta)
         ints[K_REF] += 1
+        _add_step(stepsq, xw, ints)
         out[2] = 0.0
         return
     if mode == 0:
@@ -221,6 +258,8 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
             ints[K_THETA] = 1
             ints[K_SINCE] = 0
     if ints[K_THETA] == 0:
+        if mode == 0:
+            _add_step(stepsq, xw, ints)
         out[2] = 0.0
         return
     # 4. low-gain observer on the reference model
@@ -260,6 +299,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         ge[es, i] = ew[i]
     ints[K_GAPE] = ep + 1
     if ints[K_VAR] < ints[C_MINVAR] or ints[K_AGE] <= ints[K_SETTLE]:
+        _add_step(stepsq, xw, ints)
         out[2] = 0.0
         for i in range(n):
             out[3 + i] = math.nan
@@ -271,7 +311,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     #    innovations do not make the sums wander further than white ones
     count = float(ints[K_VAR])
     kappa = cfg[2]
-    stat = 0.0
+    biggest = 0.0
     for i in range(n):
         var = esum[i] / count
         rho = elag[i] / esum[i] if esum[i] > 0.0 else 0.0
@@ -279,6 +319,32 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         sd = math.sqrt(var * (1.0 + rho) / (1.0 - rho))
         r = ew[i] / sd if sd > 0.0 else 0.0
         out[3 + i] = r
+        if abs(r) > biggest:
+            biggest = abs(r)
+    # an isolated measurement outlier: a huge innovation and a one-step jump of the state far
+    # beyond the reference steps (a changed plant changes accelerations, not velocities);
+    # no alarm, the stream restarts. Not twice within ints[C_OUTLIM] updates.
+    if biggest > cfg[5] and ints[K_STEPN] >= 50 and ints[K_SINCEOUT] > ints[C_OUTLIM]:
+        jump = False
+        steps = float(ints[K_STEPN])
+        for i in range(n):
+            rms = math.sqrt(stepsq[i] / steps)
+            if abs(xw[i]) > cfg[6] * (rms if rms > 1e-12 else 1e-12):
+                jump = True
+        if jump:
+            _restart(ints, cus)
+            ints[K_HASLAST] = 0
+            ints[K_SINCEOUT] = 0
+            out[0] = 0.0
+            out[1] = 0.0
+            out[2] = 0.0
+            for i in range(n):
+                out[3 + i] = math.nan
+            return
+    _add_step(stepsq, xw, ints)
+    stat = 0.0
+    for i in range(n):
+        r = out[3 + i]
         up = cus[i] + r - kappa
         dn = cus[n + i] - r - kappa
         up = up if up > 0.0 else 0.0

@@ -175,6 +175,12 @@ class CompositeDetector:
             return self.tracking_test.warmed_up if self.tracking_test is not None else False
         return all(t.warmed_up for t in tests)
 
+    def copy(self) -> "CompositeDetector":
+        """An independent copy with the same state (e.g. a primed detector per stream)."""
+        import copy as _copy
+
+        return _copy.deepcopy(self)
+
     def _main(self):
         return self.residual_test if self.residual_test is not None else self.parameter_test
 

@@ -114,10 +114,6 @@ class ResidualChangeDetector:
         self._lift_val: np.ndarray | None = None
         self._phi_dummy = np.zeros(1)
         self._n_updates = 0
-        self._last_next: np.ndarray | None = None
-        self._since_outlier = 1 << 30
-        self._step_sq = np.zeros(self._params.n_state)
-        self._step_n = 0
         if self._params.lift is None and self._params.input_map is None:
             self._allocate(self._params.n_state, rk.n_input_features(
                 self._params.n_input, self._params.residual_features == "poly"))
@@ -145,7 +141,7 @@ class ResidualChangeDetector:
         for i, name in enumerate(rk._FIELDS):
             cfg[rk.I_OFF + i] = layout[name][0]
         self._cfg = np.array([p.residual_lam, p.observer_gain, p.residual_drift, p.residual_h,
-                              p.forgetting], dtype=np.float64)
+                              p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP], dtype=np.float64)
         if p.state_scale is not None and len(p.state_scale) != n:
             raise DetectorInputError(
                 f"detector.state_scale: expected {n} values (regression state size), got {len(p.state_scale)}"
@@ -160,10 +156,6 @@ class ResidualChangeDetector:
         self._n_updates = 0
         self._lift_key = None
         self._lift_val = None
-        self._last_next = None
-        self._since_outlier = 1 << 30
-        self._step_sq = np.zeros(self._params.n_state)
-        self._step_n = 0
         if not self._allocated:
             return
         p = self._params
@@ -173,13 +165,17 @@ class ResidualChangeDetector:
         self._ints[rk.K_INPUTS:rk.K_SETTLE + 1] = 0
         self._ints[rk.K_PREV] = 0
         self._ints[rk.K_SETTLE] = int(np.ceil(3.0 / p.observer_gain))
+        self._ints[rk.K_HASLAST] = 0
+        self._ints[rk.K_STEPN] = 0
+        self._ints[rk.K_SINCEOUT] = 1 << 40
+        self._ints[rk.C_OUTLIM] = 2 * (p.input_delay_steps + p.residual_lags + int(self._ints[rk.K_SETTLE]) + 1)
         self._ints[rk.C_MODE] = 0
 
     def _restart_stream(self) -> None:
         """Start a new, unconnected stream: delay line, gaps, observer and CUSUM restart."""
-        self._last_next = None
         if not self._allocated:
             return
+        self._ints[rk.K_HASLAST] = 0
         self._ints[rk.K_INPUTS] = 0
         self._ints[rk.K_GAPP] = 0
         self._ints[rk.K_GAPE] = 0
@@ -211,11 +207,6 @@ class ResidualChangeDetector:
         s_k = _as_vector("nu_k", nu_k, p.n_state)
         a = _as_vector("a_k", a_k, p.n_input)
         s_n = _as_vector("nu_next", nu_next, p.n_state)
-        raw_k, raw_next = s_k, s_n
-        last = self._last_next
-        if (mode == 0 and last is not None and not np.array_equal(s_k, last) and np.all(np.isfinite(s_k))
-                and np.all(np.isfinite(a)) and np.all(np.isfinite(s_n))):
-            self._restart_stream()  # not a continuation of the last update: a new stream
         custom = p.lift is not None or p.input_map is not None
         if custom:
             for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
@@ -246,31 +237,6 @@ class ResidualChangeDetector:
             raise DegenerateDataError(
                 "detector: reference Gram matrix is not positive definite; increase residual_lam"
             )
-        if mode == 2:
-            return
-        step = raw_next - raw_k
-        if mode == 0:
-            self._last_next = raw_next.copy()
-            self._since_outlier += 1
-            if self._is_outlier(step):  # no alarm, and the observer does not follow it
-                self._restart_stream()
-                self._out[0] = 0.0
-                self._out[1] = 0.0
-                self._out[2] = 0.0
-                self._out[3:] = np.nan
-                self._since_outlier = 0
-                return
-        self._step_sq += step * step
-        self._step_n += 1
-
-    def _is_outlier(self, step: np.ndarray) -> bool:
-        if self._out[2] < 0.5 or self._step_n < 50 or not float(np.max(np.abs(self._out[3:]))) > OUTLIER_SIGMA:
-            return False
-        rms = np.sqrt(self._step_sq / self._step_n)
-        if not np.any(np.abs(step) > OUTLIER_STEP * np.maximum(rms, 1e-12)):
-            return False
-        p = self._params
-        return self._since_outlier > 2 * (p.input_delay_steps + p.residual_lags + int(self._ints[rk.K_SETTLE]) + 1)
 
     # ------------------------------------------------------------------ public
     def update(self, nu_k, a_k, nu_next, tracking_error: float = 0.0) -> "ResidualChangeDetector":
