@@ -3,6 +3,9 @@
 The MLP is packed into flat arrays: ``dims = (3, h_1, ..., h_L, n_lift)``, weights of layer
 ``i`` (row-major ``dims[i+1] x dims[i]``) at ``w[w_off[i]:]``, biases at ``b[b_off[i]:]``.
 Activation codes: 0 tanh, 1 elu, 2 softplus (as torch's, threshold 20).
+
+The input map (per thruster, piecewise linear on ``knots`` with values ``v0``, ``v1``) is
+evaluated with the formula of ``numpy.interp``; ``use_map = False`` is the identity.
 """
 
 from __future__ import annotations
@@ -12,18 +15,17 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["lift_packed"]
+__all__ = ["lift_packed", "lift_history_packed"]
 
 
 @numba.njit(cache=True, nogil=True)
-def lift_packed(nu, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim):
-    """``[nu * inv_scale (if n_state), MLP(nu)]`` as a new (out_dim,) array."""
-    out = np.empty(out_dim)
+def _fill_lift(out, nu, w, b, w_off, b_off, dims, act, inv_scale, n_state):
+    """Write ``[nu * inv_scale (if n_state), MLP(nu)]`` into ``out[:n_state + dims[-1]]``."""
     for i in range(n_state):
         out[i] = nu[i] * inv_scale[i]
     n_layers = dims.shape[0] - 1
     if n_layers <= 0:
-        return out
+        return
     width = 0
     for i in range(dims.shape[0]):
         if dims[i] > width:
@@ -54,4 +56,44 @@ def lift_packed(nu, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim):
         if not last:
             for j in range(n_out):
                 h[j] = g[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def lift_packed(nu, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim):
+    """``[nu * inv_scale (if n_state), MLP(nu)]`` as a new (out_dim,) array."""
+    out = np.empty(out_dim)
+    _fill_lift(out, nu, w, b, w_off, b_off, dims, act, inv_scale, n_state)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _interp(x, xp, fp):
+    """``numpy.interp(x, xp, fp)`` for one value (``xp`` strictly increasing)."""
+    n = xp.shape[0]
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    j = np.searchsorted(xp, x, side="right") - 1
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def lift_history_packed(nu, past, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim,
+                        knots, v0, v1, use_map, delay):
+    """``[g(nu), h(past[-1]), ..., h(past[0])]``: the lifting followed by the mapped past
+    commands, most recent first (``past`` is (delay, 2) in time order)."""
+    out = np.empty(out_dim)
+    _fill_lift(out, nu, w, b, w_off, b_off, dims, act, inv_scale, n_state)
+    base = out_dim - 2 * delay
+    for j in range(delay):
+        a0 = past[delay - 1 - j, 0]
+        a1 = past[delay - 1 - j, 1]
+        if use_map:
+            out[base + 2 * j] = _interp(a0, knots, v0)
+            out[base + 2 * j + 1] = _interp(a1, knots, v1)
+        else:
+            out[base + 2 * j] = a0
+            out[base + 2 * j + 1] = a1
     return out

@@ -155,11 +155,19 @@ class PredictorMixin:
         d = getattr(self, "_d", None)
         return np.zeros(self.A.shape[0]) if d is None else d
 
-    def step(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """One lifted step ``A z + B a + d`` (eq. (3))."""
-        return self.A @ z + self.B @ a + self.d
+    def _inputs(self, a: np.ndarray) -> np.ndarray:
+        """What ``B`` multiplies: the commands themselves (eq. (3)); models with a static
+        input map (the Hammerstein form) return ``h(a)``."""
+        return a
 
-    def predict(self, nu0: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    def step(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """One lifted step ``A z + B a + d`` (eq. (3); ``B h(a)`` with an input map)."""
+        return self.A @ z + self.B @ self._inputs(np.asarray(a, dtype=float)) + self.d
+
+    #: Number of past commands the lifted state carries (0: ``z = g(nu)``).
+    input_delay_steps: int = 0
+
+    def predict(self, nu0: np.ndarray, actions: np.ndarray, *, past_actions: np.ndarray | None = None) -> np.ndarray:
         """Open-loop multi-step prediction (eqs. (3)-(4)).
 
         Parameters
@@ -168,6 +176,9 @@ class PredictorMixin:
             (3,) initial velocity ``(u, v, r)``.
         actions : numpy.ndarray
             (H, 2) commands ``a_0 .. a_{H-1}``.
+        past_actions : numpy.ndarray, optional
+            (k, 2) the ``k = input_delay_steps`` commands before ``a_0``, in time order
+            (required when ``k > 0``).
 
         Returns
         -------
@@ -181,16 +192,31 @@ class PredictorMixin:
         nu0 = np.asarray(nu0, dtype=float)
         if nu0.shape != (3,):
             raise C3DInputError(f"nu0 must have shape (3,), got {nu0.shape}")
-        return self.rollout(nu0[None, :], acts[None, :, :])[0]
+        past = None if past_actions is None else np.asarray(past_actions, dtype=float)[None]
+        return self.rollout(nu0[None, :], acts[None, :, :], past_actions=past)[0]
 
-    def rollout(self, nu0: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """Batched open-loop predictions: ``nu0`` (M, 3), ``actions`` (M, H, 2) -> (M, H, 3)."""
+    def rollout(self, nu0: np.ndarray, actions: np.ndarray, *, past_actions: np.ndarray | None = None) -> np.ndarray:
+        """Batched open-loop predictions: ``nu0`` (M, 3), ``actions`` (M, H, 2) -> (M, H, 3).
+
+        The commands go through the model's input map (identity for eq. (3)). A model whose
+        lifted state carries ``k = input_delay_steps > 0`` past commands needs
+        ``past_actions`` (M, k, 2), in time order (the last one just before ``actions[:, 0]``).
+        """
         self._require_fitted()
         a_mat, b_mat, c_mat, d_vec = self.A, self.B, self.C, self.d
-        z = np.asarray(self.lift(np.asarray(nu0, dtype=float)), dtype=float).reshape(len(nu0), -1)
+        nu0 = np.asarray(nu0, dtype=float)
+        if self.input_delay_steps:
+            if past_actions is None:
+                raise C3DInputError(f"this model carries the last {self.input_delay_steps} commands in its lifted"
+                                    " state: rollout needs past_actions")
+            z = self.lift_with_history(nu0, past_actions)
+        else:
+            z = self.lift(nu0)
+        z = np.asarray(z, dtype=float).reshape(len(nu0), -1)
         h = actions.shape[1]
+        w = self._inputs(np.asarray(actions, dtype=float))
         out = np.empty((len(nu0), h, c_mat.shape[0]))
         for j in range(h):
-            z = z @ a_mat.T + actions[:, j, :] @ b_mat.T + d_vec
+            z = z @ a_mat.T + w[:, j, :] @ b_mat.T + d_vec
             out[:, j, :] = z @ c_mat.T
         return out

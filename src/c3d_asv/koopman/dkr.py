@@ -32,6 +32,35 @@ Affine term (``affine=True``, a documented addition to eq. (3))
     controller ``d`` is a constant disturbance, which its integrator rejects. ``affine=False``
     gives eq. (3) exactly.
 
+Input map (``input_map="monotone"``, a documented extension of eq. (3): the Hammerstein form)
+    ``g(nu_{k+1}) = A g(nu_k) + B h(a_k) (+ d)`` with ``h`` a learned, static, strictly
+    increasing piecewise-linear map per thruster (:mod:`c3d_asv.koopman.input_map`). Every
+    prediction of eq. (3) is linear in the commands; a thrust curve with almost no thrust
+    near zero command and a weak reverse is not, and no lifting of ``nu`` can undo that.
+    ``h`` is trained jointly with ``theta`` in the same step: the closed form of eq. (12) is
+    computed with ``U`` replaced by ``h(U)`` (``[A, B] = Gbar [G; h(U)]^+``) and the gradient
+    flows through it into ``h``'s slopes; the full-row-rank check applies to ``[G; h(U)]``.
+    The controller plans in the virtual input ``w = h(a)`` (``A, B`` are linear in it) and
+    sends ``a = h^{-1}(w)`` (:meth:`DeepKoopman.input_inverse`), saturated to
+    :attr:`DeepKoopman.input_bounds`. ``input_map="linear"`` (``h`` the identity) gives the
+    paper's eq. (3) exactly.
+
+Input delay (``input_delay_steps = k > 0``, a documented extension of eq. (3))
+    A transport delay of ``k`` control periods cannot be produced by any lifting of the
+    current velocity alone. The lifted state then also carries the last ``k`` virtual inputs
+    as an exact shift register (nothing learned):
+    ``z_k = [g(nu_k); w_{k-1}; ...; w_{k-k}]`` with ``w = h(a)``, and
+
+    .. math:: A = \\begin{bmatrix} A_g & A_w \\\\ 0 & S \\end{bmatrix}, \\quad
+              B = \\begin{bmatrix} B_g \\\\ I \\\\ 0 \\end{bmatrix}, \\quad
+              C = [C_g, 0],
+
+    where ``S`` shifts each slot down by one and only ``[A_g, A_w, B_g, d_g]`` come from the
+    closed form (eq. (12) with ``[G; W_past; h(U)]``, rows whose ``k`` past commands are not in
+    the data, i.e. the first ``k`` of each segment, left out). Lifting then needs the recent
+    commands: :meth:`DeepKoopman.lift_with_history`; :meth:`DeepKoopman.lift` serves only
+    ``k = 0``. Set ``k = round(delay / control_dt)`` for a known transport delay.
+
 Loss
     ``w L1 + (1 - w) L2`` exactly as eqs. (7)-(8) (in the compact forms (11)), *plus* a
     documented addition: ``rollout_weight`` times the mean squared, normalised velocity error
@@ -67,11 +96,13 @@ import torch
 from c3d_asv.errors import C3DInputError, DataError, DegenerateDataError, ModelFileError
 from c3d_asv.koopman.base import PredictorMixin, as_nu, check_lifted_rank, check_training_data
 from c3d_asv.koopman.data import TransitionSet
+from c3d_asv.koopman.input_map import MonotoneInputMap, TorchInputMap
 
 __all__ = ["DKRParams", "DeepKoopman", "TrainingHistory"]
 
 _FORMAT = "c3d-dkr-1"
 _ACTIVATIONS = ("tanh", "elu", "softplus")
+_INPUT_MAPS = ("linear", "monotone")
 
 
 @dataclass(frozen=True)
@@ -116,6 +147,17 @@ class DKRParams:
     affine : bool
         Add a constant term ``d`` to eq. (3), ``z' = A z + B a + d``, fitted in the same closed
         form (a row of ones appended to ``U``; see the module docstring).
+    input_map : str
+        ``"linear"`` (eq. (3): ``B a``) or ``"monotone"`` (the Hammerstein extension ``B h(a)``
+        with a learned, strictly increasing piecewise-linear ``h`` per thruster; see the
+        module docstring).
+    input_segments : int
+        Number of segments of ``h``'s uniform knot grid on [-1, 1] (even; ``"monotone"`` only).
+    input_lr : float
+        Adam learning rate of ``h``'s log-slopes (``"monotone"`` only).
+    input_delay_steps : int
+        Number ``k`` of past commands carried in the lifted state as a shift register
+        (see the module docstring); 0 (default) is the paper's lifted state.
     grad_clip : float
         Maximum gradient norm (guards against exploding rollouts).
     max_wall_s : float or None
@@ -143,6 +185,10 @@ class DKRParams:
     val_horizon: int = 50
     ridge: float = 1e-8
     affine: bool = True
+    input_map: str = "linear"
+    input_segments: int = 16
+    input_lr: float = 3e-2
+    input_delay_steps: int = 0
     grad_clip: float = 10.0
     max_wall_s: float | None = None
     num_threads: int = 1
@@ -174,7 +220,15 @@ class DKRParams:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise C3DInputError(f"DKRParams.{name} must be a finite number >= 0, got {v!r}")
-        for name in ("lr", "grad_clip"):
+        if self.input_map not in _INPUT_MAPS:
+            raise C3DInputError(f"DKRParams.input_map must be one of {_INPUT_MAPS}, got {self.input_map!r}")
+        v = self.input_segments
+        if isinstance(v, bool) or not isinstance(v, int) or v < 2 or v % 2 or v > 256:
+            raise C3DInputError(f"DKRParams.input_segments must be an even integer in [2, 256], got {v!r}")
+        v = self.input_delay_steps
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 50:
+            raise C3DInputError(f"DKRParams.input_delay_steps must be an integer in [0, 50], got {v!r}")
+        for name in ("lr", "grad_clip", "input_lr"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise C3DInputError(f"DKRParams.{name} must be a positive number, got {v!r}")
@@ -187,7 +241,12 @@ class DKRParams:
 
     @property
     def r(self) -> int:
-        """Lifted dimension."""
+        """Lifted dimension (learned features, the state if included, the past commands)."""
+        return self.n_lift + (3 if self.include_state else 0) + 2 * self.input_delay_steps
+
+    @property
+    def r_g(self) -> int:
+        """Dimension of ``g(nu)`` alone (without the past commands)."""
         return self.n_lift + (3 if self.include_state else 0)
 
     def to_dict(self) -> dict[str, Any]:
@@ -253,6 +312,11 @@ class _Lifting(torch.nn.Module):
         self.n_lift = params.n_lift
         self.register_buffer("mean", torch.zeros(3, dtype=torch.float64))
         self.register_buffer("scale", torch.ones(3, dtype=torch.float64))
+        self.input_map = TorchInputMap(n_segments=params.input_segments) if params.input_map == "monotone" else None
+
+    def inputs(self, a: torch.Tensor) -> torch.Tensor:
+        """``h(a)`` (N, 2): the learned input map, or ``a`` itself for the linear form."""
+        return a if self.input_map is None else self.input_map(a)
 
     def forward(self, nu: torch.Tensor) -> torch.Tensor:
         x = nu / self.scale
@@ -264,6 +328,38 @@ class _Lifting(torch.nn.Module):
         return torch.cat(parts, dim=1)
 
 
+def _with_history(g: np.ndarray, past_actions: np.ndarray, delay: int, inputs) -> np.ndarray:
+    """Append ``h`` of the past commands (time order in, most recent first out) to lifted ``g``."""
+    past = np.asarray(past_actions, dtype=float)
+    single = g.ndim == 1
+    want = (delay, 2) if single else (g.shape[0], delay, 2)
+    if past.shape != want:
+        raise C3DInputError(f"past_actions must have shape {want} (the last {delay} commands in time order),"
+                            f" got {past.shape}")
+    if delay == 0:
+        return g
+    w = inputs(past[..., ::-1, :])
+    return np.concatenate([g, w.reshape(w.shape[:-2] + (2 * delay,))], axis=-1)
+
+
+def _apply_map(imap: MonotoneInputMap | None, a: np.ndarray) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.shape[-1:] != (2,):
+        raise C3DInputError(f"commands must have shape (..., 2), got {arr.shape}")
+    return arr.copy() if imap is None else imap(arr)
+
+
+def _apply_inverse(imap: MonotoneInputMap | None, w: np.ndarray) -> np.ndarray:
+    arr = np.asarray(w, dtype=float)
+    if arr.shape[-1:] != (2,):
+        raise C3DInputError(f"virtual inputs must have shape (..., 2), got {arr.shape}")
+    return np.clip(arr, -1.0, 1.0) if imap is None else imap.inverse(arr)
+
+
+def _map_bounds(imap: MonotoneInputMap | None) -> tuple[np.ndarray, np.ndarray]:
+    return (-np.ones(2), np.ones(2)) if imap is None else imap.bounds
+
+
 def _closed_form(g: torch.Tensor, g_next: torch.Tensor, u: torch.Tensor, ridge: float,
                  affine: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``[A, B, d] = Gbar [G; U; 1]^+`` (eq. (12), with the optional affine row)."""
@@ -273,8 +369,37 @@ def _closed_form(g: torch.Tensor, g_next: torch.Tensor, u: torch.Tensor, ridge: 
     lam = ridge * torch.trace(gram) / gram.shape[0]
     k = torch.linalg.solve(gram + lam * torch.eye(gram.shape[0], dtype=gram.dtype), v.T @ g_next)
     r, m = g.shape[1], u.shape[1]
-    d = k[r + m] if affine else torch.zeros(r, dtype=g.dtype)
+    d = k[r + m] if affine else torch.zeros(g_next.shape[1], dtype=g.dtype)
     return k[:r].T, k[r:r + m].T, d
+
+
+def _assemble(a_top: torch.Tensor, b_top: torch.Tensor, d_top: torch.Tensor,
+              delay: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Full ``A, B, d`` from the regressed rows and the exact shift register of ``delay`` slots."""
+    if delay == 0:
+        return a_top, b_top, d_top
+    r_g = a_top.shape[0]
+    r = r_g + 2 * delay
+    dt = a_top.dtype
+    eye = torch.eye(2, dtype=dt)
+    rows_a = [a_top]
+    shift = torch.zeros(2 * delay, r, dtype=dt)
+    for j in range(1, delay):  # slot j+1 <- slot j
+        shift[2 * j:2 * j + 2, r_g + 2 * (j - 1):r_g + 2 * j] = eye
+    rows_a.append(shift)
+    b_low = torch.zeros(2 * delay, 2, dtype=dt)
+    b_low[:2] = eye  # slot 1 <- w_k
+    return (torch.cat(rows_a, dim=0), torch.cat([b_top, b_low], dim=0),
+            torch.cat([d_top, torch.zeros(2 * delay, dtype=dt)]))
+
+
+def _history_rows(segments: list[tuple[int, int]], n: int, delay: int) -> np.ndarray:
+    """(n, delay) rows of ``a_{i-1}, ..., a_{i-delay}`` within row i's segment (-1 before its start)."""
+    start = np.zeros(n, dtype=np.int64)
+    for s, e in segments:
+        start[s:e] = s
+    rows = np.arange(n)[:, None] - np.arange(1, delay + 1)[None, :]
+    return np.where(rows >= start[:, None], rows, -1)
 
 
 def _closed_form_c(x: torch.Tensor, g: torch.Tensor, ridge: float) -> torch.Tensor:
@@ -294,19 +419,38 @@ def _windows(segments: list[tuple[int, int]], horizon: int) -> tuple[np.ndarray,
 
 
 class _Batch:
-    """Tensors of one data set for training."""
+    """Tensors of one data set for training.
 
-    def __init__(self, data: TransitionSet, horizon: int) -> None:
+    With ``delay > 0`` only rows whose ``delay`` past commands lie in the same segment enter
+    the regression (``rows``), and rollouts start only there.
+    """
+
+    def __init__(self, data: TransitionSet, horizon: int, delay: int = 0) -> None:
         self.nu = torch.tensor(np.array(data.nu), dtype=torch.float64)
         self.nu_next = torch.tensor(np.array(data.nu_next), dtype=torch.float64)
         self.a = torch.tensor(np.array(data.a), dtype=torch.float64)
-        starts, h = _windows(data.segments(), horizon)
+        segments = data.segments()
+        n = len(data)
+        self.delay = delay
+        if delay:
+            hist = _history_rows(segments, n, delay)
+            rows = np.flatnonzero((hist >= 0).all(axis=1))
+            self.rows = torch.as_tensor(rows)
+            self.hist = torch.as_tensor(hist[rows])  # (Nv, delay), most recent first
+        else:
+            rows = np.arange(n)
+            self.rows = None
+            self.hist = None
+        self.n_rows = len(rows)
+        starts, h = _windows(segments, horizon)
+        if delay and starts.size:
+            starts = starts[np.isin(starts, rows)]
         self.h = h
         if h > 0 and starts.size:
             idx = starts[:, None] + np.arange(h)[None, :]
-            self.starts = torch.as_tensor(starts)
-            self.win_a = self.a[torch.as_tensor(idx)]  # (M, h, 2)
-            self.win_nu = self.nu_next[torch.as_tensor(idx)]  # (M, h, 3)
+            self.starts = torch.as_tensor(np.searchsorted(rows, starts))  # positions among the used rows
+            self.win_idx = torch.as_tensor(idx)  # (M, h) rows of the inputs
+            self.win_nu = self.nu_next[self.win_idx]  # (M, h, 3)
         else:
             self.starts = None
 
@@ -338,6 +482,7 @@ class DeepKoopman(PredictorMixin):
             raise C3DInputError(f"params must be DKRParams, got {type(self.params).__name__}")
         self._net: _Lifting | None = None
         self._A = self._B = self._C = self._d = None
+        self._imap: MonotoneInputMap | None = None
         self.history: TrainingHistory | None = None
         self.meta: dict[str, Any] = {}
 
@@ -378,13 +523,71 @@ class DeepKoopman(PredictorMixin):
         return self._net.mean.numpy().copy(), self._net.scale.numpy().copy()
 
     # ------------------------------------------------------------------ lifting
+    @property
+    def input_delay_steps(self) -> int:
+        """Number of past commands carried in the lifted state (0: ``z = g(nu)``)."""
+        return self.params.input_delay_steps
+
     def lift(self, nu: np.ndarray) -> np.ndarray:
-        """``g(nu; theta)``: (3,) -> (r,) or (N, 3) -> (N, r) (PyTorch, float64)."""
+        """``g(nu; theta)``: (3,) -> (r,) or (N, 3) -> (N, r) (PyTorch, float64).
+
+        Raises
+        ------
+        C3DInputError
+            If the lifted state also holds past commands (``input_delay_steps > 0``): use
+            :meth:`lift_with_history`.
+        """
         self._require_fitted()
+        if self.params.input_delay_steps:
+            raise C3DInputError(
+                f"this DKR carries the last {self.params.input_delay_steps} commands in its lifted state;"
+                " use lift_with_history(nu, past_actions)")
+        return self._lift_g(nu)
+
+    def _lift_g(self, nu: np.ndarray) -> np.ndarray:
         arr, single = as_nu(nu)
         with torch.no_grad():
             z = self._net(torch.tensor(np.array(arr, dtype=float))).numpy()
         return z[0] if single else z
+
+    def lift_with_history(self, nu: np.ndarray, past_actions: np.ndarray) -> np.ndarray:
+        """``z = [g(nu); h(a_{t-1}); ...; h(a_{t-k})]`` (see the module docstring).
+
+        Parameters
+        ----------
+        nu : numpy.ndarray
+            (3,) or (N, 3) velocity ``(u, v, r)`` at time t.
+        past_actions : numpy.ndarray
+            (k, 2) or (N, k, 2) the last ``k = input_delay_steps`` commands **in time order**
+            (the last row is ``a_{t-1}``, the command of the previous period).
+
+        Returns
+        -------
+        numpy.ndarray
+            (r,) or (N, r).
+        """
+        self._require_fitted()
+        return _with_history(self._lift_g(nu), past_actions, self.params.input_delay_steps, self._inputs)
+
+    # ------------------------------------------------------------------ input map
+    def input_map(self, a: np.ndarray) -> np.ndarray:
+        """Virtual input ``w = h(a)`` for commands ``a`` (..., 2) (the identity for ``"linear"``)."""
+        self._require_fitted()
+        return _apply_map(self._imap, a)
+
+    def input_inverse(self, w: np.ndarray) -> np.ndarray:
+        """Commands ``a = h^{-1}(w)`` (..., 2), exact inverse of :meth:`input_map`, in [-1, 1]."""
+        self._require_fitted()
+        return _apply_inverse(self._imap, w)
+
+    @property
+    def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(w_min, w_max)``, (2,) each: the virtual inputs of commands -1 and +1."""
+        self._require_fitted()
+        return _map_bounds(self._imap)
+
+    def _inputs(self, a: np.ndarray) -> np.ndarray:
+        return a if self._imap is None else self._imap(a)
 
     def to_fast(self):
         """The numpy-only copy for the control loop (:class:`~c3d_asv.koopman.fast.FastKoopman`)."""
@@ -397,7 +600,10 @@ class DeepKoopman(PredictorMixin):
         mean, scale = self.normalisation
         return FastKoopman.from_mlp(weights=weights, biases=biases, activation=self.params.activation,
                                     mean=mean, scale=scale, include_state=self.params.include_state,
-                                    A=self._A, B=self._B, C=self._C, d=self._d)
+                                    A=self._A, B=self._B, C=self._C, d=self._d,
+                                    input_knots=None if self._imap is None else self._imap.knots,
+                                    input_values=None if self._imap is None else self._imap.values,
+                                    input_delay_steps=self.params.input_delay_steps)
 
     # ------------------------------------------------------------------ training
     def fit(self, data: TransitionSet, *, progress: bool = False) -> "DeepKoopman":
@@ -453,11 +659,16 @@ class DeepKoopman(PredictorMixin):
             train_set, val_set = data.split(fraction=1.0 - p.val_fraction)
             if len(train_set) < p.r + 3 or len(val_set) < 2:
                 train_set, val_set = data, None
-            tr = _Batch(train_set, p.rollout_horizon)
-            va = _Batch(val_set, p.val_horizon) if val_set is not None else None
+            tr = _Batch(train_set, p.rollout_horizon, p.input_delay_steps)
+            va = _Batch(val_set, p.val_horizon, p.input_delay_steps) if val_set is not None else None
+            if val_set is not None and tr.n_rows < p.r + 3:
+                tr, va = _Batch(data, p.rollout_horizon, p.input_delay_steps), None
             if va is not None and va.starts is None:
                 va = None
-            opt = torch.optim.Adam(net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
+            groups = [{"params": list(net.net.parameters()), "lr": p.lr, "weight_decay": p.weight_decay}]
+            if net.input_map is not None:
+                groups.append({"params": list(net.input_map.parameters()), "lr": p.input_lr, "weight_decay": 0.0})
+            opt = torch.optim.Adam(groups)
             inv_scale = 1.0 / net.scale
             best_state = {k: v.clone() for k, v in net.state_dict().items()}
             best_val, best_epoch, since_best = math.inf, 0, 0
@@ -524,52 +735,72 @@ class DeepKoopman(PredictorMixin):
         p = self.params
         g = net(b.nu)
         gn = net(b.nu_next)
-        a_m, b_m, d_m = _closed_form(g, gn, b.a, p.ridge, p.affine)
+        w_all = net.inputs(b.a)  # h(U): eq. (12) with the learned input map (the identity for "linear")
+        z, gn, w = self._regressors(g, gn, w_all, b)
+        top = _closed_form(z, gn, w, p.ridge, p.affine)
+        abd = _assemble(*top, p.input_delay_steps)
         if p.include_state:
-            c_m = torch.cat([torch.diag(net.scale), torch.zeros(3, p.n_lift, dtype=torch.float64)], dim=1)
+            c_m = torch.cat([torch.diag(net.scale), torch.zeros(3, p.r - 3, dtype=torch.float64)], dim=1)
         else:
-            c_m = _closed_form_c(b.nu, g, p.ridge)
-        return g, gn, (a_m, b_m, d_m), c_m
+            nu_rows = b.nu if b.rows is None else b.nu[b.rows]
+            c_g = _closed_form_c(nu_rows, z[:, :p.r_g], p.ridge)
+            c_m = torch.cat([c_g, torch.zeros(3, p.r - p.r_g, dtype=torch.float64)], dim=1)
+        return z, gn, w, w_all, top, abd, c_m
 
-    def _rollout_loss(self, g: torch.Tensor, b: _Batch, abd, c_m, inv_scale) -> torch.Tensor:
+    @staticmethod
+    def _regressors(g: torch.Tensor, gn: torch.Tensor, w_all: torch.Tensor,
+                    b: _Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Lifted states ``z`` (with the past virtual inputs), ``g(nu_next)`` and ``h(a)`` of the used rows."""
+        if b.rows is None:
+            return g, gn, w_all
+        past = w_all[b.hist].reshape(b.n_rows, 2 * b.delay)
+        return torch.cat([g[b.rows], past], dim=1), gn[b.rows], w_all[b.rows]
+
+    def _rollout_loss(self, z0: torch.Tensor, w: torch.Tensor, b: _Batch, abd, c_m, inv_scale) -> torch.Tensor:
         a_m, b_m, d_m = abd
-        z = g[b.starts]
+        z = z0[b.starts]
+        win_w = w[b.win_idx]
         total = torch.zeros((), dtype=torch.float64)
         for j in range(b.h):
-            z = z @ a_m.T + b.win_a[:, j, :] @ b_m.T + d_m
+            z = z @ a_m.T + win_w[:, j, :] @ b_m.T + d_m
             err = (z @ c_m.T - b.win_nu[:, j, :]) * inv_scale
             total = total + (err * err).mean()
         return total / b.h
 
     def _loss(self, net: _Lifting, b: _Batch, inv_scale) -> tuple[torch.Tensor, ...]:
         p = self.params
-        g, gn, abd, c_m = self._matrices(net, b)
-        a_m, b_m, d_m = abd
-        n = g.shape[0]
-        resid1 = gn - (g @ a_m.T + b.a @ b_m.T + d_m)
+        z, gn, w, w_all, (a_top, b_top, d_top), abd, c_m = self._matrices(net, b)
+        n = z.shape[0]
+        resid1 = gn - (z @ a_top.T + w @ b_top.T + d_top)  # the shift register rows are exact
         l1 = (resid1 * resid1).sum() / n  # eq. (11), first line
         if p.include_state:
             l2 = torch.zeros((), dtype=torch.float64)  # exact by construction, C = [diag(s), 0]
         else:
-            resid2 = (b.nu - g @ c_m.T) * inv_scale
+            resid2 = ((b.nu if b.rows is None else b.nu[b.rows]) - z @ c_m.T) * inv_scale
             l2 = (resid2 * resid2).sum() / n  # eq. (11), second line (normalised units)
         loss = p.w * l1 + (1.0 - p.w) * l2
         if p.rollout_weight > 0 and b.starts is not None:
-            loss = loss + p.rollout_weight * self._rollout_loss(g, b, abd, c_m, inv_scale)
+            loss = loss + p.rollout_weight * self._rollout_loss(z, w_all, b, abd, c_m, inv_scale)
         return loss, l1
 
     def _validate(self, net: _Lifting, tr: _Batch, va: _Batch, inv_scale) -> float:
         with torch.no_grad():
-            _, _, abd, c_m = self._matrices(net, tr)
+            *_, abd, c_m = self._matrices(net, tr)
             g = net(va.nu)
-            return float(self._rollout_loss(g, va, abd, c_m, inv_scale))
+            w_all = net.inputs(va.a)
+            z, _, _ = self._regressors(g, g, w_all, va)
+            return float(self._rollout_loss(z, w_all, va, abd, c_m, inv_scale))
 
     def _finalise(self, data: TransitionSet) -> None:
-        b = _Batch(data, 1)
+        b = _Batch(data, 1, self.params.input_delay_steps)
+        if b.n_rows < self.params.r + 3:
+            raise DegenerateDataError(
+                f"DKR: only {b.n_rows} transitions have their {self.params.input_delay_steps} past commands in"
+                " the data; too few for eq. (12)")
         with torch.no_grad():
-            g, gn, (a_m, b_m, d_m), c_m = self._matrices(self._net, b)
-        g_np = g.numpy()
-        check_lifted_rank(g_np, data.a, affine=self.params.affine, what="DKR lifted training data")
+            z, gn, w, _, _, (a_m, b_m, d_m), c_m = self._matrices(self._net, b)
+        check_lifted_rank(z.numpy(), w.numpy(), affine=self.params.affine, what="DKR lifted training data")
+        self._imap = self._net.input_map.to_numpy() if self._net.input_map is not None else None
         self._A, self._B, self._C = a_m.numpy().copy(), b_m.numpy().copy(), c_m.numpy().copy()
         self._d = d_m.numpy().copy()
         if not (np.isfinite(self._A).all() and np.isfinite(self._B).all() and np.isfinite(self._C).all()):
@@ -630,10 +861,13 @@ class DeepKoopman(PredictorMixin):
             fmt = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
             raise ModelFileError(f"{path}: not a DKR model (format {fmt!r}, expected {_FORMAT!r})")
         try:
-            params = DKRParams.from_dict(payload["params"])
+            raw_params = dict(payload["params"])
+            raw_params.setdefault("input_map", "linear")  # files written before the input map existed
+            params = DKRParams.from_dict(raw_params)
             model = cls(params)
             net = _Lifting(params).double()
             net.load_state_dict(payload["state_dict"])
+            imap = net.input_map.to_numpy() if net.input_map is not None else None
             a_m, b_m, c_m, d_m = (payload[k].numpy().astype(np.float64) for k in ("A", "B", "C", "d"))
         except (KeyError, TypeError, RuntimeError, ValueError, AttributeError) as exc:
             raise ModelFileError(f"{path}: incomplete or inconsistent DKR model ({type(exc).__name__}: {exc})") from None
@@ -644,6 +878,7 @@ class DeepKoopman(PredictorMixin):
         if not all(np.isfinite(m).all() for m in (a_m, b_m, c_m, d_m)):
             raise ModelFileError(f"{path}: A, B or C holds non-finite values")
         model._net, model._A, model._B, model._C, model._d = net, a_m, b_m, c_m, d_m
+        model._imap = imap
         model.meta = dict(payload.get("meta") or {})
         hist = payload.get("history")
         if isinstance(hist, dict):

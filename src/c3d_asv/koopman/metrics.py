@@ -32,6 +32,12 @@ def multistep_predictions(model, data: TransitionSet, *, horizon: int) -> tuple[
         (N, horizon, 3) measured velocities at the same times (NaN where the segment ends).
     valid : numpy.ndarray
         (N, horizon) bool, True where the segment is long enough.
+
+    Notes
+    -----
+    A model whose lifted state carries the last ``k`` commands (``input_delay_steps``) gets
+    them from the data; before the start of a segment they are taken as 0 (a run that starts
+    at rest with the motors off, as :func:`~c3d_asv.koopman.data.collect` records).
     """
     n = len(data)
     seg_end = np.empty(n, dtype=np.int64)
@@ -43,7 +49,16 @@ def multistep_predictions(model, data: TransitionSet, *, horizon: int) -> tuple[
     valid = idx < seg_end[:, None]
     idx_c = np.minimum(idx, n - 1)
     actions = data.a[idx_c]
-    pred = model.rollout(data.nu, actions)
+    delay = int(getattr(model, "input_delay_steps", 0) or 0)
+    if delay:
+        seg_start = np.empty(n, dtype=np.int64)
+        for s, e in data.segments():
+            seg_start[s:e] = s
+        back = rows[:, None] - np.arange(delay, 0, -1)[None, :]  # time order: a_{k-delay} .. a_{k-1}
+        past = np.where((back >= seg_start[:, None])[..., None], data.a[np.maximum(back, 0)], 0.0)
+        pred = model.rollout(data.nu, actions, past_actions=past)
+    else:
+        pred = model.rollout(data.nu, actions)
     true = np.where(valid[..., None], data.nu_next[idx_c], np.nan)
     return pred, true, valid
 
