@@ -4,6 +4,7 @@ hysteresis, saturation and guards."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -256,3 +257,52 @@ def test_invalid_params_raise_scenario_error(field, value):
     with pytest.raises(ScenarioError, match=f"outer.{field}"):
         OuterLoopParams(**{field: value})
     assert issubclass(ScenarioError, C3DInputError)
+
+
+def test_turn_aware_speed_limits():
+    # far mode, goal 45 deg to port: forward limit u_max cos(45 deg)^p, and u r <= a_lat
+    p = OuterLoopParams(u_max=0.6, slowdown_power=4.0, lateral_accel_max=math.inf, r_max=0.5, r_min=-0.5)
+    u, r = LyapunovOuterLoop(params=p).reference(eta=(-10.0, -10.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 0))
+    assert u == pytest.approx(0.6 * math.cos(math.pi / 4) ** 4)
+    p2 = replace(p, lateral_accel_max=0.05)
+    u2, r2 = LyapunovOuterLoop(params=p2).reference(eta=(-10.0, -10.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 0))
+    assert abs(r2) == pytest.approx(0.5) and u2 == pytest.approx(0.05 / 0.5)
+    # near mode: the yaw-rate limit shrinks with the measured surge speed
+    p3 = replace(p, lateral_accel_max=0.1, d_bar=3.0)
+    loop = LyapunovOuterLoop(params=p3)
+    _, r_slow = loop.reference(eta=(1.0, 0.0, 0.0), nu=(0.1, 0, 0), goal=(0, 0, 2.0))
+    _, r_fast = loop.reference(eta=(1.0, 0.0, 0.0), nu=(0.5, 0, 0), goal=(0, 0, 2.0))
+    assert loop.mode == NEAR
+    assert r_slow == pytest.approx(0.5) and r_fast == pytest.approx(0.1 / 0.5)
+    # without the additions the far law saturates at u_max whatever the bearing
+    p4 = replace(p, approach_slowdown=False)
+    u4, _ = LyapunovOuterLoop(params=p4).reference(eta=(0.0, -10.0, 0.3), nu=(0, 0, 0), goal=(0, 0, 0))
+    assert u4 == pytest.approx(0.6)
+
+
+def test_near_mode_exit_waits_for_the_heading_when_asked():
+    p = OuterLoopParams(d_bar=2.0, hysteresis=0.5, exit_heading_tol=math.radians(20), exit_distance_max=4.0)
+    loop = LyapunovOuterLoop(params=p)
+    loop.reference(eta=(1.0, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 2.0))
+    assert loop.mode == NEAR
+    loop.reference(eta=(3.0, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 2.0))    # still turning
+    assert loop.mode == NEAR
+    loop.reference(eta=(3.0, 0.0, 1.9), nu=(0, 0, 0), goal=(0, 0, 2.0))    # settled: leaves
+    assert loop.mode == FAR
+    loop.reset()
+    loop.reference(eta=(1.0, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 2.0))
+    loop.reference(eta=(4.0, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 2.0))    # too far: leaves anyway
+    assert loop.mode == FAR
+
+
+def test_reverse_re_approach_backs_onto_a_close_goal():
+    p = OuterLoopParams(d_bar=1.0, hysteresis=0.5, reverse_within_m=5.0)
+    loop = LyapunovOuterLoop(params=p)
+    # goal 3 m behind the vessel (it faces east, the goal is west): back onto it
+    u, r = loop.reference(eta=(3.0, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 0))
+    assert loop.mode == FAR and loop.last["reverse"] is True
+    assert u < 0.0 and abs(r) < 1e-9
+    # the same far from the goal: turns to face it instead
+    loop.reset()
+    u, r = loop.reference(eta=(8.0, 0.0, 0.1), nu=(0, 0, 0), goal=(0, 0, 0))
+    assert loop.last["reverse"] is False and u <= 1e-9 and abs(r) == pytest.approx(p.r_max)

@@ -152,6 +152,12 @@ class OuterLoopParams:
         sideways in a turn: in the far mode the forward speed limit is at most
         ``lateral_accel_max / |r_ref|``; in the near mode the yaw-rate limits are at most
         ``lateral_accel_max / |u|`` (measured surge speed). ``inf`` disables it.
+    reverse_within_m : float
+        When the far mode starts closer than this to the goal (a re-approach after the vessel
+        drifted out of the near band), it backs onto the goal if its stern is nearer to it
+        than its bow (bearing error above 90 deg): the V1 law with the bearing plus pi (the
+        paper's literal bearing, for which dV1/dt < 0 holds too), so a short re-approach does
+        not first turn the vessel half round; m (0: never).
     exit_heading_tol : float
         The near mode is left at ``d_bar + hysteresis`` only once the heading error to the goal
         heading is within this tolerance, rad (``inf``: distance only). While the vessel is
@@ -177,6 +183,7 @@ class OuterLoopParams:
     approach_slowdown: bool = True
     slowdown_power: float = 4.0
     lateral_accel_max: float = 0.25
+    reverse_within_m: float = 0.0
     exit_heading_tol: float = math.inf
     exit_distance_max: float = math.inf
     singular_eps: float = 0.05
@@ -185,6 +192,7 @@ class OuterLoopParams:
     def __post_init__(self) -> None:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
+                     "reverse_within_m",
                      "exit_distance_max"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
@@ -193,6 +201,8 @@ class OuterLoopParams:
             value = getattr(self, name)
             if not (0.0 < value < math.inf):
                 raise ScenarioError(f"outer.{name}: must be finite and > 0, got {value!r}")
+        if not self.reverse_within_m >= 0.0:
+            raise ScenarioError(f"outer.reverse_within_m: must be >= 0, got {self.reverse_within_m!r}")
         if not self.exit_heading_tol > 0.0:
             raise ScenarioError(f"outer.exit_heading_tol: must be > 0, got {self.exit_heading_tol!r}")
         if not self.exit_distance_max >= self.d_bar + self.hysteresis:
@@ -253,35 +263,44 @@ def far_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
     (u_d, r_d) : tuple of float
         Desired surge speed (m/s, unsaturated) and yaw rate (rad/s, unsaturated).
     """
-    u_d, r_d, _ = _far(eta, nu, goal, params)
+    u_d, r_d, _, _ = _far(eta, nu, goal, params)
     return u_d, r_d
 
 
-def _far(eta, nu, goal, params: OuterLoopParams) -> tuple[float, float, float]:
-    """Far-mode ``u_d``, ``r_d`` and the forward speed limit that applies, m/s."""
+def _far(eta, nu, goal, params: OuterLoopParams, reverse: bool = False) -> tuple[float, float, float, float]:
+    """Far-mode ``u_d``, ``r_d`` and the speed limits ``(u_lo, u_hi)`` that apply, m/s.
+
+    ``reverse``: the stern is turned to the goal (bearing plus pi) and the vessel backs onto it.
+    """
     ex, ey, d, a_u, a_v, psi = _offsets(eta, goal)
     v = float(nu[1])
     if d < params.d_eps:
-        return 0.0, -params.k_psi * wrap_angle(psi - float(goal[2])), params.u_max
+        return 0.0, -params.k_psi * wrap_angle(psi - float(goal[2])), params.u_min, params.u_max
     psi_c = math.atan2(-ey, -ex)
+    if reverse:
+        psi_c += math.pi
     e_c = wrap_angle(psi - psi_c)
     reg = params.singular_eps * d
     reg = reg * reg
     u_d = (-params.k_x * d * d - a_v * v) * a_u / (a_u * a_u + reg)
-    u_hi = params.u_max
+    u_lo, u_hi = params.u_min, params.u_max
     r_d = -params.k_psi * e_c
     if params.approach_slowdown:
-        # cos(psi - psi_c) = -a_u / d (psi_c points from the vessel to the goal)
+        # cos(psi - bearing) = -a_u / d (the bearing points from the vessel to the goal)
+        if reverse:
+            u_lo *= max(0.0, a_u / d) ** params.slowdown_power
         u_hi *= max(0.0, -a_u / d) ** params.slowdown_power
     if params.lateral_accel_max < math.inf:
         r_abs = abs(_clip(r_d, params.r_min, params.r_max))
         if r_abs * u_hi > params.lateral_accel_max:
             u_hi = params.lateral_accel_max / r_abs
+        if reverse and r_abs * -u_lo > params.lateral_accel_max:
+            u_lo = -params.lateral_accel_max / r_abs
     if params.heading_feedforward:
-        u_s = _clip(u_d, params.u_min, u_hi)
+        u_s = _clip(u_d, u_lo, u_hi)
         d2 = d * d
         r_d += (-a_v * u_s + a_u * v) / d2
-    return u_d, r_d, u_hi
+    return u_d, r_d, u_lo, u_hi
 
 
 def near_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
@@ -415,6 +434,7 @@ class LyapunovOuterLoop:
             raise ScenarioError(f"outer: expected OuterLoopParams, got {type(params).__name__}")
         self.params = params
         self._mode: str | None = None
+        self._reverse = False
         self.last: dict[str, float | str] = {}
 
     @property
@@ -425,6 +445,7 @@ class LyapunovOuterLoop:
     def reset(self) -> None:
         """Forget the switching mode (the next call decides it from the distance)."""
         self._mode = None
+        self._reverse = False
         self.last = {}
 
     def reference(self, *, eta, nu, goal) -> tuple[float, float]:
@@ -446,6 +467,7 @@ class LyapunovOuterLoop:
         """
         p = self.params
         d = math.hypot(float(eta[0]) - float(goal[0]), float(eta[1]) - float(goal[1]))
+        previous = self._mode
         if self._mode is None:
             self._mode = NEAR if d < p.d_bar else FAR
         elif self._mode == FAR and d < p.d_bar:
@@ -454,13 +476,21 @@ class LyapunovOuterLoop:
             settled = abs(wrap_angle(float(eta[2]) - float(goal[2]))) <= p.exit_heading_tol
             if settled or d >= p.exit_distance_max:
                 self._mode = FAR
-        u_hi, r_lo, r_hi = p.u_max, p.r_min, p.r_max
+        if self._mode == FAR and previous != FAR:
+            # entering the far mode: back onto a close goal if the stern is nearer to it
+            self._reverse = False
+            if d < p.reverse_within_m:
+                bearing = math.atan2(float(goal[1]) - float(eta[1]), float(goal[0]) - float(eta[0]))
+                self._reverse = abs(wrap_angle(float(eta[2]) - bearing)) > 0.5 * math.pi
+        if self._mode == FAR and self._reverse and d >= p.reverse_within_m + p.hysteresis:
+            self._reverse = False
+        u_lo, u_hi, r_lo, r_hi = p.u_min, p.u_max, p.r_min, p.r_max
         if self._mode == NEAR:
             u_d, r_d, r_lo, r_hi = _near(eta, nu, goal, p)
         else:
-            u_d, r_d, u_hi = _far(eta, nu, goal, p)
-        u_ref = _clip(u_d, p.u_min, u_hi)
+            u_d, r_d, u_lo, u_hi = _far(eta, nu, goal, p, self._reverse)
+        u_ref = _clip(u_d, u_lo, u_hi)
         r_ref = _clip(r_d, r_lo, r_hi)
-        self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode}
+        self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode, "reverse": self._reverse}
         return u_ref, r_ref
 

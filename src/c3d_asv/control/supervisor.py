@@ -4,8 +4,8 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
 
     STATION_KEEPING --alarm or trigger_retrain()--> EXCITING --excitation_s--> RETRAINING
           ^                                                                        |
-          +------ new model accepted (swap, reset integrator and detector) --------+
-          +------ new model rejected (keep the old one) ----------------------------+
+          +-- new model accepted (swap, reset integrator; detector relearns) ------+
+          +-- new model rejected (keep the old one; detector relearns) ------------+
 
 - ``STATION_KEEPING``: the cascade (outer loop, lift, LQR) on the current model; the change
   point detector is fed every step with ``(nu_{k-1}, a_{k-1}, nu_k)`` and the tracking error.
@@ -13,15 +13,22 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   measured transitions are recorded (Algorithm 1: "Collect dataset D_retrain using random walk").
 - ``RETRAINING``: a background thread warm-starts the deep Koopman model on the new data
   (``DeepKoopman.retrain``) while the loop keeps station with the *old* model (the loop
-  never waits for training). The new model is accepted only if its open-loop predictions of
-  held-out new data (the last ``holdout_fraction`` of the excitation, not used for training)
-  are better than the old model's, and if the cascade designed on it passes a closed-loop
-  station-keeping simulation on the model itself (:func:`validate_in_simulation`). Accepted: the
-  model is swapped atomically and the integrator is reset. Accepted or rejected, the detector
-  is reset and primed with the excitation data (they describe the vessel as it is now; the
-  old reference would keep alarming on the same change), and station keeping resumes.
-  The paper's "validate the cascade controller in simulation" step is that closed-loop
-  simulation (no simulator of the changed vessel is available on board but the model).
+  never waits for training). Candidates (``rehearsal_s``): the new data alone (the paper's
+  retrain) and the new data plus some of the nominal data, which keeps the lifting sane where
+  a short excitation does not reach. A candidate counts only if the cascade designed on it
+  passes a closed-loop station-keeping simulation on the model itself
+  (:func:`validate_in_simulation`: Algorithm 1's "validate the cascade controller in
+  simulation"; no other simulator of the changed vessel exists on board); the best of those
+  on held-out new data (the last ``holdout_fraction`` of the excitation, not used for
+  training) is accepted only if it predicts them better than the old model. Accepted: the
+  model is swapped atomically and the integrator is reset. Accepted or rejected, the
+  detector then relearns: it is off for ``relearn_s`` while closed-loop transitions are
+  recorded, then a fresh detector is primed with the excitation data and those transitions
+  (they describe the vessel as it is now; the old reference would keep alarming on the same
+  change) and station keeping goes on with detection.
+
+Thresholds. The detector's thresholds are calibrated for a target false-alarm rate on
+nominal closed-loop runs of tuning seeds (:func:`calibrated_detector`, cached).
 
 Timing. With ``deterministic=True`` (default; for tests and studies) the retrain result is
 collected exactly ``retrain_budget_s`` *simulated* seconds after the retrain started, the
@@ -33,8 +40,9 @@ of wall time and the loop polls it each step without blocking.
 Every transition is an :class:`~c3d_asv.control.base.Event` with its time: ``detection``
 (detail: ``test``, ``statistic``), ``manual_trigger``, ``excitation_start``,
 ``excitation_end``, ``retrain_start``, ``retrain_done`` (``start_s``, ``end_s``, ``wall_s``,
-``accepted``, ``reason``, ``old_error``, ``new_error``), ``model_swap`` (``version``), and the
-cascade's ``failsafe``/``resume``/``riccati_failed``.
+``accepted``, ``reason``, ``old_error``, ``new_error``, ``candidates``), ``model_swap``
+(``version``), ``detector_reset`` (the relearned detector is active again; ``samples``), and
+the cascade's ``failsafe``/``resume``/``riccati_failed``.
 
 The nominal model (Algorithm 1, lines 1-3) comes from :func:`nominal_model`: random-walk
 data of the nominal vessel, a DKR fitted to them, cached on disk under a hash of every
