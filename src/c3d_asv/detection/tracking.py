@@ -8,8 +8,9 @@ means the plant has changed. Two adjacent windows of :math:`N_2` errors,
 
 One sample cannot raise the alarm on its own (a measurement outlier, not a changed plant):
 once both windows are full, each new error is capped at
-:math:`\\bar E^{ref}_k + N_2 c_2 / 2`, so that it moves the test mean by at most
-:math:`c_2 / 2`; a lasting rise of the error still alarms after a few samples.
+:math:`\\bar E^{ref}_k + N_2 c_2 / 4`, so that it moves the test mean by at most
+:math:`c_2 / 4` (the control loop's own reaction to the outlier, a kick of about a second,
+must not make up the rest); a lasting rise of the error still alarms after a few samples.
 """
 
 from __future__ import annotations
@@ -37,9 +38,9 @@ class TrackingErrorDetector:
     --------
     >>> from c3d_asv.detection import DetectorParams, TrackingErrorDetector
     >>> det = TrackingErrorDetector(DetectorParams(n2=5, c2=0.3))
-    >>> errors = [0.1] * 20 + [0.6] * 5  # a lasting rise of 0.5
+    >>> errors = [0.1] * 20 + [0.45] * 5  # a lasting rise of 0.35
     >>> [k for k, e in enumerate(errors) if det.update(None, None, None, e).drift_detected]
-    [23, 24]
+    [24]
     >>> det.reset()
     >>> errors = [0.1] * 20 + [50.0] + [0.1] * 4  # one outlier
     >>> [k for k, e in enumerate(errors) if det.update(None, None, None, e).drift_detected]
@@ -83,7 +84,7 @@ class TrackingErrorDetector:
         k = self._count
         buf = self._buf
         if k >= size and math.isfinite(self._params.c2):
-            e = min(e, self._sum_ref / n2 + 0.5 * n2 * self._params.c2)
+            e = min(e, self._sum_ref / n2 + 0.25 * n2 * self._params.c2)
         self._sum_test += e
         if k >= n2:
             moved = buf[(k - n2) % size]
