@@ -1,0 +1,148 @@
+"""Sensor faults in closed loop on the simulator (never on a learned model).
+
+Every controller (PID, oracle, the C3D nominal cascade, the C3D supervisor) keeps station
+through dropouts, NaN and inf values: it never commands NaN or inf, commands zero thrust
+whenever its newest valid sample is older than 0.5 s, and resumes within one control period
+of valid data returning. A single outlier does not make C3D retrain, while a real change
+still does. The distance errors are measured by :mod:`c3d_asv.experiments.faults` (the
+figures in docs/reliability.md come from ``c3d bench faults``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import reliability_support as rs
+from c3d_asv.experiments.faults import FaultCase, default_cases, run_campaign
+from c3d_asv.experiments.run import run_scenario
+from c3d_asv.vessel import MotorEfficiency
+from c3d_asv.vessel.sensors import SensorFault
+
+START = 15.0  # s: the vessel keeps station by then (it starts 1.5 m from its goal)
+RECOVERY = 15.0  # s (shorter than C3D's excitation: a wrongly triggered retrain shows, and costs nothing)
+DT = 0.1
+CONTROLLERS = ("pid", "c3d-nominal", "c3d")  # the oracle is the same cascade as c3d-nominal
+INVALID = ("pose_dropout_5s", "velocity_dropout_5s", "all_dropout_5s", "pose_nan_5s", "velocity_nan_5s",
+           "all_inf_5s")
+
+
+@pytest.fixture(scope="module")
+def campaign():
+    cases = {c.name: c for c in default_cases(start_s=START)}
+    chosen = [cases[n] for n in (*INVALID, "pose_dropout_0.3s", "pose_freeze_5s", "velocity_freeze_5s",
+                                 "velocity_jump_1mps_5s")]
+    chosen += [FaultCase("pose_jump_10m_5s", SensorFault(kind="jump", channel="pose", start_s=START, duration_s=5.0,
+                                                         magnitude=10.0)),
+               FaultCase("heading_wrap_10s", SensorFault(kind="heading_wrap", channel="pose", start_s=START,
+                                                         duration_s=10.0))]
+    out = run_campaign(scenario=rs.station_scenario(duration_s=60.0), controllers=CONTROLLERS, cases=chosen,
+                       seeds=(0,), recovery_s=RECOVERY, controller_factory=rs.make)
+    return {(r["case"], r["controller"]): r for r in out["rows"]}
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("case", INVALID)
+def test_invalid_data_zero_thrust_after_half_a_second_then_resume(campaign, case, controller):
+    r = campaign[(case, controller)]
+    assert r["nonfinite_commands"] == 0
+    assert r["max_data_age_s"] >= 4.9  # the fault really hid the data for 5 s
+    assert r["thrust_while_stale"] == 0  # zero thrust whenever the newest valid sample is > 0.5 s old
+    assert r["failsafe"]
+    assert r["zero_thrust_age_s"] is not None and r["zero_thrust_age_s"] <= 0.5 + DT + 1e-6
+    if "dropout" not in case:  # NaN / inf are invalid at once
+        assert r["zero_thrust_age_s"] <= DT + 1e-6
+    assert r["resumed_after_s"] is not None and r["resumed_after_s"] <= DT + 1e-6
+    if r["retrain"]:
+        return  # a wrongly triggered retrain drives the vessel off: see the next test
+    # back to station keeping: within the usual error of the fault-free run by the end
+    assert r["recovered_s"] is not None and r["recovered_s"] <= RECOVERY - 5.0
+    assert r["final_m"] <= max(2.0, 1.5 * r["baseline_after_max_m"])
+
+
+# C3DSupervisor.command (src/c3d_asv/control/supervisor.py, not yet committed by its owner)
+# feeds the change detector with every measurement that is still "valid" (at most 0.5 s old),
+# so during the first 0.5 s of a velocity dropout it feeds the same held sample again and
+# again as if the vessel had stopped dead; the residual test alarms (here 0.3 s into the
+# dropout) and a retrain starts. Fix there: update the detector only when
+# obs.velocity_stamp has advanced since the previous sample (else treat it as a break,
+# _prev = None).
+_HELD = pytest.mark.xfail(strict=True, reason="supervisor feeds held velocity samples to the detector")
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=[_HELD] if c in ("velocity_dropout_5s", "all_dropout_5s")
+                                               else []) for c in INVALID])
+def test_a_dropout_or_nan_does_not_make_c3d_retrain(campaign, case):
+    r = campaign[(case, "c3d")]
+    assert not r["retrain"] and r["detections"] == 0  # lost data are not a changed vessel
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_a_dropout_shorter_than_the_stale_limit_is_ridden_through(campaign, controller):
+    r = campaign[("pose_dropout_0.3s", controller)]
+    assert not r["failsafe"] and r["thrust_while_stale"] == 0 and r["nonfinite_commands"] == 0
+    assert r["after_max_m"] <= r["baseline_after_max_m"] + 0.5
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("case", ["pose_freeze_5s", "velocity_freeze_5s", "pose_jump_10m_5s",
+                                  "velocity_jump_1mps_5s", "heading_wrap_10s"])
+def test_wrong_but_finite_data_never_gives_a_nonfinite_command(campaign, case, controller):
+    r = campaign[(case, controller)]
+    assert r["nonfinite_commands"] == 0 and r["thrust_while_stale"] == 0
+    assert np.isfinite(r["after_max_m"])
+
+
+@pytest.mark.parametrize("controller", ["c3d-nominal", "c3d"])
+def test_heading_reported_in_0_to_2pi_changes_nothing(campaign, controller):
+    r = campaign[("heading_wrap_10s", controller)]
+    assert r["during_max_m"] <= r["baseline_during_max_m"] + 0.05
+    assert r["after_max_m"] <= r["baseline_after_max_m"] + 0.05
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_gps_jump_then_recovery(campaign, controller):
+    r = campaign[("pose_jump_10m_5s", controller)]
+    assert r["during_max_m"] > r["baseline_during_max_m"] + 0.5  # it followed the false fix ...
+    assert r["recovered_s"] is not None  # ... and came back once the fix was right again
+
+
+def _c3d_run(*, faults=(), changes=(), seed=0, duration_s=30.0):
+    sc = replace(rs.station_scenario(duration_s=duration_s), faults=tuple(faults), changes=tuple(changes))
+    ctl = rs.supervisor(detector=rs.small_detector())
+    res = run_scenario(sc, ctl, seed=seed)
+    return res, [e for e in res.events if e.kind in ("detection", "excitation_start", "retrain_start")]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("fault", [SensorFault(kind="outlier", channel="velocity", start_s=START, magnitude=10.0),
+                                   SensorFault(kind="outlier", channel="velocity", start_s=START, magnitude=-1.0),
+                                   SensorFault(kind="outlier", channel="pose", start_s=START, magnitude=10.0)],
+                         ids=["surge+10mps", "surge-1mps", "pose10m"])
+def test_a_single_outlier_does_not_trigger_a_retrain(fault, seed):
+    res, acted = _c3d_run(faults=[fault], seed=seed)
+    assert acted == [], acted
+    assert np.all(np.isfinite(res.commands))
+
+
+def test_a_real_change_still_triggers_the_retrain():
+    """The control case of the outlier test: the same detector does see a weakened motor."""
+    _, acted = _c3d_run(changes=[MotorEfficiency(time_s=START, side="starboard", factor=0.5)])
+    kinds = [e.kind for e in acted]
+    assert "detection" in kinds and "excitation_start" in kinds
+    assert min(e.t for e in acted) >= START
+
+
+def test_invalid_data_during_the_excitation_gives_zero_thrust():
+    """While C3D excites the vessel for a retrain, a 5 s loss of every sensor must stop the
+    thrusters after 0.5 s, like in station keeping."""
+    sc = replace(rs.station_scenario(duration_s=60.0), manual_retrain_s=(START,))
+    case = FaultCase("all_nan_during_excitation",
+                     SensorFault(kind="nan", channel="all", start_s=START + 5.0, duration_s=5.0))
+    out = run_campaign(scenario=sc, controllers=("c3d",), cases=[case], recovery_s=5.0,
+                       controller_factory=rs.make)
+    r = out["rows"][0]
+    assert r["nonfinite_commands"] == 0
+    assert r["thrust_while_stale"] == 0
