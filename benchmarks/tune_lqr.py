@@ -3,9 +3,9 @@
 The weights are tuned for ``c3d-nominal``: the cascade with the nominal deep Koopman model
 (trained on random-walk data of the nominal vessel, see
 :func:`c3d_asv.control.supervisor.nominal_model`) and the default outer loop, on random goals,
-headings and winds with the nominal WAM-V 16 (:mod:`c3d_asv.control.tuning`). The learned
-model has no states for the 0.4 s input delay and the thruster lag, so weights that are fine
-on the oracle make this loop oscillate; the search finds how much input weight it needs.
+headings and winds with the nominal WAM-V 16 (:mod:`c3d_asv.control.tuning`). The nominal
+model is the default one (monotone input map, input-delay shift register); the weights act on
+its virtual inputs.
 The defaults of :class:`c3d_asv.control.lqr.KoopmanLQRParams` are the result of
 
     PYTHONPATH=src .venv/bin/python benchmarks/tune_lqr.py --seeds 12 --passes 2
@@ -26,8 +26,8 @@ from c3d_asv.errors import RiccatiError
 from c3d_asv.vessel import wamv16
 
 GRID = {
-    "r": ((1.0, 1.0), (3.0, 3.0), (10.0, 10.0), (30.0, 30.0), (100.0, 100.0)),
-    "q_i": ((0.5, 2.0), (0.5, 8.0), (0.5, 32.0), (0.2, 8.0), (1.0, 8.0), (2.0, 32.0)),
+    "r": ((0.3, 0.3), (0.5, 0.5), (1.0, 1.0), (3.0, 3.0), (10.0, 10.0), (30.0, 30.0)),
+    "q_i": ((0.5, 2.0), (0.5, 8.0), (1.0, 8.0), (2.0, 8.0), (1.0, 16.0), (2.0, 32.0)),
     "q": ((2.0, 0.0, 20.0), (0.0, 0.0, 0.0), (2.0, 0.0, 100.0), (2.0, 0.0, 400.0), (10.0, 0.0, 100.0),
           (0.5, 0.0, 100.0), (2.0, 5.0, 100.0)),
 }

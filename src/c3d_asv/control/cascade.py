@@ -5,6 +5,10 @@ loop). With the nominal deep Koopman model and no detector this is the paper's
 "C3D Nominal"; the supervisor (:mod:`c3d_asv.control.supervisor`) adds detection and
 retraining around it, and the oracle (:mod:`c3d_asv.control.oracle`) gives it the true model.
 
+Models that carry past commands (``input_delay_steps > 0``, e.g. a DKR with an input delay
+shift register) are lifted with ``lift_with_history(nu, last_commands)``: the cascade keeps
+the last commands it sent (and any other command recorded with :meth:`note_command`).
+
 Invalid measurements. ``command`` never returns NaN. A measurement with a non-finite pose or
 velocity, or whose pose or velocity stamp is older than ``CascadeParams.stale_after_s``
 (or so large that the references or the lifted state overflow), puts the controller in
@@ -135,6 +139,8 @@ class CascadeController:
         self.events = []
         self._failsafe = False
         self._tracking_error = 0.0
+        k = int(getattr(self.inner.model, "input_delay_steps", 0) or 0)
+        self._history = np.zeros((k, 2))  # the last k commands sent, oldest first
         self._status = {"u_ref": 0.0, "r_ref": 0.0, "u_err": 0.0, "r_err": 0.0,
                         "tracking_error": 0.0, "mode": "idle", "d_g": float("nan")}
 
@@ -156,7 +162,7 @@ class CascadeController:
         u_ref, r_ref = self.outer.reference(eta=eta, nu=nu, goal=self.goal)
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
             return self._safe(obs, "non-finite reference (measurement out of range)")
-        z = self.inner.model.lift(nu)
+        z = self._lift(nu)
         if not math.isfinite(float(np.sum(z))):
             return self._safe(obs, "non-finite lifted state")
         inner_out = self.inner.step(nu=nu, nu_ref=np.array([u_ref, r_ref]), z=z)
@@ -164,6 +170,7 @@ class CascadeController:
         if not (math.isfinite(a0) and math.isfinite(a1)):  # cannot happen with finite inputs
             a0 = a1 = 0.0
         a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
+        self.note_command(a)
         self._after_command(nu=nu, inner_output=inner_out, command=a)
         u_err = float(nu[0]) - u_ref
         r_err = float(nu[2]) - r_ref
@@ -172,6 +179,37 @@ class CascadeController:
                         "tracking_error": self._tracking_error, "mode": self.outer.mode,
                         "d_g": float(self.outer.last.get("d_g", float("nan")))}
         return a
+
+    def note_command(self, a, *, replace_last: bool = False) -> None:
+        """Record a command sent to the thrusters (for a model that carries past commands).
+
+        The cascade records its own commands; a caller that sends something else (the
+        supervisor's excitation) records it here, with ``replace_last`` if it overrides the
+        command the cascade just returned.
+        """
+        if self._history.shape[0] == 0:
+            return
+        a = np.asarray(a, dtype=float).reshape(2)
+        if not replace_last:
+            self._history[:-1] = self._history[1:]
+        self._history[-1] = a
+
+    def _lift(self, nu: np.ndarray) -> np.ndarray:
+        model = self.inner.model
+        k = int(getattr(model, "input_delay_steps", 0) or 0)
+        if k == 0:
+            return model.lift(nu)
+        if self._history.shape[0] != k:
+            self._resize_history(k)
+        return model.lift_with_history(nu, self._history)
+
+    def _resize_history(self, k: int) -> None:
+        old = self._history
+        new = np.zeros((k, 2))
+        m = min(k, old.shape[0])
+        if m:
+            new[k - m:] = old[old.shape[0] - m:]
+        self._history = new
 
     def resume_if_failsafe(self, t: float) -> None:
         """Leave the failsafe (event ``"resume"``, integrator zeroed) if it is active."""
@@ -227,6 +265,7 @@ class CascadeController:
         if not self._failsafe:
             self._failsafe = True
             self._event(self._last_t, FAILSAFE, {"reason": problem})
+        self.note_command(a)
         self._after_command(nu=np.full(3, np.nan), inner_output=a, command=a)
         self._status = {**self._status, "u_ref": 0.0, "r_ref": 0.0, "mode": FAILSAFE}
         return a

@@ -161,9 +161,9 @@ class KoopmanLQRParams:
         The closed loop must have spectral radius below ``1 - stability_margin``.
     """
 
-    q_i: tuple = (0.5, 8.0)
+    q_i: tuple = (1.0, 8.0)
     q: tuple = (2.0, 0.0, 100.0)
-    r: tuple = (10.0, 10.0)
+    r: tuple = (1.0, 1.0)
     a_min: float = -1.0
     a_max: float = 1.0
     anti_windup: str = "conditional"

@@ -104,15 +104,29 @@ class NominalTraining:
     seed : int
         Seed of the excitation and of the simulator's noise.
     dkr : DKRParams or None
-        Deep Koopman hyper-parameters (``None``: the defaults of ``DKRParams``).
+        Deep Koopman hyper-parameters. ``None``: the defaults of ``DKRParams`` with
+        ``input_map`` below and, if ``delay_from_vessel``, an input-delay shift register of
+        ``round(input_delay_s / control_dt)`` past commands, the transport delay of the
+        vessel (known a priori, as the paper measured it from a step response: 0.4 s).
+        The learned model then predicts the delayed response of a command and the LQR
+        plans with it (eq. (3) alone maps ``a_k`` to ``nu_{k+1}``, which a 0.4 s delay makes
+        impossible, and the LQR on it oscillates). See :mod:`c3d_asv.koopman.dkr` for both
+        extensions.
     excitation : RandomWalkParams or None
         Random-walk parameters (``None``: the defaults of ``RandomWalkParams``).
+    input_map : str
+        ``DKRParams.input_map`` when ``dkr`` is None (``"monotone"``: a learned monotone
+        thrust map per thruster, the LQR plans in its output; ``"linear"``: eq. (3)).
+    delay_from_vessel : bool
+        See ``dkr``.
     """
 
     duration_s: float = 600.0
     seed: int = 0
     dkr: Any = None
     excitation: Any = None
+    input_map: str = "monotone"
+    delay_from_vessel: bool = True
 
     def __post_init__(self) -> None:
         v = self.duration_s
@@ -120,14 +134,23 @@ class NominalTraining:
             raise ScenarioError(f"nominal.duration_s: must be a finite number > 0, got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ScenarioError(f"nominal.seed: must be an integer >= 0, got {self.seed!r}")
+        if self.input_map not in ("monotone", "linear"):
+            raise ScenarioError(f"nominal.input_map: must be 'monotone' or 'linear', got {self.input_map!r}")
+        if not isinstance(self.delay_from_vessel, bool):
+            raise ScenarioError("nominal.delay_from_vessel: must be true or false")
 
-    def resolved(self):
-        """``(DKRParams, RandomWalkParams)`` with defaults filled in."""
+    def resolved(self, *, vessel=None, control_dt: float = 0.1):
+        """``(DKRParams, RandomWalkParams)`` with defaults filled in (see ``dkr``)."""
         from c3d_asv.excitation import RandomWalkParams
         from c3d_asv.koopman import DKRParams
 
-        return (self.dkr if self.dkr is not None else DKRParams(),
-                self.excitation if self.excitation is not None else RandomWalkParams())
+        rw = self.excitation if self.excitation is not None else RandomWalkParams()
+        if self.dkr is not None:
+            return self.dkr, rw
+        delay = 0
+        if self.delay_from_vessel and vessel is not None:
+            delay = int(round(float(getattr(vessel, "input_delay_s", 0.0)) / float(control_dt)))
+        return DKRParams(input_map=self.input_map, input_delay_steps=delay), rw
 
 
 def default_cache_dir() -> Path:
@@ -156,7 +179,7 @@ def _jsonable(obj: Any) -> Any:
 
 def training_key(*, vessel, training: NominalTraining, control_dt: float, physics_dt: float) -> str:
     """Hex digest identifying a nominal model: vessel, data, training settings, periods."""
-    dkr, rw = training.resolved()
+    dkr, rw = training.resolved(vessel=vessel, control_dt=control_dt)
     payload = {"format": _CACHE_FORMAT, "vessel": _jsonable(vessel), "duration_s": training.duration_s,
                "seed": training.seed, "dkr": _jsonable(dkr), "excitation": _jsonable(rw),
                "control_dt": repr(float(control_dt)), "physics_dt": repr(float(physics_dt))}
@@ -170,7 +193,7 @@ def nominal_data(*, vessel, training: NominalTraining, control_dt: float = 0.1, 
     from c3d_asv.koopman import collect
     from c3d_asv.vessel import Simulator
 
-    _, rw = training.resolved()
+    _, rw = training.resolved(vessel=vessel, control_dt=control_dt)
     n = int(round(training.duration_s / control_dt))
     cmds = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
     sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt)
@@ -202,7 +225,7 @@ def nominal_model(*, vessel, training: NominalTraining = NominalTraining(), cont
     """
     from c3d_asv.koopman import DeepKoopman
 
-    dkr_params, _ = training.resolved()
+    dkr_params, _ = training.resolved(vessel=vessel, control_dt=control_dt)
     data = nominal_data(vessel=vessel, training=training, control_dt=control_dt, physics_dt=physics_dt)
     key = training_key(vessel=vessel, training=training, control_dt=control_dt, physics_dt=physics_dt)
     path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"nominal-{key}.dkr"
@@ -247,7 +270,7 @@ class DetectorCalibration:
     """
 
     enabled: bool = True
-    false_alarms_per_hour: float = 0.5
+    false_alarms_per_hour: float = 0.1
     n_runs: int = 10
     run_s: float = 150.0
     first_seed: int = 1000
@@ -420,7 +443,7 @@ class SupervisorParams:
     deterministic: bool = True
     holdout_fraction: float = 0.25
     accept_horizon: int = 20
-    accept_margin: float = 0.0
+    accept_margin: float = 0.05
     max_retrains: int = 1
     relearn_s: float = 60.0
     rehearsal_s: tuple[float, ...] = (150.0, 300.0, 0.0)
@@ -498,7 +521,8 @@ def validate_in_simulation(*, model, outer: OuterLoopParams, lqr: KoopmanLQRPara
     The only simulator of the changed vessel on board is the learned model itself: the
     cascade (with its LQR designed on ``model``) station-keeps a simulated vessel whose
     velocity follows the model's one-step map, re-lifted every step,
-    :math:`\\nu_{k+1} = C(A\\,g(\\nu_k) + B a_k)`, and whose pose follows the kinematics
+    :math:`\\nu_{k+1} = C(A\\,g(\\nu_k) + B h(a_k) + d)` (``h``, ``d`` and past commands as the
+    model has them), and whose pose follows the kinematics
     (paper eq. (1)), toward three goals ``goal_distance_m`` away (bearings 0, 120 and 240 deg,
     goal headings 90 deg off the bearing). A model passes if every run stays finite and
     within ``speed_limit`` (m/s, m/s, rad/s) and ends closer to its goal than
@@ -525,10 +549,19 @@ def validate_in_simulation(*, model, outer: OuterLoopParams, lqr: KoopmanLQRPara
         ctl.reset(goal=goal)
         eta = np.zeros(3)
         nu = np.zeros(3)
+        delay = int(getattr(model, "input_delay_steps", 0) or 0)
+        history = np.zeros((delay, 2))
+        input_map = getattr(model, "input_map", None)
+        offset = np.asarray(getattr(model, "d", np.zeros(model.A.shape[0])), dtype=float)
         for k in range(n):
             t = k * control_dt
             a = ctl.command(Observation(t, eta.copy(), nu.copy(), t, t))
-            nu_next = model.C @ (model.A @ model.lift(nu) + model.B @ a)
+            z = model.lift_with_history(nu, history) if delay else model.lift(nu)
+            w = np.asarray(input_map(a), dtype=float) if callable(input_map) else a
+            nu_next = model.C @ (model.A @ z + model.B @ w + offset)
+            if delay:
+                history[:-1] = history[1:]
+                history[-1] = a
             c, s_ = math.cos(eta[2]), math.sin(eta[2])
             eta = eta + control_dt * np.array([c * nu[0] - s_ * nu[1], s_ * nu[0] + c * nu[1], nu[2]])
             nu = nu_next
@@ -740,8 +773,10 @@ class C3DSupervisor:
             base = self.cascade.command_checked(obs, None)
             self._take_cascade_events()
             a = np.clip(np.asarray(base, dtype=float) + walk, -1.0, 1.0)
+            self.cascade.note_command(a, replace_last=True)
         else:
             a = walk
+            self.cascade.note_command(a)
         self._record(float(obs.t), np.asarray(obs.nu, dtype=float), a)
         return a
 
