@@ -214,7 +214,10 @@ def test_problem_list_names_each_kind_of_trouble():
         {"test": "a", "controller": "pid", "seed": 0, "reason": None, "change_times_s": [2.0],
          "duration_s": 100.0, "detection_delay_s": None, "false_alarms": 0, "retrains": [], "events": []},
     ]
-    probs = [p["problem"] for p in run_problems(runs, [], detecting=("c3d",))]
+    rows = run_problems(runs, [], detecting=("c3d",))
+    assert {r["kind"] for r in rows} == {"not_scored", "invalid_commands", "false_alarm", "missed_detection",
+                                         "retrain_rejected", "failsafe", "riccati_failed"}
+    probs = [p["problem"] for p in rows]
     assert any("never within 2 m" in p for p in probs)
     assert any("3 invalid" in p for p in probs)
     assert any("1 false alarm(s) (detections at 50.0 s)" in p for p in probs)

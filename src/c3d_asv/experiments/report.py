@@ -188,31 +188,32 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
     """
     rows: list[dict[str, Any]] = []
 
-    def add(r: dict[str, Any], problem: str) -> None:
+    def add(r: dict[str, Any], kind: str, problem: str) -> None:
         rows.append({"test": r.get("test"), "controller": r.get("controller"), "seed": r.get("seed"),
-                     "problem": problem})
+                     "kind": kind, "problem": problem})
 
     for f in failures:
-        add(f, f"raised: {f.get('error')}")
+        add(f, "raised", f"raised: {f.get('error')}")
     for r in runs:
         if r.get("reason"):
-            add(r, str(r["reason"]))
+            kind = "not_scored" if r.get("mean_distance_error_m") is None else "short_window"
+            add(r, kind, str(r["reason"]))
         if r.get("invalid_commands"):
-            add(r, f"{r['invalid_commands']} invalid (non-finite) commands replaced by zero thrust")
+            add(r, "invalid_commands", f"{r['invalid_commands']} invalid (non-finite) commands replaced by zero thrust")
         if r.get("false_alarms"):
-            add(r, f"{r['false_alarms']} false alarm(s) (detections at {_fmt_times(r.get('detection_times_s'))})")
+            add(r, "false_alarm", f"{r['false_alarms']} false alarm(s) (detections at {_fmt_times(r.get('detection_times_s'))})")
         if r.get("controller") in detecting and _changes_during_run(r) and r.get("detection_delay_s") is None:
-            add(r, f"change at {_fmt_times(_changes_during_run(r))} not detected")
+            add(r, "missed_detection", f"change at {_fmt_times(_changes_during_run(r))} not detected")
         rejected = [x for x in r.get("retrains") or [] if not x.get("accepted")]
         if rejected:
             why = "; ".join(str(x.get("reason") or "rejected") for x in rejected)
-            add(r, f"{len(rejected)} retrain(s) rejected ({why})")
+            add(r, "retrain_rejected", f"{len(rejected)} retrain(s) rejected ({why})")
         kinds: dict[str, int] = {}
         for e in r.get("events") or []:
             if e.get("kind") in ("riccati_failed", "failsafe"):
                 kinds[e["kind"]] = kinds.get(e["kind"], 0) + 1
         for kind, n in kinds.items():
-            add(r, f"{n} {kind} event(s)")
+            add(r, kind, f"{n} {kind} event(s)")
     rows.sort(key=lambda x: (str(x["test"]), str(x["controller"]), int(x["seed"] or 0)))
     return rows
 
@@ -396,7 +397,7 @@ def compare_with_paper(results: dict[str, Any], *, claims: PaperClaims = PAPER_C
             row(claim, f"{delay:g} s", "n/a", None)
             continue
         d = summary[test][c]["detection_delay_s"]
-        ours = "n/a" if d["mean"] is None else f"{d['mean']:.2f} s" + (f" +- {d['sem']:.2f}" if d["sem"] else "")
+        ours = "n/a" if d["mean"] is None else f"{d['mean']:.2f} s" + (f" ± {d['sem']:.2f}" if d["sem"] else "")
         row(claim, f"{delay:g} s", ours, None if d["mean"] is None else d["mean"] <= delay)
     return rows
 
@@ -583,7 +584,16 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
     if not probs:
         lines.append("None.")
     else:
-        lines += ["| test | controller | seed | problem |", "|---|---|---|---|"]
+        kinds = sorted({p.get("kind", "other") for p in probs})
+        ctrls = [c for c in cfg["controllers"] if any(p["controller"] == c for p in probs)]
+        ctrls += sorted({str(p["controller"]) for p in probs} - set(ctrls))
+        lines += ["Runs with each kind of problem, by controller:", "",
+                  "| problem | " + " | ".join(ctrls) + " |", "|---|" + "---|" * len(ctrls)]
+        for k in kinds:
+            counts = [len({(p["test"], p["seed"]) for p in probs if p.get("kind", "other") == k
+                           and p["controller"] == c}) for c in ctrls]
+            lines.append(f"| {k} | " + " | ".join(str(n) for n in counts) + " |")
+        lines += ["", "| test | controller | seed | problem |", "|---|---|---|---|"]
         for p in probs:
             lines.append(f"| {p['test']} | {p['controller']} | {p['seed']} | {_esc(p['problem'])} |")
     return "\n".join(lines) + "\n"
