@@ -2,7 +2,7 @@
 
 Each run starts its own ``rosmaster`` on a free loopback port (ROS_HOME / ROS_LOG_DIR in a
 temporary folder) and the frontseat, the backseat and ``rosbag record`` as separate processes,
-under simulated time (``/clock`` from the frontseat, accelerated 6-8x). Every process is stopped
+under simulated time (``/clock`` from the frontseat, accelerated 8x) or on the wall clock. Every process is stopped
 at teardown (SIGINT, then SIGKILL). Without ROS these tests fail with the install hint.
 
 Runs (module fixtures, each used by several tests):
@@ -34,13 +34,13 @@ from c3d_asv.ros.runtime import HINT, ros_available
 pytestmark = pytest.mark.ros
 
 HERE = Path(__file__).resolve().parent
-SPEED = 6.0
+SPEED = 8.0
 SEED = 3
 STATION_S = 60.0
-FAILSAFE_S = 40.0
-DROPOUT = (20.0, 2.0)  # start, duration, s
-NAN = (32.0, 2.0)
-RETRAIN_AT_S = 10.0
+FAILSAFE_S = 14.0  # wall-clock seconds
+DROPOUT = (6.0, 2.0)  # start, duration, s
+NAN = (10.0, 2.0)
+RETRAIN_AT_S = 3.0
 C3D_S = 400.0  # at most; the run ends at the retrain decision
 C3D_RETRAIN_AT_S = 1.0
 TOPICS = {
@@ -97,28 +97,40 @@ class VersionedOracle:
 # ---------------------------------------------------------------------------------- harness
 
 
+def _stamp_ns(msg) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
 def _read_bag(path: Path) -> dict:
-    """Topic -> list of (bag time s relative to 1000 s, message) with rosbags (no ROS needed)."""
+    """Topic -> list of (bag time, message) with rosbags (no ROS needed).
+
+    Times are in s from the stamp of the first state (simulated time 0 of the frontseat).
+    """
     from rosbags.rosbag1 import Reader
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS1_NOETIC)
-    out: dict[str, list] = {}
+    raw_msgs: dict[str, list] = {}
     with Reader(path) as reader:
         for conn, bag_ns, raw in reader.messages():
-            out.setdefault(conn.topic, []).append((bag_ns * 1e-9 - 1000.0, store.deserialize_ros1(raw, conn.msgtype)))
+            raw_msgs.setdefault(conn.topic, []).append((bag_ns, store.deserialize_ros1(raw, conn.msgtype)))
+    origin = min(_stamp_ns(m) for _, m in raw_msgs[TOPICS["odom"]])
+    out = {topic: [((ns - origin) * 1e-9, m) for ns, m in rows] for topic, rows in raw_msgs.items()}
+    out["origin_ns"] = origin
     return out
 
 
 def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str, mode: str,
                retrain_at_s: float | None = None, until_event: str | None = None,
-               backseat_scenario: str = "nominal", speed: float = SPEED) -> dict:
+               backseat_scenario: str = "nominal", speed: float | None = SPEED) -> dict:
     """Run master, recorder, backseat, frontseat (and the retrain button); return log, bag, pids.
 
     With ``until_event`` the run ends (SIGINT to the frontseat) as soon as the backseat's status
     counts that controller event, at the latest after ``duration_s`` simulated seconds.
+    ``speed=None`` runs on the wall clock (no simulated time), as on a boat.
     """
-    from c3d_asv.ros.testing import RosMaster, c3d_argv
+    sim = ["--sim-time"] if speed is not None else []
+    from c3d_asv.ros.testing import RosMaster, ros_node_argv
 
     work.mkdir(parents=True, exist_ok=True)
     bag = work / "run.bag"
@@ -126,11 +138,12 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
     env = {"PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])}
     pids: list[int] = []
     with RosMaster(workdir=work) as master:
-        master.set_param("/use_sim_time", True)
+        if speed is not None:
+            master.set_param("/use_sim_time", True)
         recorder = master.spawn(["rosbag", "record", "-O", str(bag), "/clock", *TOPICS.values()], name="rosbag")
         master.wait_for(subscribed=[TOPICS["odom"], TOPICS["left"], TOPICS["status"]], by=recorder, timeout_s=30)
-        backseat = master.spawn(c3d_argv("ros", "backseat", "--controller", controller, "--scenario", backseat_scenario,
-                                         "--sim-time", "--mode", mode), name="backseat", extra_env=env)
+        backseat = master.spawn(ros_node_argv("backseat", "--controller", controller, "--scenario", backseat_scenario,
+                                         *sim, "--mode", mode), name="backseat", extra_env=env)
         # the recorder must be connected to the backseat's outputs before the run starts
         master.wait_for_connections(node="/c3d_backseat", topics=[TOPICS["left"], TOPICS["right"], TOPICS["status"]],
                                     timeout_s=60, by=backseat)
@@ -138,19 +151,24 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
         if retrain_at_s is not None:
             code = textwrap.dedent(f"""
                 import json, threading, time, rospy
+                from nav_msgs.msg import Odometry
                 from std_msgs.msg import Empty, String
                 done = threading.Event()
+                stamps = []
                 def on_status(msg):
                     if {until_event!r} and json.loads(msg.data)["event_counts"].get({until_event!r}):
                         done.set()
+                def on_state(msg):
+                    stamps.append(msg.header.stamp.to_sec())
                 rospy.init_node("retrain_button")
                 pub = rospy.Publisher("/c3d/retrain", Empty, queue_size=1)
                 rospy.Subscriber("/c3d/status", String, on_status)
-                deadline = time.monotonic() + 60
+                rospy.Subscriber("{TOPICS['odom']}", Odometry, on_state)
+                deadline = time.monotonic() + 90
                 while pub.get_num_connections() < 1 and time.monotonic() < deadline:
                     time.sleep(0.02)
-                while rospy.get_rostime().to_sec() - 1000.0 < {retrain_at_s} and time.monotonic() < deadline:
-                    time.sleep(0.01)
+                while not (stamps and stamps[-1] - stamps[0] >= {retrain_at_s} - 1e-6) and time.monotonic() < deadline:
+                    time.sleep(0.005)  # the frontseat's time: from its first state
                 pub.publish(Empty())
                 if {until_event!r}:
                     done.wait(timeout=90)
@@ -158,13 +176,14 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
             """)
             helper = master.spawn([sys.executable, "-c", code], name="retrain_button")
         frontseat = master.spawn(
-            c3d_argv("ros", "frontseat", scenario, "--seed", str(SEED), "--sim-time", "--speed", str(speed),
-                     "--duration", str(duration_s), "--wait-for-backseat", "60", "--min-subscribers", "2",
-                     "--epoch", "1000", "--log", str(log)),
+            ros_node_argv("frontseat", scenario, "--seed", str(SEED), *sim, "--speed", str(speed or 1.0),
+                     "--duration", str(duration_s), "--wait-for-backseat", "60",
+                     "--min-subscribers", str(2 + (helper is not None)),
+                     "--log", str(log)),
             name="frontseat")
         children = [recorder, backseat, frontseat] + ([helper] if helper else [])
         pids += master.pids()
-        timeout_s = 60 + 3 * duration_s / speed
+        timeout_s = 60 + 3 * duration_s / (speed or 1.0)
         if until_event is not None:
             helper.wait(timeout_s=timeout_s)
             rc = frontseat.stop()  # interrupted: it writes its log and exits with 130
@@ -173,10 +192,10 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
             rc = frontseat.wait(timeout_s=timeout_s)
             expected = (0,)
         outputs = {c.name: c.output() for c in children}
+        assert rc in expected, f"frontseat exited with {rc}: {outputs}"
         if helper is not None:
             helper.wait(timeout_s=10)
     # the master and every child have been stopped (SIGINT, then SIGKILL) by now
-    assert rc in expected, outputs
     assert bag.is_file(), f"no bag written: {sorted(p.name for p in work.iterdir())}\n{outputs['rosbag']}"
     return {"log": dict(np.load(log)), "bag": bag, "messages": _read_bag(bag), "pids": pids, "outputs": outputs}
 
@@ -209,7 +228,7 @@ def failsafe_run(tmp_path_factory):
     """)
     path = work / "nominal_faults.toml"
     path.write_text(text)
-    return _run_stack(work / "run", scenario=str(path), duration_s=FAILSAFE_S,
+    return _run_stack(work / "run", scenario=str(path), duration_s=FAILSAFE_S, speed=None,
                       controller="test_ros_nodes:VersionedOracle", mode="timer", retrain_at_s=RETRAIN_AT_S)
 
 
@@ -289,50 +308,62 @@ def test_recorded_bag_round_trips_into_a_training_set(station_run):
     assert agree.mean() >= 0.95, f"{(~agree).sum()} of {len(agree)} commands differ"
 
 
+def _state_times(msgs) -> tuple[np.ndarray, np.ndarray]:
+    """(stamp s from the first state, finite?) of every state message in the bag."""
+    rows = msgs[TOPICS["odom"]]
+    t = np.array([(_stamp_ns(m) - msgs["origin_ns"]) * 1e-9 for _, m in rows])
+    finite = np.array([math.isfinite(m.pose.pose.position.x) and math.isfinite(m.twist.twist.linear.x)
+                       for _, m in rows])
+    return t, finite
+
+
 def test_state_drop_out_zeroes_thrust_within_half_a_second_and_control_resumes(failsafe_run):
     msgs = failsafe_run["messages"]
-    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec - 1000.0 for _, m in msgs[TOPICS["odom"]]])
-    gap_start, gap_len = DROPOUT
-    before = stamps[stamps < gap_start + 1e-6]
-    after = stamps[stamps > gap_start + 1e-6]
-    t_last = before.max()  # the sensor's last sample is the one taken as the drop-out begins
-    assert gap_start - 0.1 - 1e-6 <= t_last <= gap_start + 1e-6
-    assert math.isclose(after.min(), gap_start + gap_len, abs_tol=1e-6)  # the stream came back after it
+    stamps, _ = _state_times(msgs)
+    steps = np.diff(stamps)
+    i = int(np.argmax(steps))
+    t_last, t_back = stamps[i], stamps[i + 1]  # the sensor drop-out: no state messages in between
+    assert DROPOUT[1] - 0.15 <= t_back - t_last <= DROPOUT[1] + 0.5
+    assert np.all(np.delete(steps, i) < 0.5)  # the stream is otherwise uninterrupted
     t, a = _pairs(msgs)
     # still controlling right after the last state (thrust is not zeroed early) ...
-    early = (t > t_last) & (t < t_last + 0.5 - 1e-6)
+    early = (t > t_last + 0.05) & (t < t_last + 0.45)
     assert early.any() and np.all(np.abs(a[early]).max(axis=1) > 0)
-    # ... zero thrust within 0.5 s of the first missing state (last + 0.1 s; one /clock tick of 0.1 s
-    # is the resolution of simulated time here)
+    # ... zero thrust within 0.5 s of the first missing state (last + 0.1 s): the fail-safe trips
+    # when the last state is 0.5 s old, checked at 20 Hz
     zero = (t > t_last) & (np.abs(a).max(axis=1) == 0.0)
     t_zero = t[zero].min()
-    assert t_zero <= t_last + 0.1 + 0.5 + 1e-6, t_zero - t_last
-    held = (t >= t_zero) & (t < gap_start + gap_len - 1e-6)
+    assert t_zero <= t_last + 0.1 + 0.5, t_zero - t_last
+    held = (t >= t_zero) & (t < t_back)
     assert np.all(a[held] == 0.0)
     # the frontseat's thrusters got zero for the rest of the drop-out
     log = failsafe_run["log"]
-    steps = (log["t"] >= t_zero + 0.1) & (log["t"] < gap_start + gap_len - 1e-6)
-    assert steps.sum() >= 10 and np.all(log["commands"][steps] == 0.0)
+    log_t = (log["stamp_ns"] - msgs["origin_ns"]) * 1e-9
+    applied = (log_t >= t_zero + 0.1) & (log_t < t_back - 0.1)
+    assert applied.sum() >= 10 and np.all(log["commands"][applied] == 0.0)
     # control resumes by itself within two periods of the stream's return
-    resumed = (t >= gap_start + gap_len - 1e-6) & (t <= gap_start + gap_len + 0.2 + 1e-6)
+    resumed = (t >= t_back) & (t <= t_back + 0.25)
     assert resumed.any() and np.abs(a[resumed]).max() > 0
 
 
 def test_non_finite_states_trigger_the_fail_safe_with_a_reason(failsafe_run):
     msgs = failsafe_run["messages"]
+    stamps, finite = _state_times(msgs)
+    bad = stamps[~finite]
+    assert bad.size >= 15 and np.all(np.diff(bad) < 0.5)  # the NaN fault: one stretch of NaN states
+    t0, t1 = bad.min(), bad.max()
     status = [(t, json.loads(m.data)) for t, m in msgs[TOPICS["status"]]]
-    start, length = NAN
-    reasons = {s["failsafe_reason"] for t, s in status if start + 0.6 <= t < start + length}
+    reasons = {s["failsafe_reason"] for t, s in status if t0 + 0.65 <= t <= t1}
     assert reasons == {"non_finite"}
-    gap_reasons = {s["failsafe_reason"] for t, s in status if DROPOUT[0] + 0.6 <= t < sum(DROPOUT)}
-    assert gap_reasons == {"stale"}
+    gap = [s["failsafe_reason"] for t, s in status if s["failsafe_reason"] == "stale"]
+    assert gap  # the drop-out was reported as stale data
     final = status[-1][1]
-    assert final["states_rejected"]["non_finite"] >= 5
+    assert final["states_rejected"]["non_finite"] == bad.size
     t, a = _pairs(msgs)
-    in_nan = (t >= start + 0.6 + 1e-6) & (t < start + length - 1e-6)
-    assert in_nan.any() and np.all(a[in_nan] == 0.0)
-    ok = [s for tt, s in status if start + length + 0.3 <= tt]
-    assert ok and not ok[-1]["failsafe"]
+    in_nan = (t >= t0 + 0.6) & (t <= t1)
+    assert in_nan.sum() >= 5 and np.all(a[in_nan] == 0.0)
+    ok = [s for tt, s in status if t1 + 0.5 <= tt <= stamps.max()]
+    assert ok and not ok[-1]["failsafe"]  # back to control until the run ended
 
 
 def test_manual_retrain_over_ros_swaps_the_model(failsafe_run):

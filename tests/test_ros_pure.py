@@ -190,8 +190,13 @@ def test_core_timer_ticks_at_one_instant_run_the_controller_once():
     assert len(ctl.observations) == 1 and np.array_equal(a1, a2) and np.array_equal(a1, a3)
     core.tick(now=5.2)
     assert len(ctl.observations) == 2
+    # a state stamped ahead of the clock (it overtook the clock message) does not repeat a time
+    core.on_state(stamp=5.35, eta=Z, nu=Z, now=5.3)
+    core.tick(now=5.3)
+    core.tick(now=5.4)
     times = [o.t for o in ctl.observations]
-    assert times == sorted(set(times))
+    assert len(times) == 4 and times == sorted(set(times))
+    assert math.isclose(ctl.observations[2].t, 0.3) and math.isclose(ctl.observations[2].pose_stamp, 0.35)
 
 
 def test_core_fail_safe_zeroes_thrust_and_resumes_by_itself():
@@ -393,9 +398,11 @@ def _no_ros_env(tmp_path: Path) -> dict[str, str]:
 
 def test_without_ros_the_nodes_print_a_one_line_hint(tmp_path):
     env = _no_ros_env(tmp_path)
-    for args in (["ros", "backseat", "--controller", "pid"], ["ros", "frontseat", "nominal"]):
-        proc = subprocess.run([sys.executable, "-c", "import sys; from c3d_asv.cli import main; sys.exit(main())",
-                               *args], env=env, capture_output=True, text=True, timeout=60)
+    c3d = [sys.executable, "-c", "import sys; from c3d_asv.cli import main; sys.exit(main())", "ros"]
+    fast = [sys.executable, "-m", "c3d_asv.ros"]
+    for argv in (c3d + ["backseat", "--controller", "pid"], c3d + ["frontseat", "nominal"],
+                 fast + ["backseat", "--controller", "c3d"]):
+        proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and "ROS 1 is not installed" in lines[0] and "python3-rospy" in lines[0]

@@ -35,7 +35,7 @@ BENCH_CONTROLLER = "c3d"
 def run(*, quick: bool = False) -> dict:
     """Measure and return the latency summary (see the module docstring)."""
     from c3d_asv.ros.runtime import require_ros
-    from c3d_asv.ros.testing import RosMaster, c3d_argv
+    from c3d_asv.ros.testing import RosMaster, ros_node_argv
 
     require_ros()
     count = 100 if quick else 600
@@ -46,7 +46,7 @@ def run(*, quick: bool = False) -> dict:
         out = work / "probe.json"
         with RosMaster(workdir=work) as master:
             backseat = master.spawn(
-                c3d_argv("ros", "backseat", "--controller", spec, "--mode", "event", "--scenario", BENCH_SCENARIO),
+                ros_node_argv("backseat", "--controller", spec, "--mode", "event", "--scenario", BENCH_SCENARIO),
                 name="backseat")
             master.wait_for(subscribed=["/wamv/sensors/position/p3d_wamv"], by=backseat, timeout_s=60)
             probe = master.spawn([sys.executable, "-m", "c3d_asv.ros.probe", "--count", str(count),

@@ -198,7 +198,9 @@ class BackseatCore:
             if not event:
                 self._last_tick = now
             stamp, eta, nu = self._latest
-            t_rel = (stamp if event else max(now, stamp)) - self.origin
+            # event mode: the state's own time; timer mode: the tick's (strictly increasing even
+            # when a state stamped slightly ahead of this node's clock arrived before the tick)
+            t_rel = (stamp if event else now) - self.origin
             s_rel = stamp - self.origin
             obs = Observation(t=t_rel, eta=eta.copy(), nu=nu.copy(), pose_stamp=s_rel, velocity_stamp=s_rel)
             try:

@@ -3,6 +3,9 @@
 ``rospy`` is imported only when a node starts; without ROS the command prints a one-line hint
 and exits with code 2.
 
+``python -m c3d_asv.ros NODE ...`` runs the same nodes without loading the other commands
+(faster start-up).
+
 Examples::
 
     c3d ros frontseat nominal --sim-time --speed 5 --wait-for-backseat 20
@@ -17,7 +20,7 @@ import math
 
 from c3d_asv.errors import C3DInputError
 
-__all__ = ["register"]
+__all__ = ["register", "main", "add_nodes"]
 
 
 def _topic_args(p: argparse.ArgumentParser, *, which: tuple[str, ...]) -> None:
@@ -114,8 +117,29 @@ def _positive_float(text: str) -> float:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``c3d ros backseat|frontseat`` to the ``c3d`` command."""
     p = sub.add_parser("ros", help="ROS 1 nodes: the C3D backseat and a simulator frontseat")
-    nodes = p.add_subparsers(dest="node", required=True, metavar="NODE")
+    add_nodes(p.add_subparsers(dest="node", required=True, metavar="NODE"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m c3d_asv.ros backseat|frontseat ...``: the same nodes, without loading the other commands."""
+    import sys
+
+    parser = argparse.ArgumentParser(prog="c3d ros", description="ROS 1 nodes of c3d-asv")
+    add_nodes(parser.add_subparsers(dest="node", required=True, metavar="NODE"))
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except C3DInputError as exc:
+        print(f"c3d: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+def add_nodes(nodes: argparse._SubParsersAction) -> None:
+    """Add the ``backseat`` and ``frontseat`` parsers."""
 
     b = nodes.add_parser("backseat", help="run a controller as a ROS node (state in, thrust out)")
     b.add_argument("--controller", required=True,

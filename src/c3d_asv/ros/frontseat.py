@@ -11,6 +11,12 @@ wall second):
    simulated seconds is taken as 0, as VRX's thrust plugin does) for one period
    (``Simulator.step``).
 
+Timing of commands. The simulator integrates one period at a time when the period has
+passed, with the latest command received by then: a command that arrives during
+``[t_k, t_k+1)`` acts from ``t_k`` (VRX applies it at its next physics step, a few ms later),
+so an event-driven backseat answering within a few ms is modelled without that delay, and a
+timer-driven one with up to one period less delay than it really has.
+
 The measured state is what the scenario's sensors give (noise, rates, faults); its stamp is
 the newer of the pose and velocity sample times. The linear twist is published in the world
 frame by default (as VRX's p3d), rotated from the measured body velocity with the measured
@@ -18,7 +24,8 @@ heading so that the backseat recovers the measured body velocity exactly. Timed 
 happen as in the scenario. The scenario's goal is published latched on the goal topic.
 
 With ``log_path`` the run is written (atomically, NumPy ``.npz``) when the node stops:
-``t`` (K+1,), ``true_eta``, ``true_nu``, ``meas_eta``, ``meas_nu`` (K+1, 3), ``commands``
+``t`` (K+1,) simulated s, ``stamp_ns`` (K+1,) the ROS time of each step (int64 ns; on the wall
+clock it moves with overruns), ``true_eta``, ``true_nu``, ``meas_eta``, ``meas_nu`` (K+1, 3), ``commands``
 (K+1, 2; the command applied from ``t[k]``, the last row zero), ``command_age_s`` (K+1, 2),
 ``published`` (K+1,) bool and ``late_steps`` (wall-clock overruns).
 """
@@ -107,13 +114,13 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
     left_sub = rospy.Subscriber(topics.left_cmd, Float32, on_cmd("left"), queue_size=10, tcp_nodelay=True)
     right_sub = rospy.Subscriber(topics.right_cmd, Float32, on_cmd("right"), queue_size=10, tcp_nodelay=True)
 
-    if config.sim_time:
-        epoch_ns = int(round((config.epoch_s if config.epoch_s is not None else float(int(time.time()))) * 1e9))
-    else:
-        epoch_ns = time.time_ns()  # wall mode: simulated time runs with the wall clock from now
+    # ROS time of simulated t = 0: fixed under simulated time; in wall mode, set when the run
+    # starts (after waiting for the backseat), so that stamps follow the wall clock
+    epoch = [int(round((config.epoch_s if config.epoch_s is not None else float(int(time.time()))) * 1e9))
+             if config.sim_time else time.time_ns()]
 
     def stamp(t: float):
-        secs, nsecs = ros_time_ns(epoch_ns=epoch_ns, t=t)
+        secs, nsecs = ros_time_ns(epoch_ns=epoch[0], t=t)
         return rospy.Time(secs, nsecs)
 
     def odometry(t: float, eta, nu) -> Odometry:
@@ -142,8 +149,8 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
         g.pose.orientation.x, g.pose.orientation.y, g.pose.orientation.z, g.pose.orientation.w = qx, qy, qz, qw
         goal_pub.publish(g)
 
-    log = {k: [] for k in ("t", "true_eta", "true_nu", "meas_eta", "meas_nu", "commands", "command_age_s",
-                           "published")}
+    log = {k: [] for k in ("t", "stamp_ns", "true_eta", "true_nu", "meas_eta", "meas_nu", "commands",
+                           "command_age_s", "published")}
     last_sample = [None]
 
     def publish_all(obs) -> None:
@@ -158,12 +165,15 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
             last_sample[0] = sample
         truth_pub.publish(odometry(t, truth.eta, truth.nu))
         log["t"].append(t)
+        log["stamp_ns"].append(epoch[0] + int(round(t * 1e9)))
         log["true_eta"].append(np.asarray(truth.eta, dtype=float))
         log["true_nu"].append(np.asarray(truth.nu, dtype=float))
         log["meas_eta"].append(np.asarray(obs.eta, dtype=float))
         log["meas_nu"].append(np.asarray(obs.nu, dtype=float))
         log["published"].append(bool(fresh))
 
+    plant.reset(seed=seed, initial_pose=scenario.initial_pose)
+    plant.step(np.zeros(2))  # warm up (compiled code loads on the first step), then start afresh
     obs = plant.reset(seed=seed, initial_pose=scenario.initial_pose)
     if goal_pub is not None:
         publish_goal()
@@ -180,6 +190,8 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
 
     period = dt / config.speed  # wall s per step
     late = 0
+    if not config.sim_time:
+        epoch[0] = time.time_ns()
     wall0 = time.monotonic()
     publish_all(obs)
     completed = True
@@ -195,9 +207,12 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
         if rospy.is_shutdown():
             completed = False
             break
-        if time.monotonic() - target > period:  # overrun: keep the step spacing, do not burst
+        lag = time.monotonic() - target
+        if lag > period:  # overrun: keep the step spacing, do not burst
             late += 1
-            wall0 += time.monotonic() - target
+            wall0 += lag
+            if not config.sim_time:  # on the wall clock, stamps must keep telling the wall time
+                epoch[0] += int(lag * 1e9)
         with lock:
             t_now = sim_t[0]
             a = np.zeros(2)
@@ -225,6 +240,7 @@ def _write_log(path: Path, log: dict, late: int) -> None:
     from c3d_asv.io import atomic_write
 
     arrays = {k: np.asarray(v) for k, v in log.items()}
+    arrays["stamp_ns"] = np.asarray(log["stamp_ns"], dtype=np.int64)
     n = len(arrays["t"])
     arrays["commands"] = arrays["commands"][:n]
     arrays["command_age_s"] = arrays["command_age_s"][:n]

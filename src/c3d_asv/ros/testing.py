@@ -30,7 +30,7 @@ from pathlib import Path
 
 from c3d_asv.ros.runtime import RosUnavailableError, HINT
 
-__all__ = ["RosMaster", "NodeProcess", "free_port", "node_env", "c3d_argv"]
+__all__ = ["RosMaster", "NodeProcess", "free_port", "node_env", "c3d_argv", "ros_node_argv"]
 
 
 def free_port() -> int:
@@ -55,6 +55,11 @@ def node_env(*, master_uri: str, workdir: Path) -> dict[str, str]:
 def c3d_argv(*args: str) -> list[str]:
     """Command line running ``c3d ARGS`` with this interpreter (no reliance on ``PATH``)."""
     return [sys.executable, "-c", "import sys; from c3d_asv.cli import main; sys.exit(main())", *args]
+
+
+def ros_node_argv(*args: str) -> list[str]:
+    """Command line running ``c3d ros ARGS`` through ``python -m c3d_asv.ros`` (faster start-up)."""
+    return [sys.executable, "-m", "c3d_asv.ros", *args]
 
 
 class _TimeoutTransport(xmlrpc.client.Transport):
