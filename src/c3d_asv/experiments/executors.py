@@ -13,7 +13,9 @@ others. Executors are context managers; leaving the ``with`` block releases the 
 - :class:`DaskExecutor`: a ``dask.distributed`` scheduler, for studies that outgrow one
   machine (``--executor dask --scheduler tcp://host:8786``). The workers need the package
   installed; they return their outputs to this process, which does all the writing, so no
-  shared file system is needed.
+  shared file system is needed. The controllers' shared models (the nominal Koopman model,
+  the detector calibration) are cached on disk by the control layer: a worker on another
+  machine builds its own cache once unless ``C3D_CACHE_DIR`` points to a shared folder.
 
 Examples
 --------
