@@ -2,7 +2,10 @@
 fast numpy inference and linear baselines.
 
 - :class:`TransitionSet`, :func:`collect`: ``(nu_k, a_k, nu_k+1)`` data, files, collection.
-- :class:`DeepKoopman`, :class:`DKRParams`: the DKR with closed-form ``A, B, C`` (eqs. (3)-(13)).
+- :class:`DeepKoopman`, :class:`DKRParams`: the DKR with closed-form ``A, B, C`` (eqs. (3)-(13)),
+  optionally with a learned monotone input map (Hammerstein form, ``B h(a)``) and the last
+  commands in the lifted state (known input delay).
+- :class:`MonotoneInputMap`: the per-thruster monotone map ``w = h(a)`` and its exact inverse.
 - :class:`FastKoopman`: numpy-only lifting and step for the control loop.
 - :class:`DMDc`, :class:`EDMDc`, :class:`EDMDcParams`: baselines with the same interface.
 - :func:`prediction_rmse`, :func:`prediction_report`: multi-step open-loop errors;
@@ -16,6 +19,7 @@ from c3d_asv.koopman.base import LiftedLinearModel
 from c3d_asv.koopman.data import CSV_HEADER, TransitionSet, collect
 from c3d_asv.koopman.dkr import DeepKoopman, DKRParams, TrainingHistory
 from c3d_asv.koopman.fast import FastKoopman
+from c3d_asv.koopman.input_map import MonotoneInputMap
 from c3d_asv.koopman.io import load_model
 from c3d_asv.koopman.linear import DMDc, EDMDc, EDMDcParams
 from c3d_asv.koopman.metrics import linear_input_floor, prediction_report, prediction_rmse
@@ -29,6 +33,7 @@ __all__ = [
     "EDMDcParams",
     "FastKoopman",
     "LiftedLinearModel",
+    "MonotoneInputMap",
     "TrainingHistory",
     "TransitionSet",
     "collect",

@@ -16,7 +16,7 @@ import numpy as np
 from c3d_asv.errors import C3DInputError, DegenerateDataError, NotFittedError
 
 __all__ = ["LiftedLinearModel", "PredictorMixin", "closed_form_ab", "check_training_data", "check_lifted_rank",
-           "STATE_NAMES", "INPUT_NAMES"]
+           "history_rows", "assemble_shift", "append_history", "STATE_NAMES", "INPUT_NAMES"]
 
 STATE_NAMES = ("u", "v", "r")
 INPUT_NAMES = ("a_port", "a_stbd")
@@ -68,8 +68,54 @@ def closed_form_ab(g: np.ndarray, g_next: np.ndarray, u: np.ndarray, *, ridge: f
         k = np.linalg.solve(gram + lam * np.eye(gram.shape[0]), v.T @ g_next)
     else:
         k = np.linalg.lstsq(v, g_next, rcond=None)[0]
-    d = k[r + m].copy() if affine else np.zeros(r)
+    d = k[r + m].copy() if affine else np.zeros(g_next.shape[1])
     return k[:r].T.copy(), k[r:r + m].T.copy(), d
+
+
+def history_rows(segments: list[tuple[int, int]], n: int, delay: int) -> np.ndarray:
+    """(n, delay) row indices of ``a_{i-1}, ..., a_{i-delay}`` inside row i's segment (-1 before its start)."""
+    start = np.zeros(n, dtype=np.int64)
+    for s, e in segments:
+        start[s:e] = s
+    rows = np.arange(n)[:, None] - np.arange(1, delay + 1)[None, :]
+    return np.where(rows >= start[:, None], rows, -1)
+
+
+def assemble_shift(a_top: np.ndarray, b_top: np.ndarray, d_top: np.ndarray,
+                   delay: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Full ``A, B, d`` of a lifted state ``[g; w_{k-1}; ...; w_{k-delay}]``.
+
+    ``a_top`` (r_g, r_g + 2 delay), ``b_top`` (r_g, 2) and ``d_top`` (r_g,) are the regressed
+    rows; the past-input slots form an exact shift register (slot 1 <- ``w_k``, slot j+1 <-
+    slot j).
+    """
+    if delay == 0:
+        return a_top, b_top, d_top
+    r_g = a_top.shape[0]
+    r = r_g + 2 * delay
+    a_m = np.zeros((r, r))
+    a_m[:r_g] = a_top
+    for j in range(1, delay):
+        a_m[r_g + 2 * j:r_g + 2 * j + 2, r_g + 2 * (j - 1):r_g + 2 * j] = np.eye(2)
+    b_m = np.zeros((r, 2))
+    b_m[:r_g] = b_top
+    b_m[r_g:r_g + 2] = np.eye(2)
+    return a_m, b_m, np.concatenate([d_top, np.zeros(2 * delay)])
+
+
+def append_history(g: np.ndarray, past_actions: np.ndarray, delay: int, inputs) -> np.ndarray:
+    """``[g, h(a_{t-1}), ..., h(a_{t-delay})]`` from lifted ``g`` (r_g,) or (N, r_g) and the past
+    commands (delay, 2) or (N, delay, 2) **in time order** (the last row is ``a_{t-1}``)."""
+    past = np.asarray(past_actions, dtype=float)
+    single = g.ndim == 1
+    want = (delay, 2) if single else (g.shape[0], delay, 2)
+    if past.shape != want:
+        raise C3DInputError(f"past_actions must have shape {want} (the last {delay} commands in time order),"
+                            f" got {past.shape}")
+    if delay == 0:
+        return g
+    w = inputs(past[..., ::-1, :])
+    return np.concatenate([g, w.reshape(w.shape[:-2] + (2 * delay,))], axis=-1)
 
 
 def _sv_ratio(m: np.ndarray) -> float:

@@ -94,7 +94,14 @@ import numpy as np
 import torch
 
 from c3d_asv.errors import C3DInputError, DataError, DegenerateDataError, ModelFileError
-from c3d_asv.koopman.base import PredictorMixin, as_nu, check_lifted_rank, check_training_data
+from c3d_asv.koopman.base import (
+    PredictorMixin,
+    append_history,
+    as_nu,
+    check_lifted_rank,
+    check_training_data,
+    history_rows,
+)
 from c3d_asv.koopman.data import TransitionSet
 from c3d_asv.koopman.input_map import MonotoneInputMap, TorchInputMap
 
@@ -303,10 +310,11 @@ class _Lifting(torch.nn.Module):
         act = {"tanh": torch.nn.Tanh, "elu": torch.nn.ELU, "softplus": torch.nn.Softplus}[params.activation]
         layers: list[torch.nn.Module] = []
         width = 3
-        for h in params.hidden:
-            layers += [torch.nn.Linear(width, h), act()]
-            width = h
-        layers.append(torch.nn.Linear(width, params.n_lift))
+        if params.n_lift:  # no network at all without learned features
+            for h in params.hidden:
+                layers += [torch.nn.Linear(width, h), act()]
+                width = h
+            layers.append(torch.nn.Linear(width, params.n_lift))
         self.net = torch.nn.Sequential(*layers)
         self.include_state = params.include_state
         self.n_lift = params.n_lift
@@ -326,20 +334,6 @@ class _Lifting(torch.nn.Module):
             f = self.net(xin)
             parts.append(f[:-1] - f[-1:])
         return torch.cat(parts, dim=1)
-
-
-def _with_history(g: np.ndarray, past_actions: np.ndarray, delay: int, inputs) -> np.ndarray:
-    """Append ``h`` of the past commands (time order in, most recent first out) to lifted ``g``."""
-    past = np.asarray(past_actions, dtype=float)
-    single = g.ndim == 1
-    want = (delay, 2) if single else (g.shape[0], delay, 2)
-    if past.shape != want:
-        raise C3DInputError(f"past_actions must have shape {want} (the last {delay} commands in time order),"
-                            f" got {past.shape}")
-    if delay == 0:
-        return g
-    w = inputs(past[..., ::-1, :])
-    return np.concatenate([g, w.reshape(w.shape[:-2] + (2 * delay,))], axis=-1)
 
 
 def _apply_map(imap: MonotoneInputMap | None, a: np.ndarray) -> np.ndarray:
@@ -393,16 +387,8 @@ def _assemble(a_top: torch.Tensor, b_top: torch.Tensor, d_top: torch.Tensor,
             torch.cat([d_top, torch.zeros(2 * delay, dtype=dt)]))
 
 
-def _history_rows(segments: list[tuple[int, int]], n: int, delay: int) -> np.ndarray:
-    """(n, delay) rows of ``a_{i-1}, ..., a_{i-delay}`` within row i's segment (-1 before its start)."""
-    start = np.zeros(n, dtype=np.int64)
-    for s, e in segments:
-        start[s:e] = s
-    rows = np.arange(n)[:, None] - np.arange(1, delay + 1)[None, :]
-    return np.where(rows >= start[:, None], rows, -1)
-
-
 def _closed_form_c(x: torch.Tensor, g: torch.Tensor, ridge: float) -> torch.Tensor:
+    """``C = X G^+`` (eq. (13)) through the normal equations with a tiny relative ridge."""
     gram = g.T @ g
     lam = max(ridge, 1e-12) * torch.trace(gram) / gram.shape[0]
     return torch.linalg.solve(gram + lam * torch.eye(gram.shape[0], dtype=gram.dtype), g.T @ x).T
@@ -418,11 +404,27 @@ def _windows(segments: list[tuple[int, int]], horizon: int) -> tuple[np.ndarray,
     return (np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, dtype=np.int64)), h
 
 
+@dataclass
+class _Fit:
+    """One evaluation of the lifting and the closed form on a batch."""
+
+    g: torch.Tensor  # (N, r_g) g(nu) of every row
+    w_all: torch.Tensor  # (N, 2) h(a) of every row
+    past: torch.Tensor | None  # (N, 2 delay) past virtual inputs, or None
+    z: torch.Tensor  # (Nv, r) lifted states of the regression rows
+    gn: torch.Tensor  # (Nv, r_g) g(nu_next) of the regression rows
+    w: torch.Tensor  # (Nv, 2) h(a) of the regression rows
+    top: tuple  # (A_top (r_g, r), B_top (r_g, 2), d_top (r_g,)) from eq. (12)
+    c_g: torch.Tensor  # (3, r_g) output matrix on g
+
+
 class _Batch:
     """Tensors of one data set for training.
 
     With ``delay > 0`` only rows whose ``delay`` past commands lie in the same segment enter
-    the regression (``rows``), and rollouts start only there.
+    the regression (``rows``), and rollouts start only there. ``hist_all`` (N, delay) holds the
+    rows of every row's past commands, most recent first, with ``N`` (a zero pad row) where
+    they precede the segment.
     """
 
     def __init__(self, data: TransitionSet, horizon: int, delay: int = 0) -> None:
@@ -433,14 +435,14 @@ class _Batch:
         n = len(data)
         self.delay = delay
         if delay:
-            hist = _history_rows(segments, n, delay)
+            hist = history_rows(segments, n, delay)
             rows = np.flatnonzero((hist >= 0).all(axis=1))
             self.rows = torch.as_tensor(rows)
-            self.hist = torch.as_tensor(hist[rows])  # (Nv, delay), most recent first
+            self.hist_all = torch.as_tensor(np.where(hist >= 0, hist, n))
         else:
             rows = np.arange(n)
             self.rows = None
-            self.hist = None
+            self.hist_all = None
         self.n_rows = len(rows)
         starts, h = _windows(segments, horizon)
         if delay and starts.size:
@@ -448,7 +450,7 @@ class _Batch:
         self.h = h
         if h > 0 and starts.size:
             idx = starts[:, None] + np.arange(h)[None, :]
-            self.starts = torch.as_tensor(np.searchsorted(rows, starts))  # positions among the used rows
+            self.starts = torch.as_tensor(starts)  # data rows (with their past commands when delay > 0)
             self.win_idx = torch.as_tensor(idx)  # (M, h) rows of the inputs
             self.win_nu = self.nu_next[self.win_idx]  # (M, h, 3)
         else:
@@ -567,7 +569,7 @@ class DeepKoopman(PredictorMixin):
             (r,) or (N, r).
         """
         self._require_fitted()
-        return _with_history(self._lift_g(nu), past_actions, self.params.input_delay_steps, self._inputs)
+        return append_history(self._lift_g(nu), past_actions, self.params.input_delay_steps, self._inputs)
 
     # ------------------------------------------------------------------ input map
     def input_map(self, a: np.ndarray) -> np.ndarray:
@@ -665,10 +667,14 @@ class DeepKoopman(PredictorMixin):
                 tr, va = _Batch(data, p.rollout_horizon, p.input_delay_steps), None
             if va is not None and va.starts is None:
                 va = None
-            groups = [{"params": list(net.net.parameters()), "lr": p.lr, "weight_decay": p.weight_decay}]
+            groups = []
+            if p.n_lift:
+                groups.append({"params": list(net.net.parameters()), "lr": p.lr, "weight_decay": p.weight_decay})
             if net.input_map is not None:
                 groups.append({"params": list(net.input_map.parameters()), "lr": p.input_lr, "weight_decay": 0.0})
-            opt = torch.optim.Adam(groups)
+            if not groups:  # nothing to learn (no features, linear inputs): the closed form alone
+                epochs = 0
+            opt = torch.optim.Adam(groups) if groups else None
             inv_scale = 1.0 / net.scale
             best_state = {k: v.clone() for k, v in net.state_dict().items()}
             best_val, best_epoch, since_best = math.inf, 0, 0
@@ -736,60 +742,73 @@ class DeepKoopman(PredictorMixin):
         g = net(b.nu)
         gn = net(b.nu_next)
         w_all = net.inputs(b.a)  # h(U): eq. (12) with the learned input map (the identity for "linear")
-        z, gn, w = self._regressors(g, gn, w_all, b)
-        top = _closed_form(z, gn, w, p.ridge, p.affine)
-        abd = _assemble(*top, p.input_delay_steps)
-        if p.include_state:
-            c_m = torch.cat([torch.diag(net.scale), torch.zeros(3, p.r - 3, dtype=torch.float64)], dim=1)
+        past = self._past(w_all, b)
+        if b.rows is None:
+            z, gn_r, w = g, gn, w_all
         else:
-            nu_rows = b.nu if b.rows is None else b.nu[b.rows]
-            c_g = _closed_form_c(nu_rows, z[:, :p.r_g], p.ridge)
-            c_m = torch.cat([c_g, torch.zeros(3, p.r - p.r_g, dtype=torch.float64)], dim=1)
-        return z, gn, w, w_all, top, abd, c_m
+            z, gn_r, w = torch.cat([g[b.rows], past[b.rows]], dim=1), gn[b.rows], w_all[b.rows]
+        top = _closed_form(z, gn_r, w, p.ridge, p.affine)
+        if p.include_state:
+            c_g = torch.cat([torch.diag(net.scale), torch.zeros(3, p.r_g - 3, dtype=torch.float64)], dim=1)
+        else:
+            c_g = _closed_form_c(b.nu if b.rows is None else b.nu[b.rows], z[:, :p.r_g], p.ridge)
+        return _Fit(g=g, w_all=w_all, past=past, z=z, gn=gn_r, w=w, top=top, c_g=c_g)
 
     @staticmethod
-    def _regressors(g: torch.Tensor, gn: torch.Tensor, w_all: torch.Tensor,
-                    b: _Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Lifted states ``z`` (with the past virtual inputs), ``g(nu_next)`` and ``h(a)`` of the used rows."""
-        if b.rows is None:
-            return g, gn, w_all
-        past = w_all[b.hist].reshape(b.n_rows, 2 * b.delay)
-        return torch.cat([g[b.rows], past], dim=1), gn[b.rows], w_all[b.rows]
+    def _past(w_all: torch.Tensor, b: _Batch) -> torch.Tensor | None:
+        """(N, 2 delay) past virtual inputs of every row, most recent first (zeros before a segment)."""
+        if b.hist_all is None:
+            return None
+        padded = torch.cat([w_all, torch.zeros(1, 2, dtype=w_all.dtype)], dim=0)
+        return padded[b.hist_all].reshape(w_all.shape[0], 2 * b.delay)
 
-    def _rollout_loss(self, z0: torch.Tensor, w: torch.Tensor, b: _Batch, abd, c_m, inv_scale) -> torch.Tensor:
-        a_m, b_m, d_m = abd
-        z = z0[b.starts]
-        win_w = w[b.win_idx]
+    def _rollout_loss(self, fit: "_Fit", b: _Batch, inv_scale) -> torch.Tensor:
+        """Mean squared normalised velocity error of the training rollouts.
+
+        Along a rollout from data the shift-register slots of ``z`` hold exactly the recorded
+        past inputs, so only ``g`` is propagated: ``g' = A_g g + [A_w, B_g] [w_past; w] + d_g``
+        (identical to the full ``z' = A z + B w + d``, at a fraction of the cost).
+        """
+        a_top, b_top, d_top = fit.top
+        r_g = fit.g.shape[1]
+        a_g = a_top[:, :r_g]
+        drive = fit.w_all @ b_top.T + d_top
+        if fit.past is not None:
+            drive = drive + fit.past @ a_top[:, r_g:].T
+        z = fit.g[b.starts]
+        win_drive = drive[b.win_idx]
         total = torch.zeros((), dtype=torch.float64)
         for j in range(b.h):
-            z = z @ a_m.T + win_w[:, j, :] @ b_m.T + d_m
-            err = (z @ c_m.T - b.win_nu[:, j, :]) * inv_scale
+            z = z @ a_g.T + win_drive[:, j, :]
+            err = (z @ fit.c_g.T - b.win_nu[:, j, :]) * inv_scale
             total = total + (err * err).mean()
         return total / b.h
 
     def _loss(self, net: _Lifting, b: _Batch, inv_scale) -> tuple[torch.Tensor, ...]:
         p = self.params
-        z, gn, w, w_all, (a_top, b_top, d_top), abd, c_m = self._matrices(net, b)
+        fit = self._matrices(net, b)
+        z, gn, w, (a_top, b_top, d_top) = fit.z, fit.gn, fit.w, fit.top
+        c_m = fit.c_g
         n = z.shape[0]
         resid1 = gn - (z @ a_top.T + w @ b_top.T + d_top)  # the shift register rows are exact
         l1 = (resid1 * resid1).sum() / n  # eq. (11), first line
         if p.include_state:
             l2 = torch.zeros((), dtype=torch.float64)  # exact by construction, C = [diag(s), 0]
         else:
-            resid2 = ((b.nu if b.rows is None else b.nu[b.rows]) - z @ c_m.T) * inv_scale
+            resid2 = ((b.nu if b.rows is None else b.nu[b.rows]) - z[:, :p.r_g] @ c_m.T) * inv_scale
             l2 = (resid2 * resid2).sum() / n  # eq. (11), second line (normalised units)
         loss = p.w * l1 + (1.0 - p.w) * l2
         if p.rollout_weight > 0 and b.starts is not None:
-            loss = loss + p.rollout_weight * self._rollout_loss(z, w_all, b, abd, c_m, inv_scale)
+            loss = loss + p.rollout_weight * self._rollout_loss(fit, b, inv_scale)
         return loss, l1
 
     def _validate(self, net: _Lifting, tr: _Batch, va: _Batch, inv_scale) -> float:
         with torch.no_grad():
-            *_, abd, c_m = self._matrices(net, tr)
+            fit = self._matrices(net, tr)
             g = net(va.nu)
             w_all = net.inputs(va.a)
-            z, _, _ = self._regressors(g, g, w_all, va)
-            return float(self._rollout_loss(z, w_all, va, abd, c_m, inv_scale))
+            val = _Fit(g=g, w_all=w_all, past=self._past(w_all, va), z=g, gn=g, w=w_all, top=fit.top, c_g=fit.c_g)
+            return float(self._rollout_loss(val, va, inv_scale))
 
     def _finalise(self, data: TransitionSet) -> None:
         b = _Batch(data, 1, self.params.input_delay_steps)
@@ -797,9 +816,12 @@ class DeepKoopman(PredictorMixin):
             raise DegenerateDataError(
                 f"DKR: only {b.n_rows} transitions have their {self.params.input_delay_steps} past commands in"
                 " the data; too few for eq. (12)")
+        p = self.params
         with torch.no_grad():
-            z, gn, w, _, _, (a_m, b_m, d_m), c_m = self._matrices(self._net, b)
-        check_lifted_rank(z.numpy(), w.numpy(), affine=self.params.affine, what="DKR lifted training data")
+            fit = self._matrices(self._net, b)
+            a_m, b_m, d_m = _assemble(*fit.top, p.input_delay_steps)
+            c_m = torch.cat([fit.c_g, torch.zeros(3, p.r - p.r_g, dtype=torch.float64)], dim=1)
+        check_lifted_rank(fit.z.numpy(), fit.w.numpy(), affine=p.affine, what="DKR lifted training data")
         self._imap = self._net.input_map.to_numpy() if self._net.input_map is not None else None
         self._A, self._B, self._C = a_m.numpy().copy(), b_m.numpy().copy(), c_m.numpy().copy()
         self._d = d_m.numpy().copy()

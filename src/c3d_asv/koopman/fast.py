@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from c3d_asv.errors import C3DInputError
-from c3d_asv.koopman.base import PredictorMixin, as_nu
+from c3d_asv.koopman.base import PredictorMixin, append_history, as_nu
 from c3d_asv.koopman.input_map import MonotoneInputMap
 
 __all__ = ["FastKoopman"]
@@ -215,17 +215,8 @@ class FastKoopman(PredictorMixin):
             return self._kernel_hist(nu, past, self._wf, self._bf, self._woff, self._boff, self._dims,
                                      self._act_code, self._inv, self._n_state, self._r, self._knots,
                                      self._v0, self._v1, self._imap is not None, self._delay)
-        if nu.shape == (3,):
-            g = self._lift1(nu)
-        else:
-            g = self._lift_batch(nu)
-        if past.shape != ((self._delay, 2) if nu.ndim == 1 else (len(g), self._delay, 2)):
-            raise C3DInputError(f"past_actions must have shape (k, 2) or (N, k, 2) with k = {self._delay},"
-                                f" got {past.shape}")
-        if self._delay == 0:
-            return g
-        w = self._inputs(past[..., ::-1, :])
-        return np.concatenate([g, w.reshape(w.shape[:-2] + (2 * self._delay,))], axis=-1)
+        g = self._lift1(nu) if nu.shape == (3,) else self._lift_batch(nu)
+        return append_history(g, past, self._delay, self._inputs)
 
     def _lift_batch(self, nu: np.ndarray) -> np.ndarray:
         arr, _ = as_nu(nu)

@@ -10,6 +10,11 @@
   ``A, B`` by eq. (12); ``C = X G^+`` attains ``L2 = 0`` with ``[diag(s), 0]`` (the state is
   in the dictionary), which is the solution used.
 
+Both accept ``input_delay_steps = k``: the lifted state then also carries the last ``k``
+commands as an exact shift register, as in :mod:`c3d_asv.koopman.dkr` (the like-for-like
+baseline of the DKR with a known input delay); only the rows of ``z_{k+1}`` that lift the
+velocity are fitted by eq. (12).
+
 Neither has a constant feature: a constant would be an uncontrollable mode at eigenvalue 1
 and break the LQR's Riccati equation.
 """
@@ -24,8 +29,17 @@ from pathlib import Path
 
 import numpy as np
 
-from c3d_asv.errors import C3DInputError, ModelFileError
-from c3d_asv.koopman.base import PredictorMixin, as_nu, check_lifted_rank, check_training_data, closed_form_ab
+from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError
+from c3d_asv.koopman.base import (
+    PredictorMixin,
+    append_history,
+    as_nu,
+    assemble_shift,
+    check_lifted_rank,
+    check_training_data,
+    closed_form_ab,
+    history_rows,
+)
 from c3d_asv.koopman.data import TransitionSet
 
 __all__ = ["DMDc", "EDMDc", "EDMDcParams"]
@@ -62,6 +76,8 @@ class DMDc(PredictorMixin):
     affine : bool
         Fit ``nu' = A nu + B a + d`` (a row of ones appended to ``U`` in eq. (12)); the
         standard DMDc (default) has no ``d``.
+    input_delay_steps : int
+        Past commands carried in the lifted state (shift register; 0: standard DMDc).
 
     Examples
     --------
@@ -77,9 +93,12 @@ class DMDc(PredictorMixin):
 
     name = "dmdc"
 
-    def __init__(self, *, ridge: float = 0.0, affine: bool = False) -> None:
+    def __init__(self, *, ridge: float = 0.0, affine: bool = False, input_delay_steps: int = 0) -> None:
         self.ridge = float(ridge)
         self.affine = bool(affine)
+        if isinstance(input_delay_steps, bool) or not isinstance(input_delay_steps, int) or input_delay_steps < 0:
+            raise C3DInputError(f"input_delay_steps must be an integer >= 0, got {input_delay_steps!r}")
+        self.input_delay_steps = input_delay_steps
         self._A = self._B = self._C = self._d = None
         self._scale = None
 
@@ -100,26 +119,59 @@ class DMDc(PredictorMixin):
 
     @property
     def r(self) -> int:
-        """Lifted dimension (3)."""
-        return 3
+        """Lifted dimension (3, plus 2 per past command)."""
+        return 3 + 2 * self.input_delay_steps
+
+    def _lift_impl(self, arr: np.ndarray) -> np.ndarray:
+        return arr / self._scale
 
     def lift(self, nu: np.ndarray) -> np.ndarray:
-        """``z = nu / s``; ``nu`` (3,) or (N, 3)."""
+        """``z = g(nu)`` (``nu / s`` for DMDc); ``nu`` (3,) or (N, 3).
+
+        Raises
+        ------
+        C3DInputError
+            With ``input_delay_steps > 0`` (use :meth:`lift_with_history`).
+        """
+        self._require_fitted()
+        if self.input_delay_steps:
+            raise C3DInputError(f"this model carries the last {self.input_delay_steps} commands in its lifted"
+                                " state; use lift_with_history(nu, past_actions)")
+        arr, single = as_nu(nu)
+        z = self._lift_impl(arr)
+        return z[0] if single else z
+
+    def lift_with_history(self, nu: np.ndarray, past_actions: np.ndarray) -> np.ndarray:
+        """``[g(nu); a_{t-1}; ...; a_{t-k}]``; ``past_actions`` (k, 2) or (N, k, 2) in time order."""
         self._require_fitted()
         arr, single = as_nu(nu)
-        z = arr / self._scale
-        return z[0] if single else z
+        g = self._lift_impl(arr)
+        return append_history(g[0] if single else g, past_actions, self.input_delay_steps, lambda a: a)
+
+    def _fit_lifted(self, data: TransitionSet, *, what: str) -> None:
+        """Eq. (12) on the lifted data (with the past commands when ``input_delay_steps > 0``)."""
+        k = self.input_delay_steps
+        g, gn, u = self._lift_impl(data.nu), self._lift_impl(data.nu_next), data.a
+        if k:
+            hist = history_rows(data.segments(), len(data), k)
+            rows = np.flatnonzero((hist >= 0).all(axis=1))
+            if rows.size < self.r + 3:
+                raise DegenerateDataError(f"{what}: only {rows.size} transitions have their {k} past commands"
+                                          " in the data; too few for eq. (12)")
+            g = np.hstack([g[rows], data.a[hist[rows]].reshape(rows.size, 2 * k)])
+            gn, u = gn[rows], u[rows]
+        check_lifted_rank(g, u, affine=self.affine, what=what)
+        top = closed_form_ab(g, gn, u, ridge=self.ridge, affine=self.affine)
+        self._A, self._B, self._d = assemble_shift(*top, k)
 
     def fit(self, data: TransitionSet) -> "DMDc":
         """Fit ``A, B`` by eq. (12) on all transitions of ``data``; returns ``self``."""
         if not isinstance(data, TransitionSet):
             raise C3DInputError(f"fit takes a TransitionSet, got {type(data).__name__}")
-        check_training_data(data.nu, data.a, r=3)
+        check_training_data(data.nu, data.a, r=self.r)
         self._scale = _scale_of(data.nu)
-        g, gn = data.nu / self._scale, data.nu_next / self._scale
-        check_lifted_rank(g, data.a, affine=self.affine)
-        self._A, self._B, self._d = closed_form_ab(g, gn, data.a, ridge=self.ridge, affine=self.affine)
-        self._C = np.diag(self._scale)
+        self._fit_lifted(data, what="lifted data")
+        self._C = np.hstack([np.diag(self._scale), np.zeros((3, self.r - 3))])
         return self
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -128,11 +180,13 @@ class DMDc(PredictorMixin):
         return _save_npz(Path(path), {"format": np.array(_NPZ_FORMAT), "kind": np.array("dmdc"),
                                       "A": self._A, "B": self._B, "C": self._C, "d": self._d,
                                       "scale": self._scale, "ridge": np.array(self.ridge),
-                                      "affine": np.array(self.affine)})
+                                      "affine": np.array(self.affine),
+                                      "input_delay_steps": np.array(self.input_delay_steps)})
 
     @classmethod
     def _from_arrays(cls, z: dict) -> "DMDc":
-        m = cls(ridge=float(z["ridge"]), affine=bool(z["affine"]))
+        m = cls(ridge=float(z["ridge"]), affine=bool(z["affine"]),
+                input_delay_steps=int(z["input_delay_steps"]) if "input_delay_steps" in z else 0)
         m._A, m._B, m._C, m._d, m._scale = z["A"], z["B"], z["C"], z["d"], z["scale"]
         return m
 
@@ -156,6 +210,8 @@ class EDMDcParams:
         Seed for the choice of RBF centres.
     affine : bool
         Add the constant term ``d`` to eq. (3) (see :class:`DMDc`).
+    input_delay_steps : int
+        Past commands carried in the lifted state (see :class:`DMDc`).
     """
 
     kind: str = "poly"
@@ -164,6 +220,7 @@ class EDMDcParams:
     ridge: float = 1e-8
     seed: int = 0
     affine: bool = False
+    input_delay_steps: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in ("poly", "rbf"):
@@ -174,6 +231,9 @@ class EDMDcParams:
             raise C3DInputError(f"EDMDcParams.n_rbf must be an integer in [1, 500], got {self.n_rbf!r}")
         if not (self.ridge >= 0):
             raise C3DInputError(f"EDMDcParams.ridge must be >= 0, got {self.ridge!r}")
+        v = self.input_delay_steps
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 50:
+            raise C3DInputError(f"EDMDcParams.input_delay_steps must be an integer in [0, 50], got {v!r}")
 
 
 class EDMDc(DMDc):
@@ -191,7 +251,8 @@ class EDMDc(DMDc):
         self.params = params if params is not None else EDMDcParams()
         if not isinstance(self.params, EDMDcParams):
             raise C3DInputError(f"params must be EDMDcParams, got {type(self.params).__name__}")
-        super().__init__(ridge=self.params.ridge, affine=self.params.affine)
+        super().__init__(ridge=self.params.ridge, affine=self.params.affine,
+                         input_delay_steps=self.params.input_delay_steps)
         self._exponents: np.ndarray | None = None
         self._centres: np.ndarray | None = None
         self._width = 1.0
@@ -200,10 +261,11 @@ class EDMDc(DMDc):
     @property
     def r(self) -> int:
         """Lifted dimension."""
+        extra = 2 * self.input_delay_steps
         if self._exponents is not None:
-            return 3 + len(self._exponents)
+            return 3 + len(self._exponents) + extra
         if self._centres is not None:
-            return 3 + len(self._centres)
+            return 3 + len(self._centres) + extra
         return 0
 
     def _dictionary(self, x: np.ndarray) -> np.ndarray:
@@ -211,13 +273,6 @@ class EDMDc(DMDc):
             return np.prod(x[:, None, :] ** self._exponents[None, :, :], axis=2)
         d2 = ((x[:, None, :] - self._centres[None, :, :]) ** 2).sum(axis=2)
         return np.exp(-0.5 * d2 / self._width**2) - self._phi0
-
-    def lift(self, nu: np.ndarray) -> np.ndarray:
-        """``z = [nu / s, psi(nu / s)]``; ``nu`` (3,) or (N, 3)."""
-        self._require_fitted()
-        arr, single = as_nu(nu)
-        z = self._lift_impl(arr)
-        return z[0] if single else z
 
     def _lift_impl(self, arr: np.ndarray) -> np.ndarray:
         x = arr / self._scale
@@ -249,9 +304,7 @@ class EDMDc(DMDc):
             self._phi0 = np.exp(-0.5 * (self._centres**2).sum(axis=1) / self._width**2)
             self._exponents = None
         check_training_data(data.nu, data.a, r=self.r)
-        g, gn = self._lift_impl(data.nu), self._lift_impl(data.nu_next)
-        check_lifted_rank(g, data.a, affine=self.affine, what="EDMDc dictionary on the training data")
-        self._A, self._B, self._d = closed_form_ab(g, gn, data.a, ridge=self.ridge, affine=self.affine)
+        self._fit_lifted(data, what="EDMDc dictionary on the training data")
         self._C = np.hstack([np.diag(self._scale), np.zeros((3, self.r - 3))])
         return self
 
@@ -262,7 +315,7 @@ class EDMDc(DMDc):
         arrays = {"format": np.array(_NPZ_FORMAT), "kind": np.array("edmdc"), "A": self._A, "B": self._B,
                   "C": self._C, "d": self._d, "affine": np.array(p.affine), "scale": self._scale, "dict_kind": np.array(p.kind), "degree": np.array(p.degree),
                   "n_rbf": np.array(p.n_rbf), "ridge": np.array(p.ridge), "seed": np.array(p.seed),
-                  "width": np.array(self._width)}
+                  "width": np.array(self._width), "input_delay_steps": np.array(p.input_delay_steps)}
         if self._exponents is not None:
             arrays["exponents"] = self._exponents
         else:
@@ -273,7 +326,8 @@ class EDMDc(DMDc):
     @classmethod
     def _from_arrays(cls, z: dict) -> "EDMDc":
         m = cls(EDMDcParams(kind=str(z["dict_kind"]), degree=int(z["degree"]), n_rbf=int(z["n_rbf"]),
-                            ridge=float(z["ridge"]), seed=int(z["seed"]), affine=bool(z["affine"])))
+                            ridge=float(z["ridge"]), seed=int(z["seed"]), affine=bool(z["affine"]),
+                            input_delay_steps=int(z["input_delay_steps"]) if "input_delay_steps" in z else 0))
         m._A, m._B, m._C, m._d, m._scale = z["A"], z["B"], z["C"], z["d"], z["scale"]
         m._width = float(z["width"])
         if "exponents" in z:

@@ -6,6 +6,10 @@ Both follow the Plant contract (``reset(*, seed, initial_pose)``, ``step(command
 
 - :class:`LinearToy`: ``nu_{k+1} = A nu_k + B a_k`` exactly (optionally with measurement
   noise). A Koopman learner must recover its input-output behaviour.
+- :class:`HammersteinToy`: the linear system behind a known static, convex, asymmetric
+  input nonlinearity ``phi`` per input (and an optional transport delay of whole periods):
+  ``nu_{k+1} = A nu_k + B phi(a_{k-delay})``. Every model linear in the commands misses it;
+  a learned monotone input map can represent it exactly.
 - :class:`PolynomialToy`: a nonlinear system with inputs that has an exact finite
   Koopman-invariant lifting (the classic slow-manifold example extended to three states and
   two inputs), so a learned lifting can beat a linear model by a wide margin.
@@ -24,7 +28,7 @@ import numpy as np
 from c3d_asv.errors import CommandError
 from c3d_asv.vessel.observation import Observation
 
-__all__ = ["LinearToy", "NonlinearToy", "NonlinearToyParams", "PolynomialToy"]
+__all__ = ["HammersteinToy", "LinearToy", "NonlinearToy", "NonlinearToyParams", "PolynomialToy"]
 
 
 def _check_command(command: np.ndarray) -> np.ndarray:
@@ -73,6 +77,50 @@ class LinearToy:
     def step(self, command: np.ndarray) -> Observation:
         a = _check_command(command)
         self._x = self.A @ self._x + self.B @ a
+        self._k += 1
+        return self._obs()
+
+
+class HammersteinToy(LinearToy):
+    """``nu_{k+1} = A nu_k + B phi(a_{k-delay})`` with a convex, asymmetric ``phi``.
+
+    ``phi(a) = a^2`` for ``a >= 0`` and ``-reverse a^2`` for ``a < 0`` on each input (almost
+    nothing near zero, weak reverse: the shape of a propeller's thrust curve).
+
+    Parameters
+    ----------
+    reverse : float
+        Reverse gain relative to forward, in (0, 1].
+    delay_steps : int
+        Transport delay, whole control periods (commands before the first are 0).
+    A, B, control_dt, noise_std
+        As :class:`LinearToy`.
+    """
+
+    def __init__(self, *, reverse: float = 0.4, delay_steps: int = 0, A: np.ndarray | None = None,  # noqa: N803
+                 B: np.ndarray | None = None, control_dt: float = 0.1, noise_std: float = 0.0) -> None:  # noqa: N803
+        super().__init__(A=A, B=B, control_dt=control_dt, noise_std=noise_std)
+        self.reverse = float(reverse)
+        self.delay_steps = int(delay_steps)
+        self._queue = np.zeros((self.delay_steps, 2))
+
+    def phi(self, a: np.ndarray) -> np.ndarray:
+        """The input nonlinearity, elementwise."""
+        a = np.asarray(a, dtype=float)
+        return np.where(a >= 0.0, a * a, -self.reverse * a * a)
+
+    def reset(self, *, seed: int, initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Observation:
+        self._queue = np.zeros((self.delay_steps, 2))
+        return super().reset(seed=seed, initial_pose=initial_pose)
+
+    def step(self, command: np.ndarray) -> Observation:
+        a = _check_command(command)
+        if self.delay_steps:
+            acting = self._queue[0].copy()
+            self._queue = np.vstack([self._queue[1:], a[None, :]])
+        else:
+            acting = a
+        self._x = self.A @ self._x + self.B @ self.phi(acting)
         self._k += 1
         return self._obs()
 
