@@ -7,11 +7,15 @@ started through :meth:`RosMaster.spawn`) on exit: SIGINT to each process group, 
 a grace period. Every wait has a timeout, because a node pointed at a missing master hangs
 forever in ``rospy.init_node``.
 
-Examples
---------
->>> from c3d_asv.ros.testing import RosMaster                    # doctest: +SKIP
->>> with RosMaster(workdir=tmp_path) as master:                  # doctest: +SKIP
-...     node = master.spawn(["rostopic", "list"], name="list")
+Example (needs ROS 1)::
+
+    from c3d_asv.ros.testing import RosMaster, ros_node_argv
+
+    with RosMaster(workdir=tmp_path) as master:
+        master.set_param("/use_sim_time", True)
+        fs = master.spawn(ros_node_argv("frontseat", "nominal", "--sim-time", "--speed", "5"),
+                          name="frontseat")
+        fs.wait(timeout_s=120)
 """
 
 from __future__ import annotations
