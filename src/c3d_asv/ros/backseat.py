@@ -61,6 +61,9 @@ STATUS_KEYS: dict[str, tuple[str, ...]] = {
 }
 
 
+_MAX_EVENTS = 10_000
+
+
 def _jsonable(value: Any) -> Any:
     if isinstance(value, (str, bool)) or value is None:
         return value
@@ -271,6 +274,8 @@ class BackseatCore:
 
     def _event(self, now: float, kind: str, detail: dict) -> None:
         self.events.append(Event(float(now), kind, detail))
+        if len(self.events) > _MAX_EVENTS:  # a long run keeps the most recent ones
+            del self.events[: len(self.events) - _MAX_EVENTS // 2]
         self.status_dirty = True
 
 
@@ -406,8 +411,9 @@ def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeo
         q = msg.pose.orientation
         goal = (msg.pose.position.x, msg.pose.position.y, yaw_from_quaternion(q.x, q.y, q.z, q.w))
         now = clock.now()
-        if not core.set_goal(goal, now=now) and not math.isfinite(goal[2]):
-            rospy.logwarn("c3d backseat: goal rejected (non-finite)")
+        if not all(math.isfinite(v) for v in goal):
+            rospy.logwarn(f"c3d backseat: goal {goal} rejected (not finite)")
+        core.set_goal(goal, now=now)
         publish_status(now)
 
     def on_retrain(_msg) -> None:
