@@ -73,7 +73,7 @@ def run(*, quick: bool) -> dict:
         t0 = time.perf_counter_ns()
         u_ref, r_ref = outer.reference(eta=eta, nu=nu, goal=goal)
         t1 = time.perf_counter_ns()
-        z = model.lift(nu)
+        z = cascade.lift(nu)
         t2 = time.perf_counter_ns()
         inner.step(nu=nu, nu_ref=np.array([u_ref, r_ref]), z=z)
         t3 = time.perf_counter_ns()

@@ -194,6 +194,11 @@ class CascadeController:
             self._history[:-1] = self._history[1:]
         self._history[-1] = a
 
+    def lift(self, nu: np.ndarray) -> np.ndarray:
+        """The lifted state the inner loop uses for ``nu`` (with the command history if the
+        model carries past commands)."""
+        return self._lift(np.asarray(nu, dtype=float))
+
     def _lift(self, nu: np.ndarray) -> np.ndarray:
         model = self.inner.model
         k = int(getattr(model, "input_delay_steps", 0) or 0)
