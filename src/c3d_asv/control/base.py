@@ -28,8 +28,9 @@ class Event:
         - ``"excitation_start"`` / ``"excitation_end"``: random-walk excitation;
         - ``"retrain_start"``: background retraining began;
         - ``"retrain_done"``: it ended; detail ``start_s``, ``end_s`` (simulated s), ``wall_s``,
-          ``accepted`` (bool), ``reason`` (why rejected, if so);
+          ``accepted`` (bool), ``reason`` (why rejected, if so), ``candidates``;
         - ``"model_swap"``: the new model is in use (detail: ``version``);
+        - ``"detector_reset"``: the detector was reset and relearns its reference;
         - ``"riccati_failed"``: no stabilising LQR gain, previous gain kept;
         - ``"failsafe"`` / ``"resume"``: invalid sensor data -> zero thrust, and back.
     detail : dict
