@@ -23,7 +23,9 @@ install: $(STAMP)
 # dist-packages to the venv's path (a .pth file) makes rospy importable without shadowing
 # the venv's own packages.
 ros-system: $(STAMP)
-	@if ! test -f /usr/lib/python3/dist-packages/rospy/__init__.py; then \
+	@missing=0; for m in rospy rosmaster rosbag std_msgs geometry_msgs nav_msgs sensor_msgs; do \
+	  test -d /usr/lib/python3/dist-packages/$$m || missing=1; done; \
+	if [ $$missing = 1 ]; then \
 	  if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
 	      --no-install-recommends $(ROS_PACKAGES) >/dev/null; \
