@@ -8,7 +8,8 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
           +-- new model rejected (keep the old one; detector relearns) ------------+
 
 - ``STATION_KEEPING``: the cascade (outer loop, lift, LQR) on the current model; the change
-  point detector is fed every step with ``(nu_{k-1}, a_{k-1}, nu_k)`` and the tracking error.
+  point detector is fed every step with ``(nu_{k-1}, a_{k-1}, nu_k)`` and the tracking error
+  (only fresh velocity samples: a held one, whose stamp did not advance, is a break).
 - ``EXCITING``: the random walk drives the thrusters for ``excitation_s`` seconds and the
   measured transitions are recorded (Algorithm 1: "Collect dataset D_retrain using random walk").
 - ``RETRAINING``: a background thread warm-starts the deep Koopman model on the new data
@@ -631,6 +632,7 @@ class C3DSupervisor:
         self.state = STATION_KEEPING
         self._new_detector([self._nominal_data])
         self._prev: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._vel_stamp = -math.inf
         self._pending_trigger: str | None = None
         self._retrains = 0
         self._relearn_until = -math.inf
@@ -651,12 +653,18 @@ class C3DSupervisor:
         problem = observation_problem(obs, stale_after_s=self.cascade.cascade_params.stale_after_s)
         valid = problem is None
         nu = np.asarray(obs.nu, dtype=float) if valid else None
+        # a held velocity sample (its stamp did not advance: the first 0.5 s of a dropout, or a
+        # sensor slower than the loop) is not a new transition: the detector and the recorded
+        # data see a break there, not a vessel that stopped dead
+        fresh = valid and float(obs.velocity_stamp) > self._vel_stamp
+        if fresh:
+            self._vel_stamp = float(obs.velocity_stamp)
 
         if self.state == STATION_KEEPING:
             if self._relearning:
                 if t >= self._relearn_until - 1e-9:
                     self._end_relearning()
-            elif valid and self._prev is not None:
+            elif fresh and self._prev is not None:
                 nu_prev, a_prev, e_prev = self._prev
                 try:
                     self.detector.update(nu_prev, a_prev, nu, e_prev)
@@ -672,7 +680,7 @@ class C3DSupervisor:
                 self._start_excitation(t)
 
         if self.state == EXCITING and t - self._exc_start >= self.params.excitation_s - 1e-9:
-            if valid:
+            if fresh:
                 self._record(t, nu, None)
             self._event(t, "excitation_end", {"samples": self._n_recorded()})
             self._exc_data = self._recorded_data()
@@ -684,7 +692,7 @@ class C3DSupervisor:
             if valid:
                 self.cascade.resume_if_failsafe(t)
                 self._take_cascade_events()
-                a = self._excite(obs)
+                a = self._excite(obs, record=fresh)
             else:                                # invalid data: zero thrust, a break in the record
                 a = self.cascade.command_checked(obs, problem)
                 self._take_cascade_events()
@@ -699,11 +707,11 @@ class C3DSupervisor:
             a0 = a1 = 0.0
         a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
         if self._relearning:
-            if valid:
+            if fresh:
                 self._record(t, nu, a)
             else:
                 self._record_break()
-        if valid:
+        if fresh:
             e = self.cascade.tracking_error if self.state == STATION_KEEPING else 0.0
             self._prev = (nu, a, e if math.isfinite(e) else 0.0)
         else:
@@ -767,7 +775,7 @@ class C3DSupervisor:
         self._event(t, "excitation_start", {"duration_s": self.params.excitation_s,
                                             "mode": self.params.excitation_mode})
 
-    def _excite(self, obs) -> np.ndarray:
+    def _excite(self, obs, *, record: bool = True) -> np.ndarray:
         walk = self._exc_source.next()
         if self.params.excitation_mode == "dither":
             base = self.cascade.command_checked(obs, None)
@@ -777,7 +785,10 @@ class C3DSupervisor:
         else:
             a = walk
             self.cascade.note_command(a)
-        self._record(float(obs.t), np.asarray(obs.nu, dtype=float), a)
+        if record:
+            self._record(float(obs.t), np.asarray(obs.nu, dtype=float), a)
+        else:
+            self._record_break()
         return a
 
     # -- recording of transitions ---------------------------------------------------------
