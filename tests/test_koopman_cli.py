@@ -47,6 +47,25 @@ def test_collect_train_evaluate(tmp_path, capsys):
     assert set(_json(capsys)["horizons"]) == {"1", "10"}
 
 
+def test_train_hammerstein_with_delay_and_evaluate(tmp_path, capsys):
+    data, test_csv = tmp_path / "d.npz", tmp_path / "t.csv"
+    assert main(["collect", "nominal", "--duration", "40", "--out", str(data), "--seed", "5"]) == 0
+    assert main(["collect", "nominal", "--duration", "20", "--out", str(test_csv), "--seed", "6"]) == 0
+    capsys.readouterr()
+    model = tmp_path / "h.pt"
+    assert main(["train", str(data), "--out", str(model), "--epochs", "10", "--input-map", "monotone",
+                 "--input-delay-steps", "4"]) == 0
+    assert _json(capsys)["r"] == DeepKoopman().r + 8
+    loaded = DeepKoopman.load(model)
+    assert loaded.params.input_map == "monotone" and loaded.input_delay_steps == 4
+    plot = tmp_path / "h.png"
+    assert main(["evaluate", str(model), str(test_csv), "--plot", str(plot), "--json"]) == 0
+    assert _json(capsys)["horizons"]["1"]["rmse"] > 0 and plot.read_bytes()[:4] == b"\x89PNG"
+    assert main(["train", str(data), "--out", str(tmp_path / "x.npz"), "--model", "dmdc",
+                 "--input-map", "monotone"]) == 2
+    assert "DKR only" in capsys.readouterr().err
+
+
 def test_user_errors_exit_2_with_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("nope\n")

@@ -123,11 +123,14 @@ def _train(args: argparse.Namespace) -> int:
             kw["epochs"] = args.epochs
         if args.max_wall_s is not None:
             kw["max_wall_s"] = args.max_wall_s
+        kw.update(input_map=args.input_map, input_delay_steps=args.input_delay_steps)
         model = DeepKoopman(DKRParams(**kw)).fit(data, progress=args.progress and sys.stderr.isatty())
+    elif args.input_map != "linear":
+        raise C3DInputError("train: --input-map monotone is learned by the DKR only (--model dkr)")
     elif args.model == "dmdc":
-        model = DMDc().fit(data)
+        model = DMDc(input_delay_steps=args.input_delay_steps).fit(data)
     else:
-        model = EDMDc(EDMDcParams(degree=args.degree)).fit(data)
+        model = EDMDc(EDMDcParams(degree=args.degree, input_delay_steps=args.input_delay_steps)).fit(data)
     model.save(out)
     summary = {"out": str(out), "model": args.model, "transitions": len(data), "r": int(model.A.shape[0])}
     if args.model == "dkr":
@@ -212,6 +215,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-wall-s", type=_positive, default=None, help="DKR: wall-clock limit, s")
     p.add_argument("--seed", type=_nonneg_int, default=0, help="DKR: initialisation seed")
     p.add_argument("--degree", type=int, choices=(2, 3, 4), default=2, help="EDMDc: polynomial degree")
+    p.add_argument("--input-map", choices=("linear", "monotone"), default="linear",
+                   help="DKR: B a (eq. (3)) or B h(a) with a learned monotone h per thruster")
+    p.add_argument("--input-delay-steps", type=_nonneg_int, default=0,
+                   help="past commands in the lifted state (round(input delay / control period))")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.set_defaults(func=_train)
 

@@ -60,7 +60,14 @@ def plot_predictions(models, data: TransitionSet, *, path: str | os.PathLike, ho
         pred = np.empty((n, 3))
         for k0 in range(0, n, horizon):
             k1 = min(n, k0 + horizon)
-            pred[k0:k1] = model.predict(data.nu[s + k0], data.a[s + k0:s + k1])
+            delay = int(getattr(model, "input_delay_steps", 0) or 0)
+            if delay:  # the commands before the restart (0 before the segment, which starts at rest)
+                past = np.zeros((delay, 2))
+                first = max(s, s + k0 - delay)
+                past[delay - (s + k0 - first):] = data.a[first:s + k0]
+                pred[k0:k1] = model.predict(data.nu[s + k0], data.a[s + k0:s + k1], past_actions=past)
+            else:
+                pred[k0:k1] = model.predict(data.nu[s + k0], data.a[s + k0:s + k1])
         for j, ax in enumerate(axes):
             ax.plot(t, pred[:, j], color=f"C{c}", lw=1.0, label=name)
             ax.plot(t[::horizon] - dt, data.nu[s:s + n:horizon, j], "o", color=f"C{c}", ms=3)
