@@ -84,6 +84,8 @@ from __future__ import annotations
 import io
 import math
 import os
+import pickle
+import re
 import tempfile
 import time
 from dataclasses import asdict, dataclass, fields, replace
@@ -108,6 +110,15 @@ from c3d_asv.koopman.input_map import MonotoneInputMap, TorchInputMap
 __all__ = ["DKRParams", "DeepKoopman", "TrainingHistory"]
 
 _FORMAT = "c3d-dkr-1"
+
+
+def _one_line(exc: BaseException) -> str:
+    """``Type: first line`` of an exception (torch's messages span many lines)."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    line = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+    return f"{type(exc).__name__}: {line[:200]}"
+
+
 _ACTIVATIONS = ("tanh", "elu", "softplus")
 _INPUT_MAPS = ("linear", "monotone")
 
@@ -877,8 +888,13 @@ class DeepKoopman(PredictorMixin):
             raise ModelFileError(f"{path}: no such model file")
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # pickle.UnpicklingError, RuntimeError, EOFError, zipfile errors
-            raise ModelFileError(f"{path}: not a readable DKR model file ({type(exc).__name__}: {exc})") from None
+        except pickle.UnpicklingError as exc:  # weights_only refused an object: never retry unsafely
+            found = re.search(r"GLOBAL ([\w.]+)", str(exc))
+            what = f" ({found.group(1)})" if found else ""
+            raise ModelFileError(f"{path}: refused: the file holds Python objects{what} other than tensors and plain"
+                                 " data; loading it could run code") from None
+        except Exception as exc:  # RuntimeError, EOFError, zipfile errors
+            raise ModelFileError(f"{path}: not a readable DKR model file ({_one_line(exc)})") from None
         if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
             fmt = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
             raise ModelFileError(f"{path}: not a DKR model (format {fmt!r}, expected {_FORMAT!r})")
@@ -892,7 +908,7 @@ class DeepKoopman(PredictorMixin):
             imap = net.input_map.to_numpy() if net.input_map is not None else None
             a_m, b_m, c_m, d_m = (payload[k].numpy().astype(np.float64) for k in ("A", "B", "C", "d"))
         except (KeyError, TypeError, RuntimeError, ValueError, AttributeError) as exc:
-            raise ModelFileError(f"{path}: incomplete or inconsistent DKR model ({type(exc).__name__}: {exc})") from None
+            raise ModelFileError(f"{path}: incomplete or inconsistent DKR model ({_one_line(exc)})") from None
         r = params.r
         if a_m.shape != (r, r) or b_m.shape != (r, 2) or c_m.shape != (3, r) or d_m.shape != (r,):
             raise ModelFileError(f"{path}: matrix shapes A {a_m.shape}, B {b_m.shape}, C {c_m.shape}, d {d_m.shape}"
