@@ -393,8 +393,10 @@ def test_a_model_pickle_that_would_run_code_is_refused_and_nothing_runs(tmp_path
     assert marker.exists()
     marker.unlink()
     for what, path in _evil_files(marker, tmp_path).items():
-        with pytest.raises(ModelFileError, match=path.name):
+        with pytest.raises(ModelFileError, match=path.name) as info:
             load_model(path)
+        if what in ("torch archive", "crafted zip"):  # readable archives whose pickle is refused
+            assert "refused" in str(info.value) and "could run code" in str(info.value)
         if path.suffix == ".pt":
             with pytest.raises(ModelFileError, match=path.name):
                 DeepKoopman.load(path)
@@ -403,16 +405,11 @@ def test_a_model_pickle_that_would_run_code_is_refused_and_nothing_runs(tmp_path
         assert not marker.exists(), f"{what}: unpickling ran code"
 
 
-# DeepKoopman.load (src/c3d_asv/koopman/dkr.py) puts torch's own exception text into the
-# ModelFileError: for a refused pickle that is several lines with terminal escape codes, and it
-# advises re-running torch.load with weights_only=False, which is what must never be done with
-# such a file. The fix belongs in dkr.py (one line, e.g. "refused: holds objects other than
-# tensors"), which has its owner's uncommitted changes; these cases stay marked until then.
-_MULTILINE = pytest.mark.xfail(strict=True, reason="DeepKoopman.load embeds torch's multi-line message (dkr.py)")
-ONE_LINE_CASES = [pytest.param(("model", c), id=c, marks=[_MULTILINE] if c == "wrong weight shape" else [])
-                  for c in MODEL_CASES]
-ONE_LINE_CASES += [pytest.param(("evil", w), id=f"pickle as {w}",
-                                marks=[_MULTILINE] if w in ("torch archive", "crafted zip") else [])
+# The messages stay on one line even when torch's own exception text spans many (it also
+# advises re-running torch.load with weights_only=False, which must never be done with such a
+# file; the ModelFileError does not repeat that).
+ONE_LINE_CASES = [pytest.param(("model", c), id=c) for c in MODEL_CASES]
+ONE_LINE_CASES += [pytest.param(("evil", w), id=f"pickle as {w}")
                    for w in ("torch archive", "bare pickle", "crafted zip", "npz object array")]
 
 
@@ -457,7 +454,7 @@ def test_the_c3d_process_prints_one_line_and_exits_2(good, tmp_path):
     bad = tmp_path / "bad.csv"
     _truncated_csv(good, bad)
     marker = tmp_path / "marker"
-    evil = _evil_files(marker, tmp_path)["npz object array"]
+    evil = _evil_files(marker, tmp_path)["torch archive"]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(SRC), env.get("PYTHONPATH", "")])
     for argv, name in ((["train", str(bad), "--out", str(tmp_path / "m.pt")], "bad.csv"),
