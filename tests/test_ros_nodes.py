@@ -304,8 +304,13 @@ def test_recorded_bag_round_trips_into_a_training_set(station_run):
     assert np.allclose(ts.nu_next, log["meas_nu"][1:], atol=1e-9)
     # the command of each period is the one the frontseat applied (Float32), up to a few periods
     # whose command arrived in the wall-clock window of the next one
-    agree = np.abs(ts.a - log["commands"][:-1]).max(axis=1) <= 1e-6
-    assert agree.mean() >= 0.95, f"{(~agree).sum()} of {len(agree)} commands differ"
+    applied = log["commands"]
+    agree = np.abs(ts.a - applied[:-1]).max(axis=1) <= 1e-6
+    assert agree.mean() >= 0.85, f"{(~agree).sum()} of {len(agree)} commands differ"
+    # and every one that differs is the command of a neighbouring period (timing, not decoding)
+    for i in np.flatnonzero(~agree):
+        near = applied[max(i - 2, 0):i + 3]
+        assert np.min(np.abs(near - ts.a[i]).max(axis=1)) <= 1e-6, i
 
 
 def _state_times(msgs) -> tuple[np.ndarray, np.ndarray]:
