@@ -10,6 +10,9 @@ the paper's sensor noise, changes and faults left out):
   like-for-like reading, the DKR without ``d`` (``dkr_linear``, eq. (3) exactly) and DMDc /
   EDMDc with ``d`` (``dmdc_affine``, ``edmdc_affine``); EDMDc's polynomial degree (2 or 3) is
   chosen on the last 20 % of the training data, never on the held-out set;
+- headline keys (``rmse_10s.dkr``, ``train_wall_s``, ``retrain_wall_s``, ``lift_us``) describe
+  the DKR that C3D deploys, ``dkr_monotone_delay`` below; the paper's eq. (3) with default
+  :class:`DKRParams` is ``rmse_10s.dkr_eq3`` and ``dkr_eq3_*``;
 - ``rmse_10s``: normalised 100-step open-loop RMSE on the held-out data
   (:func:`~c3d_asv.koopman.metrics.prediction_rmse`), averaged over three training seeds
   (``--quick``: one);
