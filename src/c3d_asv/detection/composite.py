@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from c3d_asv.detection.parameter import ParameterChangeDetector, check_scalar
 from c3d_asv.detection.params import DetectorParams
 from c3d_asv.detection.residual import ResidualChangeDetector
@@ -23,7 +25,10 @@ class CompositeDetector:
     ``"tracking"``). :meth:`DetectorParams.paper` selects the paper's composition as written.
     River style: ``update(...)`` returns ``self``; read :attr:`drift_detected`.
     Call :meth:`reset` after the model has been retrained (and :meth:`prime` with the data
-    the new model was trained on, so that the residual test is ready at once).
+    the new model was trained on, so that the residual test is ready at once). An update
+    whose ``nu_k`` is not the previous ``nu_next`` (samples were skipped, e.g. during a sensor
+    dropout) starts a new stream: the residual test restarts its observer and the tracking
+    test its windows.
 
     Parameters
     ----------
@@ -60,6 +65,7 @@ class CompositeDetector:
         self.tracking_test = TrackingErrorDetector(self._params) if "tracking" in tests else None
         self._alarm = False
         self._source = ""
+        self._last_next: np.ndarray | None = None
 
     def update(self, nu_k, a_k, nu_next, tracking_error: float) -> "CompositeDetector":
         """Add one transition and one tracking error.
@@ -86,6 +92,7 @@ class CompositeDetector:
             unchanged when this is raised.
         """
         e = check_scalar("tracking_error", tracking_error)
+        broken = self._broken(nu_k)
         source = ""
         if self.residual_test is not None:
             self.residual_test.update(nu_k, a_k, nu_next)
@@ -96,12 +103,25 @@ class CompositeDetector:
             if self.parameter_test.drift_detected and not source:
                 source = "theta"
         if self.tracking_test is not None:
+            if broken:  # errors before a gap in the stream are no reference for those after it
+                self.tracking_test.reset()
             self.tracking_test.update(None, None, None, e)
             if self.tracking_test.drift_detected and not source:
                 source = "tracking"
         self._alarm = bool(source)
         self._source = source
+        if nu_next is not None:
+            self._last_next = np.array(nu_next, dtype=float)
         return self
+
+    def _broken(self, nu_k) -> bool:
+        """Whether ``nu_k`` does not continue the previous update (samples were skipped)."""
+        if self._last_next is None or nu_k is None:
+            return False
+        try:
+            return not np.array_equal(np.asarray(nu_k, dtype=float), self._last_next)
+        except (TypeError, ValueError):
+            return False
 
     def prime(self, streams) -> None:
         """Prime the residual test with recorded nominal streams ``[(nu, a), ...]``.
@@ -118,6 +138,7 @@ class CompositeDetector:
                 test.reset()
         self._alarm = False
         self._source = ""
+        self._last_next = None
 
     @property
     def params(self) -> DetectorParams:
