@@ -9,7 +9,8 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
 
 - ``STATION_KEEPING``: the cascade (outer loop, lift, LQR) on the current model; the change
   point detector is fed every step with ``(nu_{k-1}, a_{k-1}, nu_k)`` and the tracking error
-  (only fresh velocity samples: a held one, whose stamp did not advance, is a break).
+  (only fresh velocity samples: a held one, whose stamp did not advance, or one repeated bit
+  for bit, is a break).
 - ``EXCITING``: the random walk drives the thrusters for ``excitation_s`` seconds and the
   measured transitions are recorded (Algorithm 1: "Collect dataset D_retrain using random walk").
 - ``RETRAINING``: a background thread warm-starts the deep Koopman model on the new data
@@ -633,6 +634,7 @@ class C3DSupervisor:
         self._new_detector([self._nominal_data])
         self._prev: tuple[np.ndarray, np.ndarray, float] | None = None
         self._vel_stamp = -math.inf
+        self._last_nu: np.ndarray | None = None
         self._pending_trigger: str | None = None
         self._retrains = 0
         self._relearn_until = -math.inf
@@ -654,11 +656,14 @@ class C3DSupervisor:
         valid = problem is None
         nu = np.asarray(obs.nu, dtype=float) if valid else None
         # a held velocity sample (its stamp did not advance: the first 0.5 s of a dropout, or a
-        # sensor slower than the loop) is not a new transition: the detector and the recorded
-        # data see a break there, not a vessel that stopped dead
-        fresh = valid and float(obs.velocity_stamp) > self._vel_stamp
-        if fresh:
-            self._vel_stamp = float(obs.velocity_stamp)
+        # sensor slower than the loop) is not a new transition, nor is a value repeated bit for
+        # bit under a new stamp (a stuck driver; noisy measurements never repeat): the detector
+        # and the recorded data see a break there, not a vessel that stopped dead
+        fresh = (valid and float(obs.velocity_stamp) > self._vel_stamp
+                 and (self._last_nu is None or not np.array_equal(nu, self._last_nu)))
+        if valid:
+            self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
+            self._last_nu = nu.copy()
 
         if self.state == STATION_KEEPING:
             if self._relearning:
