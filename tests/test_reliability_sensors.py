@@ -68,6 +68,13 @@ def test_a_dropout_or_nan_does_not_make_c3d_retrain(campaign, case):
     assert not r["retrain"] and r["detections"] == 0
 
 
+def test_a_frozen_velocity_driver_does_not_make_c3d_retrain(campaign):
+    """Bit-identical velocities under fresh stamps (a stuck driver) are not transitions of a
+    vessel that stopped dead: the detector does not see them."""
+    r = campaign[("velocity_freeze_5s", "c3d")]
+    assert not r["retrain"] and r["detections"] == 0
+
+
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_a_dropout_shorter_than_the_stale_limit_is_ridden_through(campaign, controller):
     r = campaign[("pose_dropout_0.3s", controller)]
@@ -134,3 +141,37 @@ def test_invalid_data_during_the_excitation_gives_zero_thrust():
     r = out["rows"][0]
     assert r["nonfinite_commands"] == 0
     assert r["thrust_while_stale"] == 0
+
+
+def test_the_fault_measurement_itself_on_a_synthetic_run():
+    """measure_fault on a run whose answers are known (no simulator)."""
+    from c3d_asv.control.base import Event
+    from c3d_asv.experiments.faults import measure_fault
+    from c3d_asv.experiments.run import RunResult
+
+    t = np.round(np.arange(0, 101) * DT, 10)  # 0 .. 10 s
+    eta = np.zeros((t.size, 3))
+    eta[:, 0] = np.where((t >= 3.0) & (t <= 5.0), 3.0, 1.0)  # 3 m off during the fault, else 1 m
+    cmds = np.full((t.size, 2), 0.3)
+    cmds[(t >= 3.6 - 1e-9) & (t < 5.0 - 1e-9)] = 0.0  # zero thrust from 0.6 s after the last sample
+    stamps = np.where((t >= 3.0) & (t < 5.0), 3.0, t)  # pose and velocity held from 3 s to 5 s
+    rows = [(float(tk), float(s), float(s), True) for tk, s in zip(t, stamps)]
+    events = [Event(3.6, "failsafe", {}), Event(5.0, "resume", {}), Event(5.5, "detection", {"ignored": "x"}),
+              Event(6.0, "detection", {}), Event(6.0, "excitation_start", {})]
+    res = RunResult(metrics={}, t=t, true_eta=eta, true_nu=np.zeros_like(eta), meas_eta=eta, meas_nu=eta,
+                    commands=cmds, events=events)
+    base = RunResult(metrics={}, t=t, true_eta=np.c_[np.full(t.size, 1.0), np.zeros((t.size, 2))],
+                     true_nu=np.zeros_like(eta), meas_eta=eta, meas_nu=eta, commands=cmds)
+    fault = SensorFault(kind="dropout", channel="all", start_s=3.0, duration_s=2.0)
+    m = measure_fault(res, rows, fault=fault, goal=(0.0, 0.0, 0.0), recovery_s=4.0, stale_after_s=0.5,
+                      baseline=base)
+    assert m["during_max_m"] == pytest.approx(3.0) and m["baseline_during_max_m"] == pytest.approx(1.0)
+    assert m["after_max_m"] == pytest.approx(1.0) and m["recovered_s"] == 0.0
+    assert m["thrust_while_stale"] == 0 and m["zero_thrust_age_s"] == pytest.approx(0.6)
+    assert m["max_data_age_s"] == pytest.approx(1.9)
+    assert m["failsafe"] and m["resumed_after_s"] == pytest.approx(0.0)
+    assert m["detections"] == 1 and m["retrain"] and m["nonfinite_commands"] == 0
+    cmds[(t >= 4.0 - 1e-9) & (t < 4.2 - 1e-9)] = 0.5  # thrust on 0.9 s old data, two steps
+    cmds[50] = np.nan
+    m = measure_fault(res, rows, fault=fault, goal=(0.0, 0.0, 0.0), recovery_s=4.0, stale_after_s=0.5)
+    assert m["thrust_while_stale"] == 2 and m["nonfinite_commands"] == 1

@@ -13,8 +13,8 @@ Measured per run (distance error = true horizontal distance to the goal, m):
 - ``after_max_m`` / ``after_mean_m`` over ``(end, end + recovery_s]`` (and the baseline's
   ``baseline_after_max_m``), ``final_m`` at the end;
 - ``recovered_s``: time after the fault until the distance error stays within
-  ``max(reach_radius_m, baseline_after_max_m)`` for the rest of the run (None: not
-  recovered);
+  ``max(reach_radius_m, baseline_after_max_m) + recovery_margin_m`` (default 0.5 m) for the
+  rest of the run (None: not within the window);
 - ``nonfinite_commands``: commands that were NaN/inf (the controller contract says 0);
 - ``max_data_age_s``: longest time without a valid sample (finite values; age by the
   samples' stamps); ``thrust_while_stale``: control steps at which the newest valid sample
@@ -51,6 +51,8 @@ __all__ = [
     "measure_fault",
     "run_fault_case",
     "run_campaign",
+    "summarise",
+    "markdown_table",
 ]
 
 
@@ -195,7 +197,7 @@ def _data_age(rows: list[tuple[float, float, float, bool]]) -> np.ndarray:
 
 
 def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: float, stale_after_s: float,
-                  baseline=None, reach_radius_m: float = 2.0) -> dict[str, Any]:
+                  baseline=None, reach_radius_m: float = 2.0, recovery_margin_m: float = 0.5) -> dict[str, Any]:
     """The outcome fields of one run (see the module docstring).
 
     Parameters
@@ -216,6 +218,8 @@ def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: 
         The fault-free run with the same seed (for the ``baseline_*`` fields).
     reach_radius_m : float
         Recovery radius floor, m.
+    recovery_margin_m : float
+        Tolerance added to the recovery radius, m.
     """
     t = np.asarray(result.t)
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.1
@@ -238,7 +242,7 @@ def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: 
         base_after = stat(db[:n], after[:n], np.max)
     else:
         base_during = base_after = math.nan
-    radius = max(reach_radius_m, base_after) if math.isfinite(base_after) else reach_radius_m
+    radius = (max(reach_radius_m, base_after) if math.isfinite(base_after) else reach_radius_m) + recovery_margin_m
     recovered = None
     idx = np.nonzero(after)[0]
     if idx.size:
@@ -417,3 +421,61 @@ def _truncate(result, n: int):
     return replace(result, t=result.t[:n], true_eta=result.true_eta[:n], true_nu=result.true_nu[:n],
                    meas_eta=result.meas_eta[:n], meas_nu=result.meas_nu[:n], commands=result.commands[:n],
                    status=result.status[:n], events=[e for e in result.events if e.t <= result.t[:n][-1] + 1e-9])
+
+
+def summarise(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One line per (case, controller) over the seeds of :func:`run_campaign`'s ``rows``.
+
+    Distances are means over the seeds (``*_worst_m``: the largest), counts are sums,
+    ``retrains`` the number of seeds whose run started a retrain, delays the largest.
+    """
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["case"], r["controller"]), []).append(r)
+
+    def mean(values):
+        vals = [v for v in values if v is not None]
+        return round(float(np.mean(vals)), 3) if vals else None
+
+    def worst(values):
+        vals = [v for v in values if v is not None]
+        return round(float(np.max(vals)), 3) if vals else None
+
+    out = []
+    for (case, controller), rs in groups.items():
+        col = {k: [r[k] for r in rs] for k in rs[0]}
+        recovered = None if any(v is None for v in col["recovered_s"]) else worst(col["recovered_s"])
+        out.append({
+            "case": case, "controller": controller, "seeds": len(rs),
+            "baseline_during_max_m": mean(col["baseline_during_max_m"]),
+            "during_max_m": mean(col["during_max_m"]), "during_max_worst_m": worst(col["during_max_m"]),
+            "baseline_after_max_m": mean(col["baseline_after_max_m"]),
+            "after_max_m": mean(col["after_max_m"]), "after_max_worst_m": worst(col["after_max_m"]),
+            "final_m": mean(col["final_m"]), "recovered_s": recovered,
+            "zero_thrust_age_s": worst(col["zero_thrust_age_s"]), "resumed_after_s": worst(col["resumed_after_s"]),
+            "nonfinite_commands": int(sum(col["nonfinite_commands"])),
+            "thrust_while_stale": int(sum(col["thrust_while_stale"])),
+            "failsafe": sum(bool(v) for v in col["failsafe"]), "detections": int(sum(col["detections"])),
+            "retrains": sum(bool(v) for v in col["retrain"]),
+        })
+    return out
+
+
+def markdown_table(summary: Sequence[dict[str, Any]], *, cases: dict[str, str] | None = None) -> str:
+    """The summary as a Markdown table (one row per case and controller)."""
+    def f(v, unit=""):
+        return "-" if v is None else f"{v:.2f}{unit}" if isinstance(v, float) else str(v)
+
+    head = ("| fault | controller | distance error during, m (fault-free) | after, m (fault-free) | final, m |"
+            " back within radius after, s | zero thrust at data age, s | resumed after, s | NaN/inf commands |"
+            " thrust on stale data | retrains |")
+    lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
+    for s in summary:
+        label = s["case"] if not cases or s["case"] not in cases else f"{s['case']} ({cases[s['case']]})"
+        lines.append(
+            f"| {label} | {s['controller']} | {f(s['during_max_m'])} ({f(s['baseline_during_max_m'])}) |"
+            f" {f(s['after_max_m'])} ({f(s['baseline_after_max_m'])}) | {f(s['final_m'])} |"
+            f" {f(s['recovered_s']) if s['recovered_s'] is not None else 'not within the window'} |"
+            f" {f(s['zero_thrust_age_s'])} | {f(s['resumed_after_s'])} | {s['nonfinite_commands']} |"
+            f" {s['thrust_while_stale']} | {s['retrains']}/{s['seeds']} |")
+    return "\n".join(lines) + "\n"
