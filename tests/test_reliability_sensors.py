@@ -170,7 +170,8 @@ def test_the_fault_measurement_itself_on_a_synthetic_run():
     assert m["thrust_while_stale"] == 0 and m["zero_thrust_age_s"] == pytest.approx(0.6)
     assert m["max_data_age_s"] == pytest.approx(1.9)
     assert m["failsafe"] and m["resumed_after_s"] == pytest.approx(0.0)
-    assert m["detections"] == 1 and m["retrain"] and m["nonfinite_commands"] == 0
+    assert m["detections"] == 1 and m["retrain"] and m["baseline_retrain"] is False
+    assert m["nonfinite_commands"] == 0
     cmds[(t >= 4.0 - 1e-9) & (t < 4.2 - 1e-9)] = 0.5  # thrust on 0.9 s old data, two steps
     cmds[50] = np.nan
     m = measure_fault(res, rows, fault=fault, goal=(0.0, 0.0, 0.0), recovery_s=4.0, stale_after_s=0.5)

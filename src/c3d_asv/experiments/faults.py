@@ -24,8 +24,9 @@ Measured per run (distance error = true horizontal distance to the goal, m):
 - ``failsafe`` / ``resumed_after_s``: whether the controller logged a ``failsafe`` event
   and how long after the fault it logged ``resume``;
 - ``detections``: change point alarms acted upon during ``[start, end + recovery_s]``;
-  ``retrain``: whether an excitation / retrain was started; ``retrain_accepted``: outcome
-  of the last retrain that finished in the window (None: none finished).
+  ``retrain``: whether an excitation / retrain was started (``baseline_retrain``: in the
+  fault-free run, same window); ``retrain_accepted``: outcome of the last retrain that
+  finished in the window (None: none finished).
 
 Nothing here depends on a particular scenario: the fault time, the windows and the
 thresholds follow the scenario's duration, control period and metric settings.
@@ -149,6 +150,7 @@ class FaultOutcome:
     resumed_after_s: float | None
     detections: int
     retrain: bool
+    baseline_retrain: bool | None
     retrain_accepted: bool | None
 
     def to_dict(self) -> dict[str, Any]:
@@ -235,13 +237,19 @@ def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: 
     def stat(x, mask, fn):
         return float(fn(x[mask])) if mask.any() else math.nan
 
+    def started(evs) -> bool:
+        return any(e.kind in ("excitation_start", "retrain_start") and start - eps <= e.t <= end + recovery_s + eps
+                   for e in evs)
+
     if baseline is not None:
         db = np.hypot(baseline.true_eta[:, 0] - goal[0], baseline.true_eta[:, 1] - goal[1])
         n = min(len(db), len(d))
         base_during = stat(db[:n], during[:n], np.max)
         base_after = stat(db[:n], after[:n], np.max)
+        base_retrain = started(baseline.events)
     else:
         base_during = base_after = math.nan
+        base_retrain = None
     radius = (max(reach_radius_m, base_after) if math.isfinite(base_after) else reach_radius_m) + recovery_margin_m
     recovered = None
     idx = np.nonzero(after)[0]
@@ -266,7 +274,7 @@ def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: 
     resumes = [e.t for e in events if e.kind == "resume" and e.t >= start - eps]
     resumed = float(resumes[0] - end) if failsafe and resumes else None
     detections = sum(1 for e in events if e.kind == "detection" and "ignored" not in e.detail)
-    retrain = any(e.kind in ("excitation_start", "retrain_start") for e in events)
+    retrain = started(events)
     done = [e for e in events if e.kind == "retrain_done"]
     accepted = bool(done[-1].detail.get("accepted")) if done else None
     return {
@@ -286,6 +294,7 @@ def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: 
         "resumed_after_s": resumed,
         "detections": detections,
         "retrain": retrain,
+        "baseline_retrain": base_retrain,
         "retrain_accepted": accepted,
     }
 
@@ -457,6 +466,7 @@ def summarise(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "thrust_while_stale": int(sum(col["thrust_while_stale"])),
             "failsafe": sum(bool(v) for v in col["failsafe"]), "detections": int(sum(col["detections"])),
             "retrains": sum(bool(v) for v in col["retrain"]),
+            "baseline_retrains": sum(bool(v) for v in col["baseline_retrain"]),
         })
     return out
 
@@ -468,7 +478,7 @@ def markdown_table(summary: Sequence[dict[str, Any]], *, cases: dict[str, str] |
 
     head = ("| fault | controller | distance error during, m (fault-free) | after, m (fault-free) | final, m |"
             " back within radius after, s | zero thrust at data age, s | resumed after, s | NaN/inf commands |"
-            " thrust on stale data | retrains |")
+            " thrust on stale data | retrains (fault-free) |")
     lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
     for s in summary:
         label = s["case"] if not cases or s["case"] not in cases else f"{s['case']} ({cases[s['case']]})"
@@ -477,5 +487,5 @@ def markdown_table(summary: Sequence[dict[str, Any]], *, cases: dict[str, str] |
             f" {f(s['after_max_m'])} ({f(s['baseline_after_max_m'])}) | {f(s['final_m'])} |"
             f" {f(s['recovered_s']) if s['recovered_s'] is not None else 'not within the window'} |"
             f" {f(s['zero_thrust_age_s'])} | {f(s['resumed_after_s'])} | {s['nonfinite_commands']} |"
-            f" {s['thrust_while_stale']} | {s['retrains']}/{s['seeds']} |")
+            f" {s['thrust_while_stale']} | {s['retrains']}/{s['seeds']} ({s['baseline_retrains']}/{s['seeds']}) |")
     return "\n".join(lines) + "\n"
