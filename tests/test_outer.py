@@ -19,6 +19,9 @@ from c3d_asv.control.outer import (
     lyapunov_v1_dot,
     lyapunov_v2,
     lyapunov_v2_dot,
+    lyapunov_v2_goal,
+    lyapunov_v2_goal_dot,
+    near_heading_reference,
     near_law,
     near_terms,
     wrap_angle,
@@ -79,7 +82,7 @@ def test_near_law_hand_computed():
     # vessel (1, 2) heading 0.5 rad, goal (0, 0) heading 0.2 rad
     # a_u = cos .5 + 2 sin .5 = 1.836435, a_v = -sin .5 + 2 cos .5 = 1.275739
     # r_d = -0.6 * 0.3 = -0.18; u_d = -k_x a_u - a_v r_d = -0.459109 + 0.229633 = -0.229476
-    p = OuterLoopParams(k_x=0.25, k_psi=0.6)
+    p = OuterLoopParams(k_x=0.25, k_psi=0.6, near_line="heading")   # the paper's law
     u_d, r_d = near_law(eta=(1.0, 2.0, 0.5), nu=(0.3, 0.1, 0.0), goal=(0.0, 0.0, 0.2), params=p)
     assert r_d == pytest.approx(-0.18, rel=1e-12)
     assert u_d == pytest.approx(-0.229476, abs=1e-6)
@@ -174,7 +177,7 @@ def test_paper_literal_v1_law_misses_the_bearing_rate_term():
 
 
 def test_v2_decreases_under_exact_tracking():
-    p = OuterLoopParams(k_x=0.4, k_psi=0.5, d_bar=3.0, lateral_accel_max=math.inf, **WIDE)
+    p = OuterLoopParams(k_x=0.4, k_psi=0.5, d_bar=3.0, lateral_accel_max=math.inf, near_line="heading", **WIDE)
     rng = np.random.default_rng(6)
     for eta, nu, goal in _random_states(rng, 2000, 0.0, p.d_bar):
         u_d, r_d = near_law(eta=eta, nu=nu, goal=goal, params=p)
@@ -235,19 +238,23 @@ def test_outputs_saturated_and_finite_everywhere():
 def test_kinematic_closed_loop_reaches_goal_under_exact_tracking():
     # the switched law with a perfectly tracking inner loop (unicycle, no sway)
     p = OuterLoopParams(k_x=1.0, k_psi=0.3, d_bar=1.5, hysteresis=0.5, u_max=0.8, r_min=-0.35, r_max=0.35,
-                        slowdown_power=1.0, lateral_accel_max=0.1)
+                        slowdown_power=1.0, lateral_accel_max=0.1, near_line="heading")
     rng = np.random.default_rng(8)
     for _ in range(6):
         b = rng.uniform(-math.pi, math.pi)
-        eta = np.array([25 * math.cos(b), 25 * math.sin(b), rng.uniform(-math.pi, math.pi)])
+        start = np.array([25 * math.cos(b), 25 * math.sin(b), rng.uniform(-math.pi, math.pi)])
         goal = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
-        loop = LyapunovOuterLoop(params=p)
-        for _ in range(1500):
-            u, r = loop.reference(eta=eta, nu=(0, 0, 0), goal=goal)
-            eta = eta + 0.1 * _kinematics(eta, (u, 0.0, r))
-        assert loop.mode == NEAR
-        assert math.hypot(eta[0], eta[1]) < 0.6      # lateral offset left by the V2 law
-        assert abs(wrap_angle(eta[2] - goal[2])) < math.radians(0.5)
+        for line, lateral_left in (("heading", 0.6), ("goal", p.d_bar + p.hysteresis)):
+            loop = LyapunovOuterLoop(params=replace(p, near_line=line))
+            eta = start.copy()
+            for _ in range(1500):
+                u, r = loop.reference(eta=eta, nu=(0, 0, 0), goal=goal)
+                eta = eta + 0.1 * _kinematics(eta, (u, 0.0, r))
+            assert loop.mode == NEAR
+            assert math.hypot(eta[0], eta[1]) < lateral_left     # lateral offset left by the V2 law
+            assert abs(wrap_angle(eta[2] - goal[2])) < math.radians(0.5)
+            if line == "goal":                                   # on the goal line
+                assert abs(eta[0] * math.cos(goal[2]) + eta[1] * math.sin(goal[2])) < 0.02
 
 
 @pytest.mark.parametrize("field, value", [("k_x", 0.0), ("k_psi", -1.0), ("d_bar", float("nan")),
@@ -306,3 +313,84 @@ def test_reverse_re_approach_backs_onto_a_close_goal():
     loop.reset()
     u, r = loop.reference(eta=(8.0, 0.0, 0.1), nu=(0, 0, 0), goal=(0, 0, 0))
     assert loop.last["reverse"] is False and u <= 1e-9 and abs(r) == pytest.approx(p.r_max)
+
+
+def test_goal_line_near_law_hand_computed():
+    # vessel (1, 2) heading 0.5 rad, goal (0, 0) heading 0.2 rad: l_g = cos .2 + 2 sin .2 = 1.377405
+    # r_d = -0.6 * 0.3 = -0.18; u_d = -k_x l_g cos(0.3) = -0.25 * 1.377405 * 0.955336 = -0.328971
+    p = OuterLoopParams(k_x=0.25, k_psi=0.6, near_line="goal")
+    u_d, r_d = near_law(eta=(1.0, 2.0, 0.5), nu=(0.3, 0.1, 0.4), goal=(0.0, 0.0, 0.2), params=p)
+    assert r_d == pytest.approx(-0.18, rel=1e-12)
+    assert u_d == pytest.approx(-0.328971, abs=1e-6)
+    # the paper's law at the same pose asks for a different surge (it follows the turning line)
+    u_paper, _ = near_law(eta=(1.0, 2.0, 0.5), nu=(0.3, 0.1, 0.4), goal=(0.0, 0.0, 0.2),
+                          params=replace(p, near_line="heading"))
+    assert abs(u_paper - u_d) > 0.05
+
+
+def test_goal_line_v2_decreases_under_exact_tracking():
+    p = OuterLoopParams(k_x=0.4, k_psi=0.5, d_bar=3.0, lateral_accel_max=math.inf, near_line="goal", **WIDE)
+    rng = np.random.default_rng(16)
+    for eta, nu, goal in _random_states(rng, 2000, 0.0, p.d_bar):
+        u_d, r_d = near_law(eta=eta, nu=nu, goal=goal, params=p)
+        # the derivative formula matches a finite difference of V2g along the kinematics
+        h = 1e-6
+        fd = (lyapunov_v2_goal(eta=eta + h * _kinematics(eta, nu), goal=goal)
+              - lyapunov_v2_goal(eta=eta - h * _kinematics(eta, nu), goal=goal)) / (2 * h)
+        if abs(wrap_angle(eta[2] - goal[2])) < math.pi - 1e-3:
+            assert lyapunov_v2_goal_dot(eta=eta, nu=nu, goal=goal) == pytest.approx(fd, rel=1e-5, abs=1e-7)
+        vdot = lyapunov_v2_goal_dot(eta=eta, nu=(u_d, 0.0, r_d), goal=goal)
+        l_g = (eta[0] - goal[0]) * math.cos(goal[2]) + (eta[1] - goal[1]) * math.sin(goal[2])
+        e_g = wrap_angle(eta[2] - goal[2])
+        assert vdot == pytest.approx(-p.k_x * (l_g * math.cos(e_g)) ** 2 - p.k_psi * e_g * e_g, rel=1e-9, abs=1e-12)
+        assert vdot < 0.0
+
+
+def test_goal_line_turns_first_and_does_not_chase_the_turning_line():
+    # 1.2 m to port of the goal, on its line, heading 120 deg off: the paper's law drives ahead at
+    # a_v r while it turns; the goal-line law turns on the spot
+    goal = (0.0, 0.0, 0.0)
+    eta = (0.0, 1.2, math.radians(120.0))
+    p = OuterLoopParams(near_line="goal")
+    u_goal, r_goal = LyapunovOuterLoop(params=p).reference(eta=eta, nu=(0, 0, 0), goal=goal)
+    u_paper, r_paper = LyapunovOuterLoop(params=replace(p, near_line="heading")).reference(
+        eta=eta, nu=(0, 0, 0), goal=goal)
+    assert r_goal == pytest.approx(r_paper) and r_goal < 0.0
+    assert abs(u_goal) < 1e-12
+    assert abs(u_paper) > 0.3
+
+
+def test_line_of_sight_and_zigzag_close_a_lateral_offset_on_the_kinematics():
+    # unicycle with a first-order (0.5 s) response to the references: the goal-line law alone
+    # keeps a pure lateral offset; the zig-zag with the line of sight closes it
+    goal = (0.0, 0.0, 0.7)
+    start = np.array([-math.sin(0.7) * 1.5, math.cos(0.7) * 1.5, 0.7])   # 1.5 m to port
+
+    def final_lateral(p):
+        loop = LyapunovOuterLoop(params=p)
+        eta, u, r = start.copy(), 0.0, 0.0
+        for _ in range(1200):
+            ur, rr = loop.reference(eta=eta, nu=(u, 0.0, r), goal=goal)
+            u += (ur - u) * 0.2
+            r += (rr - r) * 0.2
+            eta = eta + 0.1 * _kinematics(eta, (u, 0.0, r))
+        assert loop.mode == NEAR
+        return -eta[0] * math.sin(0.7) + eta[1] * math.cos(0.7), wrap_angle(eta[2] - 0.7)
+
+    base = OuterLoopParams(near_line="goal", d_bar=3.0, hysteresis=2.0)
+    lat0, _ = final_lateral(base)
+    assert lat0 == pytest.approx(1.5, abs=1e-6)
+    lat1, e1 = final_lateral(replace(base, lateral_gain=0.5, zigzag_lateral_m=0.5, zigzag_step_m=1.0))
+    assert abs(lat1) < 0.3 and abs(e1) < math.radians(1.0)
+
+
+def test_line_of_sight_heading_reference_sign():
+    p = OuterLoopParams(lateral_gain=0.5, lateral_max=0.3, lateral_speed=0.1)
+    goal = (0.0, 0.0, 0.0)
+    # 1 m to port (y > 0) of an east goal heading: moving ahead, head to starboard (psi_ref < 0)
+    assert near_heading_reference(eta=(0.0, 1.0, 0.0), nu=(0.2, 0, 0), goal=goal, params=p) == pytest.approx(-0.3)
+    # moving astern: head to port, so backing up also closes the offset
+    assert near_heading_reference(eta=(0.0, 1.0, 0.0), nu=(-0.2, 0, 0), goal=goal, params=p) == pytest.approx(0.3)
+    # at rest: the goal heading; off by default
+    assert near_heading_reference(eta=(0.0, 1.0, 0.0), nu=(0.0, 0, 0), goal=goal, params=p) == 0.0
+    assert near_heading_reference(eta=(0.0, 1.0, 0.0), nu=(0.2, 0, 0), goal=goal, params=OuterLoopParams()) == 0.0

@@ -82,6 +82,53 @@ yaw rate makes the vessel slow down and turn first; when it faces the goal the l
 
 The switch has a hysteresis band: the loop enters the near mode when :math:`d_g < \\bar d_g`
 and returns to the far mode only when :math:`d_g \\ge \\bar d_g + h`.
+
+Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's near law is
+``near_line="heading"`` with ``lateral_gain=0`` and ``zigzag_lateral_m=inf``):
+
+5. *Goal line* (``near_line="goal"``, default). The paper's virtual line is perpendicular to
+   the *current* heading, so it turns with the vessel: :math:`\\dot l = u + a_v r`, and the
+   law :math:`u_d = -k_x l - a_v r` drives the vessel ahead or astern at :math:`a_v r` while
+   it turns (0.75 m/s for a 1.5 m lateral offset at 0.5 rad/s). A hull with little sway
+   damping skids in such a turn, and with a thruster that pushes sideways (a bent rudder) the
+   vessel leaves the near region, the far mode turns it toward the goal and it loops around
+   it (observed on the simulator, also with the true model). The goal line is fixed: the
+   line through the goal perpendicular to the goal heading, with the along-track distance
+   :math:`l_g = e_x\\cos\\psi_g + e_y\\sin\\psi_g` and
+   :math:`\\dot l_g = u\\cos(\\psi - \\psi_g) - v\\sin(\\psi - \\psi_g)`. The law
+
+   .. math:: r_d = -k_\\psi\\,\\mathrm{wrap}(\\psi - \\psi_g), \\qquad
+             u_d = -k_x\\, l_g \\cos(\\psi - \\psi_g)
+
+   gives, for :math:`V_{2g} = \\tfrac12(l_g^2 + \\mathrm{wrap}(\\psi - \\psi_g)^2)` and
+   exact tracking, :math:`\\dot V_{2g} = -k_x l_g^2\\cos^2(\\psi - \\psi_g)
+   - k_\\psi\\,\\mathrm{wrap}(\\psi - \\psi_g)^2 - l_g v \\sin(\\psi - \\psi_g)`, negative
+   for :math:`v = 0` away from the equilibrium (the first term vanishes only abeam, where the
+   second does not), with no singular point: the surge demand fades while the heading error
+   is large (turn first, then move) and the vessel does not chase a turning line. Like the
+   paper's V2 it leaves the lateral offset to the goal uncorrected.
+6. *Lateral line of sight* (``lateral_gain`` > 0, off by default): the near-mode heading
+   reference becomes :math:`\\psi_g - \\sigma(u)\\,\\mathrm{sat}(k_{lat} e_{lat})`
+   (:func:`near_heading_reference`), so that motion along the heading also closes the lateral
+   offset :math:`e_{lat}`: :math:`\\dot e_{lat} = u\\sin(\\psi - \\psi_g) + v\\cos(\\psi - \\psi_g)`,
+   which with :math:`\\psi = \\psi_{ref}` and v = 0 is :math:`-|u|\\sin\\mathrm{sat}(k_{lat}|e_{lat}|)
+   \\operatorname{sign} e_{lat}` for :math:`|u| \\ge u_\\sigma`, so :math:`|e_{lat}|` does not grow.
+7. *Zig-zag* (``zigzag_lateral_m`` finite, off by default; goal line only): when the lateral
+   offset exceeds ``zigzag_lateral_m`` the goal line is moved ``zigzag_step_m`` ahead or
+   astern of the goal, alternately each time the vessel gets within 80 % of it, until the
+   offset is below half the threshold; with the line of sight each leg closes the offset by
+   about :math:`2 b \\sin\\delta` (the paper's "parallel parking"). With the zig-zag enabled
+   the line of sight acts only during the manoeuvre, so ordinary along-track corrections
+   keep the goal heading. Verified on the kinematics (``tests/test_outer.py``).
+
+Measured (oracle inner loop, 8 nominal and 12 changed random tuning problems, seeds 1000-1007
+and 1100-1111, ``benchmarks/tune_outer.py --changed``): the goal line lowered the changed
+problems' mean heading error from 81 to 72 deg with the nominal problems unchanged within
+noise; on the built-in changed tests (seeds 0-2) the oracle went from 1.93 m / 84 deg to
+1.66 m / 58 deg (motor_rudder) and from 2.73 m / 106 deg to 1.94 m / 79 deg
+(motor_rudder_load). The line of sight, the zig-zag, a larger near region and a wider
+hysteresis did not help on the tuning problems (the heading offsets and turns they need make
+the hull skid and cost heading error) and are off by default.
 """
 
 from __future__ import annotations
@@ -97,10 +144,13 @@ __all__ = [
     "far_law",
     "near_law",
     "near_terms",
+    "near_heading_reference",
     "lyapunov_v1",
     "lyapunov_v2",
     "lyapunov_v1_dot",
     "lyapunov_v2_dot",
+    "lyapunov_v2_goal",
+    "lyapunov_v2_goal_dot",
     "wrap_angle",
     "FAR",
     "NEAR",
@@ -165,6 +215,20 @@ class OuterLoopParams:
         the far mode (which turns it away again).
     exit_distance_max : float
         ... but always at this distance, m (``inf``: never).
+    near_line : {"goal", "heading"}
+        Near-mode virtual line: ``"heading"`` the paper's (perpendicular to the current
+        heading), ``"goal"`` fixed through the goal perpendicular to the goal heading
+        (module notes, addition 5).
+    lateral_gain : float
+        Line-of-sight gain :math:`k_{lat}` on the lateral offset, rad/m (0: off; addition 6).
+    lateral_max : float
+        Largest line-of-sight heading offset, rad.
+    lateral_speed : float
+        Surge speed at which the line-of-sight sign is fully on, m/s.
+    zigzag_lateral_m : float
+        Lateral offset that starts the zig-zag manoeuvre, m (``inf``: never; addition 7).
+    zigzag_step_m : float
+        How far ahead/astern of the goal the goal line is moved in the zig-zag, m.
     singular_eps : float
         Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
     d_eps : float
@@ -186,13 +250,20 @@ class OuterLoopParams:
     reverse_within_m: float = 0.0
     exit_heading_tol: float = math.inf
     exit_distance_max: float = math.inf
+    near_line: str = "goal"
+    lateral_gain: float = 0.0
+    lateral_max: float = 0.35
+    lateral_speed: float = 0.1
+    zigzag_lateral_m: float = math.inf
+    zigzag_step_m: float = 1.0
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
     def __post_init__(self) -> None:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
-                     "reverse_within_m",
+                     "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed",
+                     "zigzag_lateral_m", "zigzag_step_m",
                      "exit_distance_max"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
@@ -201,6 +272,16 @@ class OuterLoopParams:
             value = getattr(self, name)
             if not (0.0 < value < math.inf):
                 raise ScenarioError(f"outer.{name}: must be finite and > 0, got {value!r}")
+        if not (0.0 <= self.lateral_gain < math.inf):
+            raise ScenarioError(f"outer.lateral_gain: must be finite and >= 0, got {self.lateral_gain!r}")
+        if not (0.0 < self.lateral_max < 0.5 * math.pi):
+            raise ScenarioError(f"outer.lateral_max: must be in (0, pi/2), got {self.lateral_max!r}")
+        if not (0.0 < self.lateral_speed < math.inf):
+            raise ScenarioError(f"outer.lateral_speed: must be finite and > 0, got {self.lateral_speed!r}")
+        if not self.zigzag_lateral_m > 0.0:
+            raise ScenarioError(f"outer.zigzag_lateral_m: must be > 0, got {self.zigzag_lateral_m!r}")
+        if not (0.0 < self.zigzag_step_m < math.inf):
+            raise ScenarioError(f"outer.zigzag_step_m: must be finite and > 0, got {self.zigzag_step_m!r}")
         if not self.reverse_within_m >= 0.0:
             raise ScenarioError(f"outer.reverse_within_m: must be >= 0, got {self.reverse_within_m!r}")
         if not self.exit_heading_tol > 0.0:
@@ -218,6 +299,8 @@ class OuterLoopParams:
                 raise ScenarioError(f"outer.{name}: must be {rel}, got {value!r}")
         if self.d_eps >= self.d_bar:
             raise ScenarioError("outer.d_eps: must be smaller than outer.d_bar")
+        if self.near_line not in ("heading", "goal"):
+            raise ScenarioError(f"outer.near_line: must be 'heading' or 'goal', got {self.near_line!r}")
         for name in ("heading_feedforward", "approach_slowdown"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"outer.{name}: must be true or false")
@@ -310,7 +393,10 @@ def near_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
         r_d = -k_\\psi\\,\\mathrm{wrap}(\\psi - \\psi_g), \\qquad
         u_d = -k_x l - N/D = -k_x l - a_v r_{ref}
 
-    with :math:`l = a_u` and :math:`D = 1`, :math:`N = a_v r` (module notes, correction 4).
+    with :math:`l = a_u` and :math:`D = 1`, :math:`N = a_v r` (module notes, correction 4);
+    with ``params.near_line == "goal"`` (default) :math:`u_d = -k_x l_g\\cos(\\psi - \\psi_g)`
+    on the fixed goal line, and with ``params.lateral_gain > 0`` the heading reference of
+    :func:`near_heading_reference` instead of :math:`\\psi_g` (module notes, additions 5-6).
 
     Parameters
     ----------
@@ -329,7 +415,8 @@ def near_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
     return u_d, r_d
 
 
-def _near(eta, nu, goal, params: OuterLoopParams) -> tuple[float, float, float, float]:
+def _near(eta, nu, goal, params: OuterLoopParams, line_offset: float = 0.0,
+          line_of_sight: bool = True) -> tuple[float, float, float, float]:
     """Near-mode ``u_d``, ``r_d`` and the yaw-rate limits that apply, rad/s."""
     # N/D reduces to a_v r: the sway terms cancel exactly; nu only sets the turn-rate limit
     _, _, _, a_u, a_v, psi = _offsets(eta, goal)
@@ -340,10 +427,42 @@ def _near(eta, nu, goal, params: OuterLoopParams) -> tuple[float, float, float, 
             r_hi = params.lateral_accel_max / speed
         if -speed * r_lo > params.lateral_accel_max:
             r_lo = -params.lateral_accel_max / speed
-    r_d = -params.k_psi * wrap_angle(psi - float(goal[2]))
+    psi_ref = near_heading_reference(eta=eta, nu=nu, goal=goal, params=params) if line_of_sight else float(goal[2])
+    r_d = -params.k_psi * wrap_angle(psi - psi_ref)
+    if params.near_line == "goal":
+        psi_g = float(goal[2])
+        l_g = (float(eta[0]) - float(goal[0])) * math.cos(psi_g) + (float(eta[1]) - float(goal[1])) * math.sin(psi_g)
+        u_d = -params.k_x * (l_g - line_offset) * math.cos(psi - psi_g)
+        return u_d, r_d, r_lo, r_hi
     r_s = _clip(r_d, r_lo, r_hi)
     u_d = -params.k_x * a_u - a_v * r_s
     return u_d, r_d, r_lo, r_hi
+
+
+def near_heading_reference(*, eta, nu, goal, params: OuterLoopParams) -> float:
+    """Heading reference of the near mode, rad: the goal heading, plus the lateral correction.
+
+    .. math:: \\psi_{ref} = \\psi_g - \\sigma(u)\\,\\mathrm{sat}_{\\delta_{max}}(k_{lat} e_{lat}),
+              \\qquad \\sigma(u) = \\mathrm{sat}_1(u / u_\\sigma)
+
+    with :math:`e_{lat} = -e_x\\sin\\psi_g + e_y\\cos\\psi_g` (m, positive to port of the goal
+    heading), ``k_lat = lateral_gain``, ``delta_max = lateral_max``, ``u_sigma =
+    lateral_speed`` and u the measured surge speed. ``lateral_gain = 0`` gives the paper's
+    :math:`\\psi_g`.
+
+    Parameters
+    ----------
+    eta, nu, goal : array_like (3,)
+        Pose (m, m, rad), body velocity (m/s, m/s, rad/s), goal pose (m, m, rad).
+    params : OuterLoopParams
+        Gains and limits.
+    """
+    psi_g = float(goal[2])
+    if params.lateral_gain == 0.0:
+        return psi_g
+    e_lat = -(float(eta[0]) - float(goal[0])) * math.sin(psi_g) + (float(eta[1]) - float(goal[1])) * math.cos(psi_g)
+    sigma = _clip(float(nu[0]) / params.lateral_speed, -1.0, 1.0)
+    return psi_g - sigma * _clip(params.lateral_gain * e_lat, -params.lateral_max, params.lateral_max)
 
 
 def near_terms(*, eta, nu, goal) -> dict[str, float]:
@@ -387,6 +506,27 @@ def lyapunov_v2(*, eta, goal) -> float:
     _, _, _, a_u, _, psi = _offsets(eta, goal)
     e_g = wrap_angle(psi - float(goal[2]))
     return 0.5 * (a_u * a_u + e_g * e_g)
+
+
+def lyapunov_v2_goal(*, eta, goal) -> float:
+    """:math:`V_{2g} = \\tfrac12(l_g^2 + \\mathrm{wrap}(\\psi - \\psi_g)^2)` of the goal line, m^2 (+ rad^2)."""
+    psi_g = float(goal[2])
+    l_g = (float(eta[0]) - float(goal[0])) * math.cos(psi_g) + (float(eta[1]) - float(goal[1])) * math.sin(psi_g)
+    e_g = wrap_angle(float(eta[2]) - psi_g)
+    return 0.5 * (l_g * l_g + e_g * e_g)
+
+
+def lyapunov_v2_goal_dot(*, eta, nu, goal) -> float:
+    """Time derivative of :math:`V_{2g}` along :math:`\\dot\\eta = R(\\psi)\\nu`.
+
+    .. math:: \\dot V_{2g} = l_g(u\\cos(\\psi - \\psi_g) - v\\sin(\\psi - \\psi_g))
+              + \\mathrm{wrap}(\\psi - \\psi_g) r
+    """
+    psi_g = float(goal[2])
+    l_g = (float(eta[0]) - float(goal[0])) * math.cos(psi_g) + (float(eta[1]) - float(goal[1])) * math.sin(psi_g)
+    e = float(eta[2]) - psi_g
+    u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
+    return l_g * (u * math.cos(e) - v * math.sin(e)) + wrap_angle(e) * r
 
 
 def lyapunov_v1_dot(*, eta, nu, goal) -> float:
@@ -435,6 +575,7 @@ class LyapunovOuterLoop:
         self.params = params
         self._mode: str | None = None
         self._reverse = False
+        self._zz = 0.0
         self.last: dict[str, float | str] = {}
 
     @property
@@ -446,7 +587,26 @@ class LyapunovOuterLoop:
         """Forget the switching mode (the next call decides it from the distance)."""
         self._mode = None
         self._reverse = False
+        self._zz = 0.0
         self.last = {}
+
+    def _zigzag_offset(self, eta, goal) -> float:
+        """Along-track offset of the goal line for the zig-zag manoeuvre, m (0: none)."""
+        p = self.params
+        if p.zigzag_lateral_m == math.inf or p.near_line != "goal":
+            return 0.0
+        psi_g = float(goal[2])
+        ex, ey = float(eta[0]) - float(goal[0]), float(eta[1]) - float(goal[1])
+        l_g = ex * math.cos(psi_g) + ey * math.sin(psi_g)
+        e_lat = -ex * math.sin(psi_g) + ey * math.cos(psi_g)
+        if self._zz == 0.0:
+            if abs(e_lat) > p.zigzag_lateral_m:
+                self._zz = -1.0 if l_g > 0.0 else 1.0
+        elif abs(e_lat) < 0.5 * p.zigzag_lateral_m:
+            self._zz = 0.0
+        elif self._zz * l_g >= 0.8 * p.zigzag_step_m:
+            self._zz = -self._zz
+        return self._zz * p.zigzag_step_m
 
     def reference(self, *, eta, nu, goal) -> tuple[float, float]:
         """Reference surge speed and yaw rate for the inner loop.
@@ -486,7 +646,10 @@ class LyapunovOuterLoop:
             self._reverse = False
         u_lo, u_hi, r_lo, r_hi = p.u_min, p.u_max, p.r_min, p.r_max
         if self._mode == NEAR:
-            u_d, r_d, r_lo, r_hi = _near(eta, nu, goal, p)
+            offset = self._zigzag_offset(eta, goal)
+            # with the zig-zag enabled, the line of sight acts only during the manoeuvre
+            los = p.zigzag_lateral_m == math.inf or self._zz != 0.0
+            u_d, r_d, r_lo, r_hi = _near(eta, nu, goal, p, offset, los)
         else:
             u_d, r_d, u_lo, u_hi = _far(eta, nu, goal, p, self._reverse)
         u_ref = _clip(u_d, u_lo, u_hi)

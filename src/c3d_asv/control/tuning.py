@@ -6,6 +6,13 @@ from a random direction, on the nominal simulator. Evaluation runs use the scena
 seeds (below 1000), so no gain is fitted to an evaluation run, and nothing depends on the
 built-in scenarios' goal or wind.
 
+:func:`changed_tuning_case` draws the same kind of problem on a *changed* vessel (the kinds of
+change the study uses, with other, random magnitudes and sides): a motor efficiency of
+0.6-1.0 on a random side, a thruster turned by 8-25 deg either way on a random side, and
+with probability 1/2 a load of 30-150 kg at a random point near the centre, all from
+t = 2 s. It is what the outer loop's near-field additions were tuned on (``benchmarks/
+tune_outer.py --changed``).
+
 The objective of a case is the paper's score window (from the first time within 2 m, over the
 next 60 s): ``mean distance error (m) + mean heading error (rad)``, or a penalty of
 ``10 + pi`` if the vessel never gets within 2 m.
@@ -22,9 +29,9 @@ import numpy as np
 
 from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.metrics import compute_metrics
-from c3d_asv.vessel import Environment, Simulator, Wind
+from c3d_asv.vessel import AddedLoad, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
 
-__all__ = ["TuningCase", "tuning_case", "evaluate_case", "objective", "coordinate_search",
+__all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "evaluate_case", "objective", "coordinate_search",
            "FIRST_TUNING_SEED", "UNREACHED_PENALTY"]
 
 #: Tuning seeds start here; evaluation seeds are below.
@@ -43,12 +50,15 @@ class TuningCase:
     goal, initial_pose : tuple of 3 floats
         (x m, y m, psi rad).
     environment : Environment
+    changes : tuple of TimedChange
+        Changes of the vessel (empty: the nominal vessel).
     """
 
     seed: int
     goal: tuple[float, float, float]
     initial_pose: tuple[float, float, float]
     environment: Environment
+    changes: tuple = ()
 
 
 def tuning_case(seed: int) -> TuningCase:
@@ -64,10 +74,26 @@ def tuning_case(seed: int) -> TuningCase:
     return TuningCase(seed, goal, initial, Environment(wind=wind))
 
 
+def changed_tuning_case(seed: int) -> TuningCase:
+    """The random problem of a tuning seed on a randomly changed vessel (module notes)."""
+    base = tuning_case(seed)
+    rng = np.random.default_rng([seed, 1])
+    sides = ("port", "starboard")
+    changes: list = [
+        MotorEfficiency(time_s=2.0, side=sides[int(rng.integers(2))], factor=float(rng.uniform(0.6, 1.0))),
+        ThrusterAngle(time_s=2.0, side=sides[int(rng.integers(2))],
+                      angle_deg=float(rng.choice((-1.0, 1.0)) * rng.uniform(8.0, 25.0))),
+    ]
+    if rng.uniform() < 0.5:
+        changes.append(AddedLoad(time_s=2.0, mass_kg=float(rng.uniform(30.0, 150.0)),
+                                 x_m=float(rng.uniform(-1.0, 1.0)), y_m=float(rng.uniform(-0.5, 0.5))))
+    return replace(base, changes=tuple(changes))
+
+
 def evaluate_case(make_controller: Callable[[Simulator], Any], case: TuningCase, *,
                   duration_s: float = 150.0) -> dict:
-    """Run one case on the nominal simulator and return the paper's metrics."""
-    sim = Simulator(environment=case.environment)
+    """Run one case on the simulator (with the case's changes) and return the paper's metrics."""
+    sim = Simulator(environment=case.environment, changes=case.changes)
     ctl = make_controller(sim)
     obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)
     ctl.reset(goal=case.goal)
@@ -80,7 +106,8 @@ def evaluate_case(make_controller: Callable[[Simulator], Any], case: TuningCase,
         a = ctl.command(obs)
         if k < n:
             obs = sim.step(a)
-    return compute_metrics(t=t, eta=eta, goal=case.goal, events=ctl.events, change_times_s=[])
+    return compute_metrics(t=t, eta=eta, goal=case.goal, events=ctl.events,
+                           change_times_s=sorted({c.time_s for c in case.changes}))
 
 
 def objective(metrics: dict) -> float:
