@@ -88,6 +88,7 @@ import pickle
 import re
 import tempfile
 import time
+import warnings
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -887,7 +888,9 @@ class DeepKoopman(PredictorMixin):
         if not path.is_file():
             raise ModelFileError(f"{path}: no such model file")
         try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
+            with warnings.catch_warnings():  # torch warns about foreign pickle protocols on stderr
+                warnings.filterwarnings("ignore", message="Detected pickle protocol")
+                payload = torch.load(path, map_location="cpu", weights_only=True)
         except pickle.UnpicklingError as exc:  # weights_only refused an object: never retry unsafely
             found = re.search(r"GLOBAL ([\w.]+)", str(exc))
             what = f" ({found.group(1)})" if found else ""
