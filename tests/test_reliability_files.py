@@ -457,8 +457,10 @@ def test_the_c3d_process_prints_one_line_and_exits_2(good, tmp_path):
     evil = _evil_files(marker, tmp_path)["torch archive"]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(SRC), env.get("PYTHONPATH", "")])
+    crafted = _evil_files(marker, tmp_path)["crafted zip"]  # a foreign pickle protocol: torch would warn
     for argv, name in ((["train", str(bad), "--out", str(tmp_path / "m.pt")], "bad.csv"),
-                       (["evaluate", str(evil), str(good["csv"])], evil.name)):
+                       (["evaluate", str(evil), str(good["csv"])], evil.name),
+                       (["evaluate", str(crafted), str(good["csv"])], crafted.name)):
         proc = subprocess.run([sys.executable, "-m", "c3d_asv.cli", *argv], capture_output=True, text=True,
                               env=env, timeout=120)
         assert proc.returncode == 2, proc.stderr
