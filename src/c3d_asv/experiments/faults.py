@@ -77,14 +77,14 @@ class FaultCase:
 
     @property
     def end_s(self) -> float:
-        """End of the fault, s (one control period after the start for an outlier is added
-        by :func:`measure_fault`)."""
+        """End of the fault, s (an outlier ends where it starts; :func:`measure_fault` gives
+        it one control period)."""
         f = self.fault
         return f.start_s if f.kind == "outlier" else f.start_s + f.duration_s
 
 
 def default_cases(*, start_s: float, jump_m: float = 10.0, outlier_m: float = 10.0) -> tuple[FaultCase, ...]:
-    """The faults of the issue: dropouts, NaN, inf, freezes, GPS jumps, heading wrap, outliers.
+    """The standard faults: dropouts, NaN, inf, freezes, GPS jump, heading wrap, outliers.
 
     Parameters
     ----------
