@@ -7,6 +7,10 @@ and winds with the nominal WAM-V 16; prints the best parameters as JSON. The def
 :class:`c3d_asv.control.outer.OuterLoopParams` are the result of
 
     PYTHONPATH=src .venv/bin/python benchmarks/tune_outer.py --seeds 12 --passes 2
+
+``--changed N`` adds N problems on randomly changed vessels (tuning seeds from 1100, see
+:func:`c3d_asv.control.tuning.changed_tuning_case`); the near-field options (``near_line``,
+the lateral line of sight, the zig-zag) were compared with ``--seeds 8 --changed 12``.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ GRID = {
     "r_max": (0.2, 0.25, 0.35, 0.5),
     "lateral_accel_max": (0.05, 0.075, 0.1, 0.15, 0.25),
     "slowdown_power": (1.0, 2.0, 4.0),
+    "near_line": ("goal", "heading"),
 }
 
 
@@ -37,6 +42,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, default=12, help="number of tuning seeds from 1000")
     ap.add_argument("--passes", type=int, default=2)
+    ap.add_argument("--changed", type=int, default=0, help="number of changed-vessel tuning seeds from 1100")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     seeds = range(FIRST_TUNING_SEED, FIRST_TUNING_SEED + args.seeds)
@@ -47,7 +53,8 @@ def main(argv=None) -> int:
         return lambda sim: OracleController(plant=sim, outer=p, lqr=ControllerSettings().oracle_lqr)
 
     best, cost = coordinate_search(make_controller=make, start=OuterLoopParams(), grid=GRID, seeds=seeds,
-                                   passes=args.passes, log=log)
+                                   passes=args.passes, log=log,
+                                   changed_seeds=range(1100, 1100 + args.changed))
     best = dataclasses.replace(best, r_min=-best.r_max)
     print(json.dumps({"objective": cost, "seeds": [seeds.start, seeds.stop - 1],
                       "params": dataclasses.asdict(best)}, indent=2))

@@ -127,6 +127,7 @@ def coordinate_search(
     seeds: Sequence[int],
     passes: int = 2,
     log: Callable[[str], None] | None = None,
+    changed_seeds: Sequence[int] = (),
 ) -> tuple[Any, float]:
     """Coordinate search over frozen-dataclass parameters.
 
@@ -144,12 +145,14 @@ def coordinate_search(
         Sweeps over all fields.
     log : callable, optional
         Receives one line per evaluation.
+    changed_seeds : sequence of int
+        Further tuning seeds whose problems are on a changed vessel (:func:`changed_tuning_case`).
 
     Returns
     -------
     (best_params, best_objective)
     """
-    cases = [tuning_case(int(s)) for s in seeds]
+    cases = [tuning_case(int(s)) for s in seeds] + [changed_tuning_case(int(s)) for s in changed_seeds]
 
     def cost(params) -> float:
         make = make_controller(params)
