@@ -344,7 +344,9 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     if cache_key is not None:
         payload = {"format": _CACHE_FORMAT, "model": cache_key, "base": _jsonable(_detector_fields(base)),
                    "calibration": _jsonable(calibration), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
-                   "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt)}
+                   "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
+                   # the monitored problems themselves, so the cache follows any change of them
+                   "cases": [repr(tuning_case(calibration.first_seed + i)) for i in range(calibration.n_runs)]}
         key = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
         path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"detector-{key}.json"
         if path.is_file():
