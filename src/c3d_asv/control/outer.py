@@ -121,14 +121,18 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
    the line of sight acts only during the manoeuvre, so ordinary along-track corrections
    keep the goal heading. Verified on the kinematics (``tests/test_outer.py``).
 
-Measured (oracle inner loop, 8 nominal and 12 changed random tuning problems, seeds 1000-1007
-and 1100-1111, ``benchmarks/tune_outer.py --changed``): the goal line lowered the changed
-problems' mean heading error from 81 to 72 deg with the nominal problems unchanged within
-noise; on the built-in changed tests (seeds 0-2) the oracle went from 1.93 m / 84 deg to
-1.66 m / 58 deg (motor_rudder) and from 2.73 m / 106 deg to 1.94 m / 79 deg
-(motor_rudder_load). The line of sight, the zig-zag, a larger near region and a wider
-hysteresis did not help on the tuning problems (the heading offsets and turns they need make
-the hull skid and cost heading error) and are off by default.
+Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
+:mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
+(12 nominal problems from seed 2000, 12 changed ones from 2100; the defaults were tuned on
+seeds 1000-1011) the goal line gave 1.23 / 31 (nominal) and 1.94 / 58 (changed) against
+1.43 / 39 and 2.41 / 69 for the paper's line. On the built-in tests (seeds 0-2) the oracle
+went from 1.93 / 84 to 1.66 / 58 (motor_rudder) and from 2.73 / 106 to 1.94 / 79
+(motor_rudder_load), nominal 0.45 / 1.6 to 0.46 / 1.6. The line of sight alone (k_lat = 0.3,
+0.25 rad: 1.28 / 35 and 2.06 / 65), with the zig-zag (1.0 m, 0.8 m: 1.21 / 41 and 2.04 / 63)
+and a larger near region (d_bar = 3, h = 1: 1.70 / 14 and 2.85 / 33, less heading error but
+more distance error) were not better overall: on the simulator the heading offsets and turns
+they need make the hull skid, and a beam wind pushes it sideways faster than they close the
+offset. They are off by default.
 """
 
 from __future__ import annotations
