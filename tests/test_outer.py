@@ -394,3 +394,14 @@ def test_line_of_sight_heading_reference_sign():
     # at rest: the goal heading; off by default
     assert near_heading_reference(eta=(0.0, 1.0, 0.0), nu=(0.0, 0, 0), goal=goal, params=p) == 0.0
     assert near_heading_reference(eta=(0.0, 1.0, 0.0), nu=(0.2, 0, 0), goal=goal, params=OuterLoopParams()) == 0.0
+
+
+def test_approach_braking_limits_the_forward_speed_near_the_goal():
+    goal = (0.0, 0.0, 0.0)
+    p = OuterLoopParams(approach_decel=0.05)
+    for d in (1.6, 2.5, 4.0):   # facing the goal, d m west of it
+        u, _ = LyapunovOuterLoop(params=p).reference(eta=(-d, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
+        u_free, _ = LyapunovOuterLoop(params=OuterLoopParams()).reference(eta=(-d, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
+        assert u == pytest.approx(min(u_free, math.sqrt(2 * 0.05 * (d - 0.5))), rel=1e-9)
+    u_far, _ = LyapunovOuterLoop(params=p).reference(eta=(-20.0, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
+    assert u_far == p.u_max

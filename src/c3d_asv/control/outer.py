@@ -120,6 +120,9 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
    about :math:`2 b \\sin\\delta` (the paper's "parallel parking"). With the zig-zag enabled
    the line of sight acts only during the manoeuvre, so ordinary along-track corrections
    keep the goal heading. Verified on the kinematics (``tests/test_outer.py``).
+8. *Braking on the approach* (``approach_decel`` finite, off by default): the far-mode
+   forward limit is at most :math:`\\sqrt{2 a (d_g - 0.5)}`, so the vessel arrives slowly
+   (it then skids less in the turn to the goal heading).
 
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
@@ -132,7 +135,10 @@ went from 1.93 / 84 to 1.66 / 58 (motor_rudder) and from 2.73 / 106 to 1.94 / 79
 and a larger near region (d_bar = 3, h = 1: 1.70 / 14 and 2.85 / 33, less heading error but
 more distance error) were not better overall: on the simulator the heading offsets and turns
 they need make the hull skid, and a beam wind pushes it sideways faster than they close the
-offset. They are off by default.
+offset. They are off by default. The braking (a = 0.03 m/s^2) gave 1.15 / 30 and 1.50 / 44 on
+the held-out problems and on the built-in changed tests 1.58 / 39 and 1.61 / 57 (oracle), but
+it raised the nominal test's error (oracle 0.46 -> 0.61 m, C3D nominal 0.55 -> 0.59 m: the
+slower arrival counts in the score window), so it is off by default too.
 """
 
 from __future__ import annotations
@@ -219,6 +225,9 @@ class OuterLoopParams:
         the far mode (which turns it away again).
     exit_distance_max : float
         ... but always at this distance, m (``inf``: never).
+    approach_decel : float
+        Braking limit of the far mode, m/s^2: the forward speed limit is at most
+        :math:`\\sqrt{2 a (d_g - 0.5\\,\\mathrm{m})}` (``inf``: off; module notes, addition 8).
     near_line : {"goal", "heading"}
         Near-mode virtual line: ``"heading"`` the paper's (perpendicular to the current
         heading), ``"goal"`` fixed through the goal perpendicular to the goal heading
@@ -255,6 +264,7 @@ class OuterLoopParams:
     exit_heading_tol: float = math.inf
     exit_distance_max: float = math.inf
     near_line: str = "goal"
+    approach_decel: float = math.inf
     lateral_gain: float = 0.0
     lateral_max: float = 0.35
     lateral_speed: float = 0.1
@@ -266,7 +276,7 @@ class OuterLoopParams:
     def __post_init__(self) -> None:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
-                     "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed",
+                     "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed", "approach_decel",
                      "zigzag_lateral_m", "zigzag_step_m",
                      "exit_distance_max"):
             value = getattr(self, name)
@@ -276,6 +286,8 @@ class OuterLoopParams:
             value = getattr(self, name)
             if not (0.0 < value < math.inf):
                 raise ScenarioError(f"outer.{name}: must be finite and > 0, got {value!r}")
+        if not self.approach_decel > 0.0:
+            raise ScenarioError(f"outer.approach_decel: must be > 0, got {self.approach_decel!r}")
         if not (0.0 <= self.lateral_gain < math.inf):
             raise ScenarioError(f"outer.lateral_gain: must be finite and >= 0, got {self.lateral_gain!r}")
         if not (0.0 < self.lateral_max < 0.5 * math.pi):
@@ -377,6 +389,8 @@ def _far(eta, nu, goal, params: OuterLoopParams, reverse: bool = False) -> tuple
         if reverse:
             u_lo *= max(0.0, a_u / d) ** params.slowdown_power
         u_hi *= max(0.0, -a_u / d) ** params.slowdown_power
+    if params.approach_decel < math.inf:
+        u_hi = min(u_hi, math.sqrt(2.0 * params.approach_decel * max(0.0, d - 0.5)))
     if params.lateral_accel_max < math.inf:
         r_abs = abs(_clip(r_d, params.r_min, params.r_max))
         if r_abs * u_hi > params.lateral_accel_max:
