@@ -399,9 +399,23 @@ def test_line_of_sight_heading_reference_sign():
 def test_approach_braking_limits_the_forward_speed_near_the_goal():
     goal = (0.0, 0.0, 0.0)
     p = OuterLoopParams(approach_decel=0.05)
-    for d in (1.6, 2.5, 4.0):   # facing the goal, d m west of it
+    for d in (1.6, 2.5, 4.0):   # (no sway: the skid limit is inactive)   # facing the goal, d m west of it
         u, _ = LyapunovOuterLoop(params=p).reference(eta=(-d, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
         u_free, _ = LyapunovOuterLoop(params=OuterLoopParams()).reference(eta=(-d, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
         assert u == pytest.approx(min(u_free, math.sqrt(2 * 0.05 * (d - 0.5))), rel=1e-9)
     u_far, _ = LyapunovOuterLoop(params=p).reference(eta=(-20.0, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
     assert u_far == p.u_max
+
+
+def test_skid_aware_approach_speed():
+    goal = (0.0, 0.0, 0.0)
+    p = OuterLoopParams(skid_gain=1.0, skid_floor=0.15)
+    eta = (-20.0, 0.0, 0.0)   # facing the goal 20 m ahead: full speed without skid
+    u0, _ = LyapunovOuterLoop(params=p).reference(eta=eta, nu=(0.5, 0.0, 0.0), goal=goal)
+    assert u0 == pytest.approx(p.u_max)
+    u1, _ = LyapunovOuterLoop(params=p).reference(eta=eta, nu=(0.5, 0.2, 0.0), goal=goal)
+    assert u1 == pytest.approx(p.u_max - 0.2)
+    u2, _ = LyapunovOuterLoop(params=p).reference(eta=eta, nu=(0.5, -0.9, 0.0), goal=goal)
+    assert u2 == pytest.approx(0.15)
+    u3, _ = LyapunovOuterLoop(params=replace(p, skid_gain=0.0)).reference(eta=eta, nu=(0.5, -0.9, 0.0), goal=goal)
+    assert u3 == pytest.approx(p.u_max)

@@ -123,6 +123,13 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
 8. *Braking on the approach* (``approach_decel`` finite, off by default): the far-mode
    forward limit is at most :math:`\\sqrt{2 a (d_g - 0.5)}`, so the vessel arrives slowly
    (it then skids less in the turn to the goal heading).
+9. *Skid-aware approach speed* (``skid_gain`` > 0, default 1): the far-mode forward limit is
+   at most :math:`\\max(u_{floor}, u_{max} - k_{skid}|v|)`. A thruster that pushes sideways
+   (a bent rudder) makes the hull crab toward the goal at a sway speed of up to half the
+   surge speed; the V1 law compensates the sway in the distance (:math:`-a_v v/a_u`) but the
+   vessel then arrives fast and skidding and overshoots into a loop. With the measured sway
+   in the limit it arrives slowly exactly when it skids; on a vessel that does not skid the
+   limit is inactive (:math:`|v|` of a few cm/s).
 
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
@@ -138,7 +145,14 @@ they need make the hull skid, and a beam wind pushes it sideways faster than the
 offset. They are off by default. The braking (a = 0.03 m/s^2) gave 1.15 / 30 and 1.50 / 44 on
 the held-out problems and on the built-in changed tests 1.58 / 39 and 1.61 / 57 (oracle), but
 it raised the nominal test's error (oracle 0.46 -> 0.61 m, C3D nominal 0.55 -> 0.59 m: the
-slower arrival counts in the score window), so it is off by default too.
+slower arrival counts in the score window), so it is off by default too. The skid-aware
+limit (with the goal line) gave 1.07 / 26 and 1.44 / 34 on the held-out problems with
+``skid_gain = 1`` and 1.06 / 25 and 1.43 / 28 with 2 (1.37 / 36 and 2.41 / 62, 1.35 / 37 and
+2.09 / 52 on seeds 1000-1011 / 1100-1111, against 1.45 / 40 and 3.72 / 81 without); on the
+built-in tests (seeds 0-2) with 1 the oracle went to 0.47 / 1.5 (nominal), 0.92 / 24
+(motor_rudder) and 1.32 / 34 (motor_rudder_load), C3D nominal to 0.55 / 1.3, 1.21 / 27 and
+1.40 / 31. With 2 C3D nominal's nominal test got worse (0.58 m, motor 0.63 m), so the default
+is 1.
 """
 
 from __future__ import annotations
@@ -225,6 +239,12 @@ class OuterLoopParams:
         the far mode (which turns it away again).
     exit_distance_max : float
         ... but always at this distance, m (``inf``: never).
+    skid_gain : float
+        Far-mode forward limit while the hull skids: at most
+        :math:`\\max(u_{floor}, u_{max} - k_{skid}|v|)` with the measured sway v,
+        dimensionless (0: off; module notes, addition 9).
+    skid_floor : float
+        :math:`u_{floor}`, m/s (> 0, so the vessel always makes way toward the goal).
     approach_decel : float
         Braking limit of the far mode, m/s^2: the forward speed limit is at most
         :math:`\\sqrt{2 a (d_g - 0.5\\,\\mathrm{m})}` (``inf``: off; module notes, addition 8).
@@ -264,6 +284,8 @@ class OuterLoopParams:
     exit_heading_tol: float = math.inf
     exit_distance_max: float = math.inf
     near_line: str = "goal"
+    skid_gain: float = 1.0
+    skid_floor: float = 0.15
     approach_decel: float = math.inf
     lateral_gain: float = 0.0
     lateral_max: float = 0.35
@@ -276,7 +298,7 @@ class OuterLoopParams:
     def __post_init__(self) -> None:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
-                     "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed", "approach_decel",
+                     "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed", "approach_decel", "skid_gain", "skid_floor",
                      "zigzag_lateral_m", "zigzag_step_m",
                      "exit_distance_max"):
             value = getattr(self, name)
@@ -286,6 +308,10 @@ class OuterLoopParams:
             value = getattr(self, name)
             if not (0.0 < value < math.inf):
                 raise ScenarioError(f"outer.{name}: must be finite and > 0, got {value!r}")
+        if not (0.0 <= self.skid_gain < math.inf):
+            raise ScenarioError(f"outer.skid_gain: must be finite and >= 0, got {self.skid_gain!r}")
+        if not (0.0 < self.skid_floor <= self.u_max):
+            raise ScenarioError(f"outer.skid_floor: must be in (0, u_max], got {self.skid_floor!r}")
         if not self.approach_decel > 0.0:
             raise ScenarioError(f"outer.approach_decel: must be > 0, got {self.approach_decel!r}")
         if not (0.0 <= self.lateral_gain < math.inf):
@@ -389,6 +415,8 @@ def _far(eta, nu, goal, params: OuterLoopParams, reverse: bool = False) -> tuple
         if reverse:
             u_lo *= max(0.0, a_u / d) ** params.slowdown_power
         u_hi *= max(0.0, -a_u / d) ** params.slowdown_power
+    if params.skid_gain > 0.0:
+        u_hi = min(u_hi, max(params.skid_floor, params.u_max - params.skid_gain * abs(v)))
     if params.approach_decel < math.inf:
         u_hi = min(u_hi, math.sqrt(2.0 * params.approach_decel * max(0.0, d - 0.5)))
     if params.lateral_accel_max < math.inf:
