@@ -29,7 +29,7 @@ import numpy as np
 
 from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.metrics import compute_metrics
-from c3d_asv.vessel import AddedLoad, Environment, MotorEfficiency, Simulator, ThrusterAngle, WaveDrift, Wind
+from c3d_asv.vessel import AddedLoad, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
 
 __all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "evaluate_case", "objective", "coordinate_search",
            "FIRST_TUNING_SEED", "UNREACHED_PENALTY"]
@@ -70,16 +70,8 @@ def tuning_case(seed: int) -> TuningCase:
     dist = rng.uniform(8.0, 25.0)
     goal = (dist * math.cos(bearing), dist * math.sin(bearing), rng.uniform(-math.pi, math.pi))
     initial = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
-    wind_dir = rng.uniform(-180.0, 180.0)
-    speed = rng.uniform(0.0, 4.0)
-    # gusts and wave drift from a stream of their own (the goals above stay as they were), so
-    # that detector calibration and tuning see a disturbed sea, not only a steady breeze
-    env_rng = np.random.default_rng([seed, 2])
-    wind = Wind(speed_mps=speed, direction_deg=wind_dir, gust_std_mps=env_rng.uniform(0.0, 1.0),
-                gust_tau_s=env_rng.uniform(1.0, 5.0))
-    waves = WaveDrift(enabled=bool(env_rng.uniform() < 0.5), amplitude_m=env_rng.uniform(0.0, 0.1),
-                      direction_deg=wind_dir + env_rng.uniform(-30.0, 30.0))
-    return TuningCase(seed, goal, initial, Environment(wind=wind, waves=waves))
+    wind = Wind(speed_mps=rng.uniform(0.0, 4.0), direction_deg=rng.uniform(-180.0, 180.0))
+    return TuningCase(seed, goal, initial, Environment(wind=wind))
 
 
 def changed_tuning_case(seed: int) -> TuningCase:
