@@ -455,3 +455,136 @@ def test_collect_from_bag_writes_the_training_set(tmp_path, capsys):
     assert len(data) == 11 and np.allclose(data.a, [[0.2, 0.4]] * 11, atol=1e-6)
     assert main(["collect", "--from-bag", str(tmp_path / "none.bag"), "--out", str(out)]) == 2
     assert "no such bag" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------- GPS + IMU
+
+
+class _Const:
+    name = "const"
+
+    def __init__(self):
+        self.events = []
+
+    def reset(self, *, goal):
+        pass
+
+    def command(self, obs):
+        return np.array([0.5, -0.5])
+
+    def status(self):
+        return {}
+
+
+def _enu_exact(lat_deg, lon_deg, datum):
+    """East / north of a point at zero height from the datum, exactly (WGS 84 -> ECEF -> ENU)."""
+    from c3d_asv.ros.gpsimu import WGS84_A, WGS84_E2
+
+    def ecef(lat, lon):
+        phi, lam = math.radians(lat), math.radians(lon)
+        n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * math.sin(phi) ** 2)
+        return np.array([n * math.cos(phi) * math.cos(lam), n * math.cos(phi) * math.sin(lam),
+                         n * (1.0 - WGS84_E2) * math.sin(phi)])
+
+    d = ecef(lat_deg, lon_deg) - ecef(datum.lat_deg, datum.lon_deg)
+    phi, lam = math.radians(datum.lat_deg), math.radians(datum.lon_deg)
+    east = -math.sin(lam) * d[0] + math.cos(lam) * d[1]
+    north = -math.sin(phi) * math.cos(lam) * d[0] - math.sin(phi) * math.sin(lam) * d[1] + math.cos(phi) * d[2]
+    return east, north
+
+
+@pytest.mark.parametrize("lat0,lon0", [(-33.7227, 150.674), (0.0, 0.0), (47.5, -122.3), (65.0, 179.9995)])
+def test_gps_local_frame_is_within_a_centimetre_over_100_m(lat0, lon0):
+    from c3d_asv.ros.gpsimu import Datum, geodetic_from_local, local_from_geodetic
+
+    datum = Datum(lat0, lon0)
+    rng = np.random.default_rng(7)
+    for east, north in [(100.0, 0.0), (0.0, 100.0), (-70.7, 70.7), *rng.uniform(-70.0, 70.0, size=(20, 2))]:
+        # a point (east, north) metres away on the exact tangent plane, as latitude / longitude
+        lat, lon = geodetic_from_local(east=east, north=north, datum=datum)
+        for _ in range(5):  # refine so that the exact ENU of (lat, lon) is (east, north)
+            e, n = _enu_exact(lat, lon, datum)
+            lat += math.degrees((north - n) / datum.radii()[0])
+            lon += math.degrees((east - e) / datum.radii()[1])
+        e, n = _enu_exact(lat, lon, datum)
+        assert math.hypot(e - east, n - north) < 1e-6
+        x, y = local_from_geodetic(lat_deg=lat, lon_deg=lon, datum=datum)
+        assert math.hypot(x - east, y - north) < 0.01, (lat0, east, north, x, y)
+        back = geodetic_from_local(east=x, north=y, datum=datum)
+        assert abs(back[0] - lat) < 1e-12 and abs((back[1] - lon + 180) % 360 - 180) < 1e-12
+    # one degree of latitude is about 111 km, of longitude cos(lat) times that
+    x, y = local_from_geodetic(lat_deg=lat0 + 1e-3, lon_deg=lon0, datum=datum)
+    assert abs(x) < 1e-9 and 110.5 < y < 111.8
+    with pytest.raises(C3DInputError):
+        Datum(91.0, 0.0)
+
+
+def test_gps_imu_fusion_heading_body_velocity_and_stamps():
+    from c3d_asv.ros.gpsimu import Datum, GpsImuFusion, geodetic_from_local
+
+    datum = Datum(-33.7, 150.7)
+    f = GpsImuFusion(datum=datum, max_spread_s=0.5)
+    psi = 2.4
+    q = quaternion_from_yaw(psi)
+    lat, lon = geodetic_from_local(east=12.0, north=-5.0, datum=datum)
+    vx, vy = world_from_body(1.2, -0.3, psi)
+    assert f.on_imu(stamp=1.0, q=q, r=0.05) is None
+    assert f.on_velocity(stamp=1.0, east=vx, north=vy) is None
+    stamp, eta, nu = f.on_fix(stamp=1.0, lat_deg=lat, lon_deg=lon)
+    assert stamp == 1.0
+    assert np.allclose(eta, (12.0, -5.0, psi), atol=1e-9)
+    assert np.allclose(nu, (1.2, -0.3, 0.05), atol=1e-12)
+    # a non-planar IMU orientation: the yaw is the ENU heading (z-y-x Euler yaw)
+    roll, pitch, yaw = 0.1, -0.05, -2.0
+    cr, sr, cp, sp, cy, sy = (math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2),
+                              math.cos(yaw / 2), math.sin(yaw / 2))
+    q3 = (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+          cr * cp * cy + sr * sp * sy)
+    # one state per complete set, stamped with the newest message
+    assert f.on_fix(stamp=1.1, lat_deg=lat, lon_deg=lon) is None
+    assert f.on_fix(stamp=1.2, lat_deg=lat, lon_deg=lon) is None
+    assert f.on_velocity(stamp=1.15, east=vx, north=vy) is None
+    stamp, eta, _ = f.on_imu(stamp=1.25, q=q3, r=0.0)
+    assert stamp == 1.25 and math.isclose(eta[2], yaw, abs_tol=1e-12)
+    # a message older than its stream's previous one: a state with its stamp (the gate rejects it)
+    assert f.on_velocity(stamp=1.1, east=vx, north=vy)[0] == 1.1
+    # streams too far apart: stamped with the oldest (the gate rejects it as delayed)
+    assert f.on_velocity(stamp=1.3, east=vx, north=vy) is None
+    assert f.on_fix(stamp=2.0, lat_deg=lat, lon_deg=lon) is None
+    assert f.on_imu(stamp=2.0, q=q, r=0.0)[0] == 1.3
+
+
+def test_gps_imu_fusion_first_fix_datum_and_fail_safe():
+    from c3d_asv.ros.gpsimu import GpsImuFusion
+
+    f = GpsImuFusion()
+    q = quaternion_from_yaw(0.0)
+    f.on_imu(stamp=0.0, q=q, r=0.0)
+    f.on_velocity(stamp=0.0, east=0.0, north=0.0)
+    _, eta, _ = f.on_fix(stamp=0.0, lat_deg=40.0, lon_deg=-3.0)
+    assert np.allclose(eta[:2], 0.0) and f.datum.lat_deg == 40.0
+    core = BackseatCore(controller=_Const(), config=BackseatConfig(goal=(0.0, 0.0, 0.0)))
+    state = f.on_imu(stamp=0.1, q=q, r=0.0), f.on_velocity(stamp=0.1, east=0.0, north=0.0)
+    stamp, eta, nu = f.on_fix(stamp=0.1, lat_deg=math.nan, lon_deg=-3.0)
+    assert state == (None, None)
+    assert core.on_state(stamp=stamp, eta=eta, nu=nu, now=0.1) == "non_finite"
+    f.on_imu(stamp=0.2, q=(0.0, 0.0, 0.0, 0.0), r=0.0)
+    f.on_velocity(stamp=0.2, east=0.0, north=0.0)
+    assert core.on_state(**dict(zip(("stamp", "eta", "nu"), f.on_fix(stamp=0.2, lat_deg=40.0, lon_deg=-3.0))),
+                         now=0.2) == "non_finite"  # the zero quaternion is not a heading
+    f.on_imu(stamp=0.3, q=q, r=0.0)
+    f.on_velocity(stamp=0.3, east=0.0, north=0.0)
+    stamp, eta, nu = f.on_fix(stamp=0.3, lat_deg=40.0, lon_deg=-3.0)
+    assert core.on_state(stamp=stamp, eta=eta, nu=nu, now=0.3) is None
+    assert core.tick(now=0.35).tolist() == [0.5, -0.5]
+    assert core.tick(now=0.9).tolist() == [0.0, 0.0] and core.failsafe_reason == "stale"
+
+
+def test_backseat_config_state_source_and_datum_are_validated():
+    cfg = BackseatConfig(state_source="gps_imu", datum=(10, 20))
+    assert cfg.datum == (10.0, 20.0)
+    for bad in (dict(state_source="gps"), dict(datum=(1.0,)), dict(datum=(100.0, 0.0))):
+        with pytest.raises(C3DInputError):
+            BackseatConfig(**bad)
+    with pytest.raises(C3DInputError):
+        FrontseatConfig(gps_datum=(0.0, 200.0))

@@ -1,6 +1,7 @@
 """The backseat: any :class:`~c3d_asv.control.base.Controller` as a ROS 1 node.
 
-The node subscribes the vessel state (nav_msgs/Odometry), a goal (geometry_msgs/PoseStamped)
+The node subscribes the vessel state (nav_msgs/Odometry, or with ``state_source="gps_imu"`` a
+GPS fix, a GPS velocity and an IMU fused by :mod:`c3d_asv.ros.gpsimu`), a goal (geometry_msgs/PoseStamped)
 and a retrain trigger (std_msgs/Empty), and publishes the port / starboard thrust commands
 (std_msgs/Float32 in [-1, 1] on VRX's ``left_thrust_cmd`` / ``right_thrust_cmd``) and a JSON
 status (std_msgs/String). Topic names and rates are in :class:`~c3d_asv.ros.config.BackseatConfig`.
@@ -31,7 +32,8 @@ retrain request and controller event): ``t``, ``controller``, ``mode``, ``failsa
 ``supervisor_state``, ``detector_statistic``, ``model_version`` (from the controller's
 ``status()`` when it reports them, else null), ``goal``, ``command``, ``state_age_s``,
 ``states_accepted``, ``states_rejected`` (counts by reason), ``event_counts`` (the controller's
-events by kind), ``last_state_stamp`` and ``controller_status`` (the full ``status()``).
+events by kind), ``last_events`` (the latest controller event of each kind, with its detail: e.g.
+a retrain decision's errors), ``last_state_stamp`` and ``controller_status`` (the full ``status()``).
 """
 
 from __future__ import annotations
@@ -250,12 +252,21 @@ class BackseatCore:
                 retrain_requests=self.retrain_requests,
                 error=self.error,
                 event_counts=dict(Counter(e.kind for e in getattr(self.controller, "events", []))),
+                last_events=self._last_events(),
                 controller_status=cstatus,
             )
             self.status_dirty = False
             return _jsonable(out)
 
     # ------------------------------------------------------------------ internals
+    def _last_events(self) -> dict[str, Any]:
+        """The latest controller event of each kind: ``{kind: {"t": s, "detail": ...}}``."""
+        out: dict[str, Any] = {}
+        for e in reversed(getattr(self.controller, "events", [])):
+            if e.kind not in out:
+                out[e.kind] = {"t": e.t, "detail": e.detail}
+        return out
+
     def _watch_controller_events(self) -> None:
         n = len(getattr(self.controller, "events", ()))
         if n != self._controller_events:  # a detection, retrain or swap: publish the status now
@@ -441,7 +452,42 @@ def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeo
     def on_status(_event) -> None:
         publish_status(clock.now())
 
-    rospy.Subscriber(topics.odom, Odometry, on_odom, queue_size=10, tcp_nodelay=True)
+    if config.state_source == "odometry":
+        rospy.Subscriber(topics.odom, Odometry, on_odom, queue_size=10, tcp_nodelay=True)
+        state_topics = topics.odom
+    else:
+        from geometry_msgs.msg import Vector3Stamped
+        from sensor_msgs.msg import Imu, NavSatFix
+
+        from c3d_asv.ros.gpsimu import Datum, GpsImuFusion
+
+        fusion = GpsImuFusion(datum=Datum(*config.datum) if config.datum is not None else None,
+                              max_spread_s=config.gate.timeout_s)
+
+        def offer(state) -> None:  # a fused state (or None) from one of the three streams
+            now = clock.now()
+            if state is not None:
+                stamp, eta, nu = state
+                if core.on_state(stamp=stamp, eta=eta, nu=nu, now=now) is None and config.mode == "event":
+                    publish(core.tick(now=now, event=True), now)
+            if core.status_dirty:
+                publish_status(now)
+
+        def on_fix(msg) -> None:
+            offer(fusion.on_fix(stamp=clock.seconds(msg.header.stamp), lat_deg=msg.latitude, lon_deg=msg.longitude))
+
+        def on_vel(msg) -> None:
+            offer(fusion.on_velocity(stamp=clock.seconds(msg.header.stamp), east=msg.vector.x, north=msg.vector.y))
+
+        def on_imu(msg) -> None:
+            q = msg.orientation
+            offer(fusion.on_imu(stamp=clock.seconds(msg.header.stamp), q=(q.x, q.y, q.z, q.w),
+                                r=msg.angular_velocity.z))
+
+        rospy.Subscriber(topics.gps_fix, NavSatFix, on_fix, queue_size=10, tcp_nodelay=True)
+        rospy.Subscriber(topics.gps_vel, Vector3Stamped, on_vel, queue_size=10, tcp_nodelay=True)
+        rospy.Subscriber(topics.imu, Imu, on_imu, queue_size=10, tcp_nodelay=True)
+        state_topics = f"{topics.gps_fix} + {topics.gps_vel} + {topics.imu}"
     rospy.Subscriber(topics.goal, PoseStamped, on_goal, queue_size=10)
     rospy.Subscriber(topics.retrain, Empty, on_retrain, queue_size=10)
     timers = [rospy.Timer(rospy.Duration(1.0 / config.watchdog_hz), on_watchdog),
@@ -458,7 +504,7 @@ def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeo
             pass
 
     rospy.on_shutdown(on_shutdown)
-    rospy.loginfo(f"c3d backseat: {controller.name} in {config.mode} mode, state {topics.odom}")
+    rospy.loginfo(f"c3d backseat: {controller.name} in {config.mode} mode, state {state_topics}")
     rospy.spin()
     close = getattr(controller, "close", None)
     if callable(close):

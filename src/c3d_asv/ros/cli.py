@@ -35,6 +35,9 @@ def _topic_args(p: argparse.ArgumentParser, *, which: tuple[str, ...]) -> None:
         "retrain": "manual retrain trigger, std_msgs/Empty",
         "status": "status, std_msgs/String JSON",
         "truth": "true state, nav_msgs/Odometry",
+        "gps_fix": "GPS fix, sensor_msgs/NavSatFix",
+        "gps_vel": "GPS velocity (ENU), geometry_msgs/Vector3Stamped",
+        "imu": "IMU, sensor_msgs/Imu",
     }
     for name in which:
         flag = "--" + name.replace("_", "-") + "-topic"
@@ -81,6 +84,7 @@ def _backseat(args: argparse.Namespace) -> int:
         gate=GateSettings(timeout_s=args.timeout, max_future_s=args.max_future),
         watchdog_hz=args.watchdog_hz, status_rate_hz=args.status_hz, twist_frame=args.twist_frame,
         goal=goal, sim_time=args.sim_time, node_name=args.node_name,
+        state_source=args.state_source, datum=tuple(args.datum) if args.datum is not None else None,
     )
     controller = resolve_controller(args.controller, plant=plant, realtime=True)
     return run_backseat(controller, config, master_timeout_s=args.master_timeout)
@@ -101,6 +105,7 @@ def _frontseat(args: argparse.Namespace) -> int:
         twist_frame=args.twist_frame, publish_goal=not args.no_goal, duration_s=args.duration,
         wait_for_backseat_s=args.wait_for_backseat,
         min_state_subscribers=args.min_subscribers, epoch_s=args.epoch, node_name=args.node_name,
+        publish_gps_imu=args.publish_gps_imu, gps_datum=tuple(args.gps_datum),
     )
     seed = scenario.seed if args.seed is None else args.seed
     return run_frontseat(scenario, config, seed=seed, log_path=args.log, master_timeout_s=args.master_timeout)
@@ -160,10 +165,14 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     b.add_argument("--status-hz", type=_positive_float, default=2.0, help="status rate, Hz")
     b.add_argument("--twist-frame", choices=("world", "body"), default="world",
                    help="frame of the Odometry linear twist (VRX p3d: world; REP 103: body)")
+    b.add_argument("--state-source", choices=("odometry", "gps_imu"), default="odometry",
+                   help="odometry: nav_msgs/Odometry (default); gps_imu: GPS fix + GPS velocity + IMU")
+    b.add_argument("--datum", nargs=2, type=float, metavar=("LAT_DEG", "LON_DEG"), default=None,
+                   help="gps_imu: origin of the local east/north frame (default: the first fix)")
     b.add_argument("--sim-time", action="store_true", help="use /clock (sets /use_sim_time)")
     b.add_argument("--node-name", default="c3d_backseat")
     b.add_argument("--master-timeout", type=_positive_float, default=10.0, help="wait for the master, s")
-    _topic_args(b, which=("odom", "left_cmd", "right_cmd", "goal", "retrain", "status"))
+    _topic_args(b, which=("odom", "left_cmd", "right_cmd", "goal", "retrain", "status", "gps_fix", "gps_vel", "imu"))
     b.set_defaults(func=_backseat)
 
     f = nodes.add_parser("frontseat", help="run the simulator behind VRX's topics")
@@ -184,8 +193,12 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="with --wait-for-backseat: state-topic connections to wait for (default 1)")
     f.add_argument("--epoch", type=_positive_float, default=None,
                    help="ROS time of simulated t=0 under --sim-time, s (default: now)")
+    f.add_argument("--publish-gps-imu", action="store_true",
+                   help="also publish the measured state as GPS fix, GPS velocity and IMU messages")
+    f.add_argument("--gps-datum", nargs=2, type=float, metavar=("LAT_DEG", "LON_DEG"),
+                   default=(-33.7227, 150.6740), help="latitude, longitude of the simulator's origin, deg")
     f.add_argument("--log", default=None, help="write the run (truth, measurements, commands) to this .npz")
     f.add_argument("--node-name", default="c3d_frontseat")
     f.add_argument("--master-timeout", type=_positive_float, default=10.0, help="wait for the master, s")
-    _topic_args(f, which=("odom", "left_cmd", "right_cmd", "goal", "truth"))
+    _topic_args(f, which=("odom", "left_cmd", "right_cmd", "goal", "truth", "gps_fix", "gps_vel", "imu"))
     f.set_defaults(func=_frontseat)

@@ -13,6 +13,9 @@ topic                                   type                          role
 ``/c3d/status``                         std_msgs/String (JSON)        backseat status (out)
 ``/c3d/truth``                          nav_msgs/Odometry             simulator truth (frontseat)
 ``/clock``                              rosgraph_msgs/Clock           simulated time (frontseat)
+``/wamv/sensors/gps/gps/fix``           sensor_msgs/NavSatFix         GPS fix (``gps_imu`` in)
+``/wamv/sensors/gps/gps/fix_velocity``  geometry_msgs/Vector3Stamped  GPS velocity, ENU (``gps_imu``)
+``/wamv/sensors/imu/imu/data``          sensor_msgs/Imu               IMU (``gps_imu`` in)
 ======================================  ============================  =========================
 
 The goal is a ``geometry_msgs/PoseStamped`` in the local ENU frame (position x east, y north,
@@ -29,6 +32,7 @@ from dataclasses import dataclass, field
 from c3d_asv.errors import C3DInputError
 from c3d_asv.ros.convert import check_twist_frame
 from c3d_asv.ros.gate import GateSettings
+from c3d_asv.ros.gpsimu import STATE_SOURCES, Datum
 
 __all__ = ["Topics", "BackseatConfig", "FrontseatConfig", "MODES"]
 
@@ -51,9 +55,13 @@ class Topics:
     retrain: str = "/c3d/retrain"
     status: str = "/c3d/status"
     truth: str = "/c3d/truth"
+    gps_fix: str = "/wamv/sensors/gps/gps/fix"
+    gps_vel: str = "/wamv/sensors/gps/gps/fix_velocity"
+    imu: str = "/wamv/sensors/imu/imu/data"
 
     def __post_init__(self) -> None:
-        for name in ("odom", "left_cmd", "right_cmd", "goal", "retrain", "status", "truth"):
+        for name in ("odom", "left_cmd", "right_cmd", "goal", "retrain", "status", "truth", "gps_fix", "gps_vel",
+                     "imu"):
             value = getattr(self, name)
             if not isinstance(value, str) or not value or " " in value:
                 raise C3DInputError(f"topic {name}: must be a non-empty name without spaces, got {value!r}")
@@ -90,6 +98,13 @@ class BackseatConfig:
         Use ROS simulated time (``/use_sim_time``; the frontseat publishes ``/clock``).
     node_name : str
         ROS node name.
+    state_source : {"odometry", "gps_imu"}
+        ``"odometry"`` (default): nav_msgs/Odometry on ``topics.odom``. ``"gps_imu"``: a GPS
+        fix, a GPS velocity and an IMU on ``topics.gps_fix``, ``gps_vel``, ``imu``
+        (:mod:`c3d_asv.ros.gpsimu`).
+    datum : tuple of float or None
+        ``gps_imu``: ``(lat deg, lon deg)`` of the local frame's origin (the goal is in this
+        frame); ``None``: the first fix.
     """
 
     topics: Topics = field(default_factory=Topics)
@@ -102,9 +117,19 @@ class BackseatConfig:
     goal: tuple[float, float, float] | None = None
     sim_time: bool = False
     node_name: str = "c3d_backseat"
+    state_source: str = "odometry"
+    datum: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         _positive("control_rate_hz", self.control_rate_hz)
+        if self.state_source not in STATE_SOURCES:
+            raise C3DInputError(f"state_source: must be one of {', '.join(STATE_SOURCES)}, got {self.state_source!r}")
+        if self.datum is not None:
+            d = tuple(self.datum)
+            if len(d) != 2:
+                raise C3DInputError(f"datum: must be (lat deg, lon deg), got {self.datum!r}")
+            Datum(*d)  # validates
+            object.__setattr__(self, "datum", tuple(float(v) for v in d))
         _positive("watchdog_hz", self.watchdog_hz)
         _positive("status_rate_hz", self.status_rate_hz)
         if self.mode not in MODES:
@@ -149,12 +174,18 @@ class FrontseatConfig:
         Before the first step, wait up to this long (wall s) for ``min_state_subscribers``
         connections on the state topic and a publisher on each thrust topic; 0 does not wait.
     min_state_subscribers : int
-        Connections to wait for on the state topic (2 with a backseat and a recorder).
+        Connections to wait for on the state topic (2 with a backseat and a recorder); with
+        ``publish_gps_imu``, plus the fewest connections of the three GPS / IMU topics.
     epoch_s : float or None
         ROS time of simulated time 0 under ``sim_time``, s (default: the wall clock at start,
         whole seconds).
     node_name : str
         ROS node name.
+    publish_gps_imu : bool
+        Also publish the measured state as a GPS fix, a GPS velocity (ENU) and an IMU message
+        (same stamp as the Odometry) on ``topics.gps_fix``, ``gps_vel``, ``imu``.
+    gps_datum : tuple of float
+        ``(lat deg, lon deg)`` of the simulator's origin for the GPS fix.
     """
 
     topics: Topics = field(default_factory=Topics)
@@ -170,9 +201,16 @@ class FrontseatConfig:
     min_state_subscribers: int = 1
     epoch_s: float | None = None
     node_name: str = "c3d_frontseat"
+    publish_gps_imu: bool = False
+    gps_datum: tuple[float, float] = (-33.7227, 150.6740)
 
     def __post_init__(self) -> None:
         _positive("speed", self.speed)
+        d = tuple(self.gps_datum)
+        if len(d) != 2:
+            raise C3DInputError(f"gps_datum: must be (lat deg, lon deg), got {self.gps_datum!r}")
+        Datum(*d)
+        object.__setattr__(self, "gps_datum", tuple(float(v) for v in d))
         _positive("cmd_timeout_s", self.cmd_timeout_s)
         check_twist_frame(self.twist_frame)
         if self.speed != 1.0 and not self.sim_time:

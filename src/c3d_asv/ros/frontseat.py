@@ -17,6 +17,11 @@ passed, with the latest command received by then: a command that arrives during
 so an event-driven backseat answering within a few ms is modelled without that delay, and a
 timer-driven one with up to one period less delay than it really has.
 
+With ``publish_gps_imu`` the measured state is also published as a GPS fix (latitude and
+longitude of the measured position around ``gps_datum``, the exact inverse of the backseat's
+projection, :mod:`c3d_asv.ros.gpsimu`), a GPS velocity (ENU) and an IMU (heading quaternion,
+yaw rate), with the Odometry's stamp.
+
 The measured state is what the scenario's sensors give (noise, rates, faults); its stamp is
 the newer of the pose and velocity sample times. The linear twist is published in the world
 frame by default (as VRX's p3d), rotated from the measured body velocity with the measured
@@ -108,6 +113,38 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
         return callback
 
     odom_pub = rospy.Publisher(topics.odom, Odometry, queue_size=10, tcp_nodelay=True)
+    gps_pubs = None
+    if config.publish_gps_imu:
+        from geometry_msgs.msg import Vector3Stamped
+        from sensor_msgs.msg import Imu, NavSatFix, NavSatStatus
+
+        from c3d_asv.ros.gpsimu import Datum, geodetic_from_local
+
+        datum = Datum(*config.gps_datum)
+        gps_pubs = (rospy.Publisher(topics.gps_fix, NavSatFix, queue_size=10, tcp_nodelay=True),
+                    rospy.Publisher(topics.gps_vel, Vector3Stamped, queue_size=10, tcp_nodelay=True),
+                    rospy.Publisher(topics.imu, Imu, queue_size=10, tcp_nodelay=True))
+
+        def publish_gps_imu(t: float, eta, nu) -> None:
+            fix_pub, vel_pub, imu_pub = gps_pubs
+            st = stamp(t)
+            vx, vy = world_from_body(float(nu[0]), float(nu[1]), float(eta[2]))
+            vel = Vector3Stamped()
+            vel.header.stamp, vel.header.frame_id = st, config.frame_id
+            vel.vector.x, vel.vector.y = vx, vy
+            imu = Imu()
+            imu.header.stamp, imu.header.frame_id = st, config.child_frame_id
+            q = quaternion_from_yaw(float(eta[2]))
+            imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = q
+            imu.angular_velocity.z = float(nu[2])
+            fix = NavSatFix()
+            fix.header.stamp, fix.header.frame_id = st, config.child_frame_id
+            fix.status.status, fix.status.service = NavSatStatus.STATUS_FIX, NavSatStatus.SERVICE_GPS
+            fix.latitude, fix.longitude = geodetic_from_local(east=float(eta[0]), north=float(eta[1]), datum=datum)
+            fix.position_covariance_type = NavSatFix.COVARIANCE_TYPE_UNKNOWN
+            vel_pub.publish(vel)
+            imu_pub.publish(imu)
+            fix_pub.publish(fix)
     truth_pub = rospy.Publisher(topics.truth, Odometry, queue_size=10)
     clock_pub = rospy.Publisher("/clock", Clock, queue_size=10, tcp_nodelay=True) if config.sim_time else None
     goal_pub = rospy.Publisher(topics.goal, PoseStamped, queue_size=1, latch=True) if config.publish_goal else None
@@ -162,6 +199,8 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
         fresh = sample != last_sample[0] and math.isfinite(max(sample))
         if fresh:
             odom_pub.publish(odometry(max(sample), obs.eta, obs.nu))
+            if gps_pubs is not None:
+                publish_gps_imu(max(sample), obs.eta, obs.nu)
             last_sample[0] = sample
         truth_pub.publish(odometry(t, truth.eta, truth.nu))
         log["t"].append(t)
@@ -180,7 +219,10 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
     if config.wait_for_backseat_s > 0:
         deadline = time.monotonic() + config.wait_for_backseat_s
         while not rospy.is_shutdown() and time.monotonic() < deadline:
-            if odom_pub.get_num_connections() >= config.min_state_subscribers and left_sub.get_num_connections() >= 1 \
+            state_subs = odom_pub.get_num_connections()
+            if gps_pubs is not None:  # a gps_imu backseat counts once, when connected to all three
+                state_subs += min(p.get_num_connections() for p in gps_pubs)
+            if state_subs >= config.min_state_subscribers and left_sub.get_num_connections() >= 1 \
                     and right_sub.get_num_connections() >= 1:
                 break
             time.sleep(0.02)
