@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from c3d_asv.errors import C3DInputError
+from c3d_asv.io import atomic_savefig
 
 __all__ = ["plot_detector"]
 
@@ -74,14 +74,5 @@ def plot_detector(times: Sequence[float], ratio: Sequence[float], threshold: flo
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    suffix = out.suffix or ".png"
-    fd, tmp = tempfile.mkstemp(dir=str(out.parent), prefix=".tmp-", suffix=suffix)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format=suffix.lstrip(".") or "png", dpi=120)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_savefig(fig, out, dpi=120)
     return fig

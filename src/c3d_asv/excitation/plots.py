@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from c3d_asv.errors import C3DInputError
+from c3d_asv.io import atomic_savefig
 
 __all__ = ["plot_excitation", "plot_step_response", "save_figure"]
 
@@ -31,18 +31,8 @@ def _pyplot():
 
 def save_figure(fig, path: str | os.PathLike) -> Path:
     """Save a matplotlib figure atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    fmt = path.suffix.lstrip(".").lower() or "png"
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".{fmt}", dir=directory)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format=fmt, dpi=120, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        return atomic_savefig(fig, path, dpi=120, bbox_inches="tight")
     finally:
         import matplotlib.pyplot as plt
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from c3d_asv.errors import C3DInputError, CommandError, DataError
+from c3d_asv.io import atomic_write
 
 __all__ = ["TransitionSet", "collect", "Plant", "CSV_HEADER", "NPZ_FORMAT"]
 
@@ -47,24 +47,6 @@ class Plant(Protocol):
     def reset(self, *, seed: int, initial_pose: tuple[float, float, float]) -> Any: ...
 
     def step(self, command: np.ndarray) -> Any: ...
-
-
-def _atomic_write_bytes(path: Path, writer) -> None:
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            writer(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 @dataclass(frozen=True)
@@ -278,7 +260,7 @@ class TransitionSet:
                 fh.write(("\n".join(lines) + "\n").encode())
         else:
             raise DataError(f"{path}: unknown data file suffix {path.suffix!r} (use .npz or .csv)")
-        _atomic_write_bytes(path, write)
+        atomic_write(path, write)
         return path
 
     @classmethod

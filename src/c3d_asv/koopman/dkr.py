@@ -81,22 +81,21 @@ Training
 
 from __future__ import annotations
 
-import io
 import math
 import os
 import pickle
 import re
-import tempfile
 import time
 import warnings
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from c3d_asv.errors import C3DInputError, DataError, DegenerateDataError, ModelFileError
+from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError
+from c3d_asv.io import atomic_write
 from c3d_asv.koopman.base import (
     PredictorMixin,
     append_history,
@@ -861,19 +860,7 @@ class DeepKoopman(PredictorMixin):
                 "train_loss": list(h.train_loss), "l1": list(h.l1), "val_epochs": list(h.val_epochs),
                 "val_loss": list(h.val_loss), "best_epoch": h.best_epoch, "stopped": h.stopped, "wall_s": h.wall_s},
         }
-        directory = path.parent if str(path.parent) else Path(".")
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                torch.save(payload, fh)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        return atomic_write(path, lambda fh: torch.save(payload, fh))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "DeepKoopman":

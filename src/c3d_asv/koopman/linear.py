@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import itertools
 import os
-import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError
+from c3d_asv.io import atomic_write
 from c3d_asv.koopman.base import (
     PredictorMixin,
     append_history,
@@ -53,17 +53,7 @@ def _scale_of(nu: np.ndarray) -> np.ndarray:
 
 
 def _save_npz(path: Path, arrays: dict) -> Path:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
 
 class DMDc(PredictorMixin):
