@@ -13,6 +13,10 @@ Runs (module fixtures, each used by several tests):
 - *failsafe*: nominal scenario with a 2 s sensor drop-out (no state messages) at 20 s and a
   1 s NaN fault at 32 s, backseat in ``timer`` mode (the default), and a manual retrain
   published on ``/c3d/retrain`` at 10 s.
+- *gps_imu*: as *station* for 40 s, the backseat on ``--state-source gps_imu`` (the frontseat
+  also publishes a GPS fix, a GPS velocity and an IMU).
+- *c3d*: the C3D supervisor (``event`` mode) on a vessel changed from t = 0 (motor_rudder's
+  changes at t = 0), a manual retrain at 1 s; the run ends at the retrain decision.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ NAN = (10.0, 2.0)
 RETRAIN_AT_S = 3.0
 C3D_S = 400.0  # at most; the run ends at the retrain decision
 C3D_RETRAIN_AT_S = 1.0
+GPS_S = 40.0
+GPS_DATUM = (47.6, -122.3)  # not the frontseat's default, so both sides must use the one given
 TOPICS = {
     "odom": "/wamv/sensors/position/p3d_wamv",
     "left": "/wamv/thrusters/left_thrust_cmd",
@@ -122,7 +128,8 @@ def _read_bag(path: Path) -> dict:
 
 def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str, mode: str,
                retrain_at_s: float | None = None, until_event: str | None = None,
-               backseat_scenario: str = "nominal", speed: float | None = SPEED) -> dict:
+               backseat_scenario: str = "nominal", speed: float | None = SPEED,
+               backseat_args: tuple[str, ...] = (), frontseat_args: tuple[str, ...] = ()) -> dict:
     """Run master, recorder, backseat, frontseat (and the retrain button); return log, bag, pids.
 
     With ``until_event`` the run ends (SIGINT to the frontseat) as soon as the backseat's status
@@ -143,7 +150,7 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
         recorder = master.spawn(["rosbag", "record", "-O", str(bag), "/clock", *TOPICS.values()], name="rosbag")
         master.wait_for(subscribed=[TOPICS["odom"], TOPICS["left"], TOPICS["status"]], by=recorder, timeout_s=30)
         backseat = master.spawn(ros_node_argv("backseat", "--controller", controller, "--scenario", backseat_scenario,
-                                         *sim, "--mode", mode), name="backseat", extra_env=env)
+                                         *sim, "--mode", mode, *backseat_args), name="backseat", extra_env=env)
         # the recorder must be connected to the backseat's outputs before the run starts
         master.wait_for_connections(node="/c3d_backseat", topics=[TOPICS["left"], TOPICS["right"], TOPICS["status"]],
                                     timeout_s=60, by=backseat)
@@ -179,7 +186,7 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
             ros_node_argv("frontseat", scenario, "--seed", str(SEED), *sim, "--speed", str(speed or 1.0),
                      "--duration", str(duration_s), "--wait-for-backseat", "60",
                      "--min-subscribers", str(2 + (helper is not None)),
-                     "--log", str(log)),
+                     "--log", str(log), *frontseat_args),
             name="frontseat")
         children = [recorder, backseat, frontseat] + ([helper] if helper else [])
         pids += master.pids()
@@ -205,6 +212,16 @@ def station_run(tmp_path_factory):
     _require_ros()
     return _run_stack(tmp_path_factory.mktemp("station"), scenario="nominal", duration_s=STATION_S,
                       controller="test_ros_nodes:oracle_nominal", mode="event")
+
+
+@pytest.fixture(scope="module")
+def gps_imu_run(tmp_path_factory):
+    """As *station* but shorter, the backseat on the GPS fix, GPS velocity and IMU topics."""
+    _require_ros()
+    return _run_stack(tmp_path_factory.mktemp("gps_imu"), scenario="nominal", duration_s=GPS_S,
+                      controller="test_ros_nodes:oracle_nominal", mode="event",
+                      backseat_args=("--state-source", "gps_imu", "--datum", *map(str, GPS_DATUM)),
+                      frontseat_args=("--publish-gps-imu", "--gps-datum", *map(str, GPS_DATUM)))
 
 
 @pytest.fixture(scope="module")
@@ -234,9 +251,24 @@ def failsafe_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def c3d_run(tmp_path_factory):
+    """The C3D supervisor on a vessel changed from t = 0 (motor_rudder's changes moved to t = 0).
+
+    The manual retrain comes at 1 s, before the detector can have seen enough to raise an
+    alarm, so it is the trigger's excitation whose data (all from the changed vessel) retrain the model.
+    """
     _require_ros()
-    return _run_stack(tmp_path_factory.mktemp("c3d"), scenario="motor", duration_s=C3D_S, controller="c3d",
-                      mode="timer", retrain_at_s=C3D_RETRAIN_AT_S, until_event="retrain_done",
+    import re
+
+    from c3d_asv.experiments.scenario import builtin_text
+
+    work = tmp_path_factory.mktemp("c3d")
+    text = re.sub(r"(?m)^time_s = .*$", "time_s = 0.0", builtin_text("motor_rudder"))
+    path = work / "changed_at_0.toml"
+    path.write_text(text)
+    # event mode: every command answers a fresh state, so the excitation record has no breaks
+    # (in timer mode a tick that finds no new state is a break in the supervisor's record)
+    return _run_stack(work / "run", scenario=str(path), duration_s=C3D_S, controller="c3d",
+                      mode="event", retrain_at_s=C3D_RETRAIN_AT_S, until_event="retrain_done",
                       backseat_scenario="nominal", speed=8.0)
 
 
@@ -284,6 +316,31 @@ def test_station_keeping_over_ros_matches_the_in_process_run(station_run):
     err_ref = np.hypot(*(ref.true_eta[last, :2] - goal).T).mean()
     assert err_ref < 1.0  # the reference itself keeps station
     assert abs(err_ros - err_ref) <= 0.1, (err_ros, err_ref)
+
+
+def test_station_keeping_over_ros_on_gps_and_imu(gps_imu_run):
+    """The backseat on ``--state-source gps_imu`` (lat/lon projected on the local tangent plane,
+    heading and yaw rate from the IMU, body velocity from the GPS velocity) keeps station as the
+    in-process run does: path within 0.25 m of it, mean distance to the goal over the last 20 s
+    within 0.1 m of the in-process one and below 1.5 m."""
+    from c3d_asv.experiments.run import run_scenario
+    from c3d_asv.experiments.scenario import load_scenario
+
+    assert "/wamv/sensors/gps/gps/fix + " in gps_imu_run["outputs"]["backseat"]
+    scn = load_scenario("nominal")
+    ref = run_scenario(scn, oracle_nominal(), seed=SEED, duration_s=GPS_S)
+    log = gps_imu_run["log"]
+    assert np.allclose(log["t"], ref.t)
+    status = [json.loads(m.data) for _, m in gps_imu_run["messages"][TOPICS["status"]]]
+    final = status[-1]
+    assert final["states_accepted"] >= 0.95 * len(log["t"]) and sum(final["states_rejected"].values()) == 0
+    dev = np.hypot(*(log["true_eta"][:, :2] - ref.true_eta[:, :2]).T)
+    assert dev.max() <= 0.25, f"path deviates by {dev.max():.3f} m"
+    goal = np.asarray(scn.goal[:2])
+    last = ref.t >= GPS_S - 20.0
+    err_ros = np.hypot(*(log["true_eta"][last, :2] - goal).T).mean()
+    err_ref = np.hypot(*(ref.true_eta[last, :2] - goal).T).mean()
+    assert err_ros < 1.5 and abs(err_ros - err_ref) <= 0.1, (err_ros, err_ref)
 
 
 def test_recorded_bag_round_trips_into_a_training_set(station_run):
@@ -383,18 +440,19 @@ def test_manual_retrain_over_ros_swaps_the_model(failsafe_run):
     assert after[-1]["event_counts"].get("model_swap") == 1
 
 
-def test_manual_retrain_over_ros_runs_algorithm_1_on_the_c3d_supervisor(c3d_run):
-    """The retrain topic starts the C3D supervisor's excitation and retraining; the status shows it.
+def test_manual_retrain_over_ros_swaps_the_c3d_model(c3d_run):
+    """The retrain topic starts the C3D supervisor's Algorithm 1 and, on a changed vessel, the
+    retrained model is accepted and swapped in: the status's model version goes 0 -> 1.
 
-    Whether the retrained model is accepted (and swapped in) is the supervisor's decision,
-    checked by its own tests; here the ROS path is: trigger -> EXCITING -> RETRAINING -> a
-    ``retrain_done`` decision, with the model version reported throughout.
+    Path: trigger -> EXCITING (random walk on the thrusters) -> RETRAINING -> ``retrain_done``
+    accepted -> ``model_swap``; the status reports the decision's errors (``last_events``).
     """
     msgs = c3d_run["messages"]
     status = [(t, json.loads(m.data)) for t, m in msgs[TOPICS["status"]]]
     assert {s["controller"] for _, s in status} == {"c3d"}
-    before = [s for t, s in status if t < C3D_RETRAIN_AT_S - 1e-6 and s["supervisor_state"] is not None]
+    before = [s for _, s in status if s["retrain_requests"] == 0]  # (bag times of the first ones lag)
     assert before and {s["supervisor_state"] for s in before} == {"STATION_KEEPING"}
+    assert {s["model_version"] for s in before} == {0}
     states = [s["supervisor_state"] for _, s in status]
     assert "EXCITING" in states and "RETRAINING" in states
     assert states.index("EXCITING") < states.index("RETRAINING")
@@ -404,17 +462,22 @@ def test_manual_retrain_over_ros_runs_algorithm_1_on_the_c3d_supervisor(c3d_run)
     assert final["retrain_requests"] == 1
     counts = final["event_counts"]
     assert counts.get("manual_trigger") == 1 and counts.get("excitation_start") == 1
+    assert counts.get("detection", 0) == 0  # the manual trigger, not an alarm, started it
     assert counts.get("retrain_done") == 1, counts
-    assert isinstance(final["model_version"], int)
-    assert final["model_version"] == counts.get("model_swap", 0)
+    decision = final["last_events"]["retrain_done"]["detail"]
+    assert decision["accepted"], f"retrain rejected: {decision}"
+    assert counts.get("model_swap") == 1
+    assert final["model_version"] == 1
+    swapped = [t for t, s in status if s["model_version"] == 1]
+    assert min(swapped) > max(exciting)  # the new model arrives after the excitation
     # during the excitation the random walk drives the thrusters: commands change every period
     t, a = _pairs(msgs)
     exc = (t > min(exciting) + 1.0) & (t < min(exciting) + 30.0)
     assert exc.sum() > 100 and np.std(a[exc], axis=0).min() > 0.05
 
 
-def test_every_process_is_stopped(station_run, failsafe_run, c3d_run):
-    for run in (station_run, failsafe_run, c3d_run):
+def test_every_process_is_stopped(station_run, gps_imu_run, failsafe_run, c3d_run):
+    for run in (station_run, gps_imu_run, failsafe_run, c3d_run):
         for pid in run["pids"]:
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)
