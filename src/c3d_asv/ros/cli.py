@@ -10,6 +10,8 @@ Examples::
 
     c3d ros frontseat nominal --sim-time --speed 5 --wait-for-backseat 20
     c3d ros backseat --controller pid --scenario nominal --sim-time --mode event
+    c3d ros frontseat nominal --publish-gps-imu --gps-datum -33.7227 150.674
+    c3d ros backseat --controller c3d --scenario nominal --state-source gps_imu --datum -33.7227 150.674
     rostopic pub -1 /c3d/retrain std_msgs/Empty
 """
 
