@@ -43,7 +43,8 @@ SMALL = NominalTraining(duration_s=120.0, seed=3,
 # a detector that never alarms: these tests drive the state machine by the manual trigger
 QUIET = DetectorParams(tests=("tracking",), c2=math.inf)
 FAST_SUP = SupervisorParams(excitation_s=20.0, retrain_budget_s=3.0, relearn_s=5.0, holdout_fraction=0.25,
-                            rehearsal_s=(30.0,), max_retrains=2, detector=QUIET)
+                            rehearsal_s=(30.0,), max_retrains=2, detector=QUIET,
+                            excitation_mode="random_walk")  # the paper's excitation, checked exactly
 
 
 @pytest.fixture(scope="module")

@@ -70,7 +70,7 @@ def test_a_stuck_thruster_command_in_the_excitation_is_refused(monkeypatch):
         return a
 
     monkeypatch.setattr(RandomWalkSource, "next", stuck)
-    sup, res = _run()
+    sup, res = _run(excitation_mode="random_walk")  # the random walk alone drives the thrusters
     _check_kept_and_station(sup, res, reason="never moved")
 
 
