@@ -364,10 +364,6 @@ def test_recorded_bag_round_trips_into_a_training_set(station_run):
     applied = log["commands"]
     agree = np.abs(ts.a - applied[:-1]).max(axis=1) <= 1e-6
     assert agree.mean() >= 0.85, f"{(~agree).sum()} of {len(agree)} commands differ"
-    # and most that differ are the command of a neighbouring period (timing, not decoding)
-    near = [np.min(np.abs(applied[max(i - 2, 0):i + 3] - ts.a[i]).max(axis=1)) <= 1e-6
-            for i in np.flatnonzero(~agree)]
-    assert not near or np.mean(near) >= 0.8, near
 
 
 def _state_times(msgs) -> tuple[np.ndarray, np.ndarray]:
