@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from c3d_asv.detection import _kernels
+from c3d_asv.detection._packed import PackedStateCopy
 from c3d_asv.detection.params import DetectorParams
 from c3d_asv.errors import DegenerateDataError, DetectorInputError
 
@@ -60,7 +61,7 @@ def check_scalar(name: str, value: object) -> float:
     return v
 
 
-class ParameterChangeDetector:
+class ParameterChangeDetector(PackedStateCopy):
     """Sliding-window ridge-regression change test with a false-alarm-controlled decision rule.
 
     At every update the pair :math:`(\\xi_k, \\nu_{k+1})` enters the test window; the
@@ -275,30 +276,6 @@ class ParameterChangeDetector:
         if self._allocated_dim < 0:
             raise DetectorInputError("theta: no data yet")
         return self._views["theta_ref"].copy(), self._views["theta_test"].copy()
-
-    def __deepcopy__(self, memo: dict) -> "ParameterChangeDetector":
-        """An independent copy (the packed state is copied and its views rebuilt)."""
-        new = object.__new__(type(self))
-        for key, value in self.__dict__.items():
-            if key in ("_views", "_out", "_params") or callable(value):
-                continue
-            new.__dict__[key] = value.copy() if isinstance(value, np.ndarray) else value
-        new._params = self._params
-        if getattr(self, "_fs", None) is not None and hasattr(self, "_views"):
-            new._views = {}
-            for name, view in self._views.items():
-                off = (view.__array_interface__["data"][0] - self._fs.__array_interface__["data"][0]) // 8
-                new._views[name] = new._fs[off:off + view.size].reshape(view.shape)
-            new._out = new._views["out"]
-        else:
-            new._out = self._out.copy()
-        return new
-
-    def copy(self) -> "ParameterChangeDetector":
-        """An independent copy with the same state (e.g. a primed detector per stream)."""
-        import copy as _copy
-
-        return _copy.deepcopy(self)
 
     def __repr__(self) -> str:
         return f"ParameterChangeDetector({self._params!r})"

@@ -53,6 +53,7 @@ import numpy as np
 
 from c3d_asv.detection import _residual_kernels as rk
 from c3d_asv.detection.parameter import _as_vector, check_vector
+from c3d_asv.detection._packed import PackedStateCopy
 from c3d_asv.detection.params import DetectorParams
 from c3d_asv.errors import DegenerateDataError, DetectorInputError
 
@@ -64,7 +65,7 @@ OUTLIER_SIGMA = 20.0
 OUTLIER_STEP = 10.0
 
 
-class ResidualChangeDetector:
+class ResidualChangeDetector(PackedStateCopy):
     """Online test: do recent transitions still follow the reference model?
 
     Parameters
@@ -344,30 +345,6 @@ class ResidualChangeDetector:
     def n_updates(self) -> int:
         """Updates since the last reset (priming excluded)."""
         return self._n_updates
-
-    def __deepcopy__(self, memo: dict) -> "ResidualChangeDetector":
-        """An independent copy (the packed state is copied and its views rebuilt)."""
-        new = object.__new__(type(self))
-        for key, value in self.__dict__.items():
-            if key in ("_views", "_out", "_params") or callable(value):
-                continue
-            new.__dict__[key] = value.copy() if isinstance(value, np.ndarray) else value
-        new._params = self._params
-        if getattr(self, "_fs", None) is not None and hasattr(self, "_views"):
-            new._views = {}
-            for name, view in self._views.items():
-                off = (view.__array_interface__["data"][0] - self._fs.__array_interface__["data"][0]) // 8
-                new._views[name] = new._fs[off:off + view.size].reshape(view.shape)
-            new._out = new._views["out"]
-        else:
-            new._out = self._out.copy()
-        return new
-
-    def copy(self) -> "ResidualChangeDetector":
-        """An independent copy with the same state (e.g. a primed detector per stream)."""
-        import copy as _copy
-
-        return _copy.deepcopy(self)
 
     def __repr__(self) -> str:
         return f"ResidualChangeDetector({self._params!r})"
