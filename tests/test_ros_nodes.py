@@ -353,16 +353,20 @@ def test_recorded_bag_round_trips_into_a_training_set(station_run):
     states = read_states(bag)
     assert len(states.stamp_ns) == n_states  # the recorder got all of them
     ts = transitions_from_bag(bag, control_dt=0.1)
-    assert len(ts) == n_states - 1
-    assert ts.segments() == [(0, n_states - 1)]
     k = np.round(ts.t / 0.1).astype(int)
-    assert np.array_equal(k, np.arange(n_states - 1))
-    assert np.allclose(ts.nu, log["meas_nu"][:-1], atol=1e-9)
-    assert np.allclose(ts.nu_next, log["meas_nu"][1:], atol=1e-9)
+    # the recorder joins the command topics when they appear (about 0.2 s after the backseat
+    # starts): the first few periods may have no recorded command; from then on, every one
+    first = int(k[0])
+    assert first <= 3, first
+    assert len(ts) == n_states - 1 - first
+    assert ts.segments() == [(0, len(ts))]
+    assert np.array_equal(k, np.arange(first, n_states - 1))
+    assert np.allclose(ts.nu, log["meas_nu"][first:-1], atol=1e-9)
+    assert np.allclose(ts.nu_next, log["meas_nu"][first + 1:], atol=1e-9)
     # the command of each period is the one the frontseat applied (Float32), up to a few periods
     # whose command arrived in the wall-clock window of the next one
     applied = log["commands"]
-    agree = np.abs(ts.a - applied[:-1]).max(axis=1) <= 1e-6
+    agree = np.abs(ts.a - applied[first:-1]).max(axis=1) <= 1e-6
     assert agree.mean() >= 0.85, f"{(~agree).sum()} of {len(agree)} commands differ"
 
 
