@@ -179,10 +179,25 @@ def _jsonable(obj: Any) -> Any:
     return repr(obj)
 
 
+def _code_digest() -> str:
+    """Digest of the source of the modules that produce a nominal model (simulator, excitation,
+    data, learning), so a cache entry made by other code is not reused."""
+    import c3d_asv
+
+    root = Path(c3d_asv.__file__).parent
+    h = hashlib.sha256()
+    for folder in ("vessel", "excitation", "koopman"):
+        for f in sorted((root / folder).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def training_key(*, vessel, training: NominalTraining, control_dt: float, physics_dt: float) -> str:
-    """Hex digest identifying a nominal model: vessel, data, training settings, periods."""
+    """Hex digest identifying a nominal model: vessel, data, training settings, periods, code."""
     dkr, rw = training.resolved(vessel=vessel, control_dt=control_dt)
-    payload = {"format": _CACHE_FORMAT, "vessel": _jsonable(vessel), "duration_s": training.duration_s,
+    payload = {"format": _CACHE_FORMAT, "code": _code_digest(), "vessel": _jsonable(vessel),
+               "duration_s": training.duration_s,
                "seed": training.seed, "dkr": _jsonable(dkr), "excitation": _jsonable(rw),
                "control_dt": repr(float(control_dt)), "physics_dt": repr(float(physics_dt))}
     text = json.dumps(payload, sort_keys=True)
