@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from c3d_asv.errors import ScenarioError
+from c3d_asv.vessel._checks import check_number
 from c3d_asv.vessel.params import VesselParams
 
 __all__ = [
@@ -41,14 +42,6 @@ def side_index(side: str, *, field_name: str = "side") -> int:
         raise ScenarioError(
             f"{field_name}: must be one of port, starboard, left, right; got {side!r}"
         ) from None
-
-
-def _finite(name: str, value: float, lo: float = -math.inf, hi: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{name}: must be a finite number, got {value!r}")
-    if not lo <= value <= hi:
-        raise ScenarioError(f"{name}: must be in [{lo}, {hi}], got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -111,9 +104,9 @@ class MotorEfficiency:
     kind: str = field(default="motor_efficiency", init=False)
 
     def __post_init__(self) -> None:
-        _finite("changes.time_s", self.time_s, 0.0)
+        check_number("changes.time_s", self.time_s, 0.0)
         side_index(self.side, field_name="changes.side")
-        _finite("changes.factor", self.factor, 0.0, 2.0)
+        check_number("changes.factor", self.factor, 0.0, 2.0)
 
     def apply(self, config: Configuration) -> Configuration:
         i = side_index(self.side)
@@ -135,9 +128,9 @@ class ThrusterAngle:
     kind: str = field(default="thruster_angle", init=False)
 
     def __post_init__(self) -> None:
-        _finite("changes.time_s", self.time_s, 0.0)
+        check_number("changes.time_s", self.time_s, 0.0)
         side_index(self.side, field_name="changes.side")
-        _finite("changes.angle_deg", self.angle_deg, -90.0, 90.0)
+        check_number("changes.angle_deg", self.angle_deg, -90.0, 90.0)
 
     def apply(self, config: Configuration) -> Configuration:
         i = side_index(self.side)
@@ -161,10 +154,10 @@ class AddedLoad:
     kind: str = field(default="added_load", init=False)
 
     def __post_init__(self) -> None:
-        _finite("changes.time_s", self.time_s, 0.0)
-        _finite("changes.mass_kg", self.mass_kg, 0.0, 1.0e5)
-        _finite("changes.x_m", self.x_m, -50.0, 50.0)
-        _finite("changes.y_m", self.y_m, -50.0, 50.0)
+        check_number("changes.time_s", self.time_s, 0.0)
+        check_number("changes.mass_kg", self.mass_kg, 0.0, 1.0e5)
+        check_number("changes.x_m", self.x_m, -50.0, 50.0)
+        check_number("changes.y_m", self.y_m, -50.0, 50.0)
 
     def apply(self, config: Configuration) -> Configuration:
         return replace(config, loads=config.loads + ((self.mass_kg, self.x_m, self.y_m),))
@@ -188,9 +181,9 @@ class EngineTrim:
     kind: str = field(default="engine_trim", init=False)
 
     def __post_init__(self) -> None:
-        _finite("changes.time_s", self.time_s, 0.0)
+        check_number("changes.time_s", self.time_s, 0.0)
         side_index(self.side, field_name="changes.side")
-        _finite("changes.trim_deg", self.trim_deg, 0.0, 90.0)
+        check_number("changes.trim_deg", self.trim_deg, 0.0, 90.0)
 
     def apply(self, config: Configuration) -> Configuration:
         i = side_index(self.side)

@@ -10,18 +10,12 @@ import math
 from dataclasses import dataclass, field
 
 from c3d_asv.errors import ScenarioError
+from c3d_asv.vessel._checks import check_number
 
 __all__ = ["Wind", "WaveDrift", "Current", "Environment", "WATER_DENSITY", "GRAVITY"]
 
 WATER_DENSITY = 1000.0  # fresh water (the paper's lake), kg/m^3
 GRAVITY = 9.81  # m/s^2
-
-
-def _check(owner: str, name: str, value: float, lo: float = -math.inf, hi: float = math.inf) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{owner}.{name}: must be a finite number, got {value!r}")
-    if not lo <= value <= hi:
-        raise ScenarioError(f"{owner}.{name}: must be in [{lo}, {hi}], got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -55,10 +49,10 @@ class Wind:
     gust_tau_s: float = 2.0
 
     def __post_init__(self) -> None:
-        _check("environment.wind", "speed_mps", self.speed_mps, 0.0, 60.0)
-        _check("environment.wind", "direction_deg", self.direction_deg, -360.0, 360.0)
-        _check("environment.wind", "gust_std_mps", self.gust_std_mps, 0.0, 30.0)
-        _check("environment.wind", "gust_tau_s", self.gust_tau_s, 1e-3, 1e4)
+        check_number("environment.wind.speed_mps", self.speed_mps, 0.0, 60.0)
+        check_number("environment.wind.direction_deg", self.direction_deg, -360.0, 360.0)
+        check_number("environment.wind.gust_std_mps", self.gust_std_mps, 0.0, 30.0)
+        check_number("environment.wind.gust_tau_s", self.gust_tau_s, 1e-3, 1e4)
 
 
 @dataclass(frozen=True)
@@ -91,9 +85,9 @@ class WaveDrift:
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ScenarioError(f"environment.waves.enabled: must be true or false, got {self.enabled!r}")
-        _check("environment.waves", "amplitude_m", self.amplitude_m, 0.0, 5.0)
-        _check("environment.waves", "direction_deg", self.direction_deg, -360.0, 360.0)
-        _check("environment.waves", "drift_coefficient", self.drift_coefficient, 0.0, 1.0)
+        check_number("environment.waves.amplitude_m", self.amplitude_m, 0.0, 5.0)
+        check_number("environment.waves.direction_deg", self.direction_deg, -360.0, 360.0)
+        check_number("environment.waves.drift_coefficient", self.drift_coefficient, 0.0, 1.0)
 
     def force(self, *, length_m: float) -> tuple[float, float]:
         """World-frame drift force ``(F_east, F_north)``, N."""
@@ -130,10 +124,10 @@ class Current:
     variation_tau_s: float = 60.0
 
     def __post_init__(self) -> None:
-        _check("environment.current", "speed_mps", self.speed_mps, 0.0, 5.0)
-        _check("environment.current", "direction_deg", self.direction_deg, -360.0, 360.0)
-        _check("environment.current", "variation_std_mps", self.variation_std_mps, 0.0, 5.0)
-        _check("environment.current", "variation_tau_s", self.variation_tau_s, 1e-3, 1e6)
+        check_number("environment.current.speed_mps", self.speed_mps, 0.0, 5.0)
+        check_number("environment.current.direction_deg", self.direction_deg, -360.0, 360.0)
+        check_number("environment.current.variation_std_mps", self.variation_std_mps, 0.0, 5.0)
+        check_number("environment.current.variation_tau_s", self.variation_tau_s, 1e-3, 1e6)
 
     def mean(self) -> tuple[float, float]:
         """Mean world velocity ``(east, north)``, m/s."""

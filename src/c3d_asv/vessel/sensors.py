@@ -15,18 +15,12 @@ import math
 from dataclasses import dataclass
 
 from c3d_asv.errors import ScenarioError
+from c3d_asv.vessel._checks import check_number
 
 __all__ = ["SensorConfig", "SensorFault", "FAULT_KINDS", "CHANNELS"]
 
 FAULT_KINDS = ("dropout", "nan", "inf", "freeze", "jump", "heading_wrap", "outlier")
 CHANNELS = ("pose", "velocity", "all")
-
-
-def _check(name: str, value: float, lo: float, hi: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{name}: must be a finite number, got {value!r}")
-    if not lo <= value <= hi:
-        raise ScenarioError(f"{name}: must be in [{lo}, {hi}], got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -49,14 +43,14 @@ class SensorConfig:
     velocity_rate_hz: float | None = None
 
     def __post_init__(self) -> None:
-        _check("sensors.position_std_m", self.position_std_m, 0.0, 100.0)
-        _check("sensors.heading_std_rad", self.heading_std_rad, 0.0, math.pi)
-        _check("sensors.velocity_std_mps", self.velocity_std_mps, 0.0, 10.0)
-        _check("sensors.yaw_rate_std_radps", self.yaw_rate_std_radps, 0.0, 10.0)
+        check_number("sensors.position_std_m", self.position_std_m, 0.0, 100.0)
+        check_number("sensors.heading_std_rad", self.heading_std_rad, 0.0, math.pi)
+        check_number("sensors.velocity_std_mps", self.velocity_std_mps, 0.0, 10.0)
+        check_number("sensors.yaw_rate_std_radps", self.yaw_rate_std_radps, 0.0, 10.0)
         for name in ("pose_rate_hz", "velocity_rate_hz"):
             value = getattr(self, name)
             if value is not None:
-                _check(f"sensors.{name}", value, 1e-3, 1e4)
+                check_number(f"sensors.{name}", value, 1e-3, 1e4)
 
 
 @dataclass(frozen=True)
@@ -102,9 +96,9 @@ class SensorFault:
             raise ScenarioError(f"faults.kind: must be one of {', '.join(FAULT_KINDS)}; got {self.kind!r}")
         if self.channel not in CHANNELS:
             raise ScenarioError(f"faults.channel: must be one of {', '.join(CHANNELS)}; got {self.channel!r}")
-        _check("faults.start_s", self.start_s, 0.0, 1e7)
-        _check("faults.duration_s", self.duration_s, 0.0, 1e7)
-        _check("faults.magnitude", self.magnitude, -1e4, 1e4)
+        check_number("faults.start_s", self.start_s, 0.0, 1e7)
+        check_number("faults.duration_s", self.duration_s, 0.0, 1e7)
+        check_number("faults.magnitude", self.magnitude, -1e4, 1e4)
 
     def active(self, t: float, *, step_s: float) -> bool:
         """Whether the fault acts on the sample at time ``t``, s.
