@@ -196,6 +196,40 @@ def test_residual_test_exact_alarm_index_on_switch():
     assert alarms[0] == k_switch
 
 
+def test_discounted_reference_is_the_weighted_ridge_fit():
+    """discount_reference(w) then prime(new) == ridge fit with the old rows weighted by w."""
+    lags, lam = 2, 1e-3
+    old, a_old = switched(n=600, k_switch=None, noise=0.02, seed=3)
+    new, a_new = switched(n=300, k_switch=0, noise=0.02, seed=4)
+    p = DetectorParams(residual_lags=lags, residual_lam=lam, tests=("residual",))
+    start = lags - 1
+
+    def rows(nu, a, n):
+        z = np.array([np.concatenate([_features(nu[k])] + [_inputs(a[k - j]) for j in range(lags)])
+                      for k in range(start, n)])
+        return z, nu[start + 1:n + 1] - nu[start:n]
+
+    z_old, x_old = rows(old, a_old, 600)
+    z_new, x_new = rows(new, a_new, 300)
+    for w in (0.0, 0.25, 1.0):
+        det = ResidualChangeDetector(p)
+        det.prime([(old, a_old)])
+        det.discount_reference(weight=w)
+        det.prime([(new, a_new)])
+        gram = w * z_old.T @ z_old + z_new.T @ z_new
+        theta = np.linalg.solve(gram + lam * np.eye(gram.shape[0]), w * z_old.T @ x_old + z_new.T @ x_new).T
+        np.testing.assert_allclose(det.theta, theta, rtol=0, atol=1e-8)
+    fresh = ResidualChangeDetector(p)
+    fresh.prime([(new, a_new)])
+    det0 = ResidualChangeDetector(p)
+    det0.prime([(old, a_old)])
+    det0.discount_reference(weight=0.0)
+    det0.prime([(new, a_new)])
+    np.testing.assert_allclose(det0.theta, fresh.theta, rtol=0, atol=1e-9)
+    with pytest.raises(DetectorInputError, match="weight"):
+        det0.discount_reference(weight=1.5)
+
+
 def test_residual_test_warms_up_from_the_stream_itself():
     p = DetectorParams(min_reference=200, gap=20, min_variance=50, tests=("residual",))
     nu, a = switched(n=400, k_switch=None, noise=0.01, seed=1)

@@ -299,3 +299,39 @@ def test_prediction_report_definition(linear_data):
 def test_linear_input_floor_is_zero_for_linear_system(linear_data):
     _, train, test = linear_data
     assert linear_input_floor(train, test, horizon=20, degree=1)["rmse"] < 1e-8
+
+
+# ------------------------------------------------------------------ closed-form adaptation
+def test_refit_recovers_a_changed_linear_system_in_closed_form(linear_data):
+    """With the lifting kept, eq. (12) on data of a changed system (the second input at 60 %)
+    gives that system's predictions; the prior pulls toward the old one by its weight."""
+    plant, train, _ = linear_data
+    nominal = DeepKoopman(QUICK).fit(train)
+    b_changed = plant.B * np.array([1.0, 0.6])
+    changed = LinearToy(B=b_changed)
+    new_data = _episodes(changed, [7], 300)
+    test = _episodes(changed, [60], 300)
+    refit = nominal.refit(new_data)
+    assert refit is not nominal and refit.meta["refit"] is True
+    # the network is untouched: identical lifted features
+    np.testing.assert_array_equal(refit.lift(test.nu[5]), nominal.lift(test.nu[5]))
+    err_old = prediction_rmse(nominal, test, horizons=(50,))[50]
+    err_new = prediction_rmse(refit, test, horizons=(50,))[50]
+    assert err_new < 0.1 * err_old
+    # a heavy prior (the nominal data) keeps the model near the nominal one
+    heavy = nominal.refit(new_data, prior=train, prior_weight=100.0)
+    assert prediction_rmse(heavy, test, horizons=(50,))[50] > 5 * err_new
+    between = nominal.refit(new_data, prior=train, prior_weight=0.3)
+    assert err_new <= prediction_rmse(between, test, horizons=(50,))[50] < err_old
+
+
+def test_refit_rejects_bad_arguments(linear_data):
+    plant, train, _ = linear_data
+    nominal = DeepKoopman(QUICK).fit(train)
+    for bad in (-0.1, float("nan"), float("inf"), True):
+        with pytest.raises(C3DInputError, match="prior_weight"):
+            nominal.refit(train, prior=train, prior_weight=bad)
+    with pytest.raises(C3DInputError, match="prior"):
+        nominal.refit(train, prior=np.zeros((3, 3)), prior_weight=1.0)
+    with pytest.raises(NotFittedError):
+        DeepKoopman(QUICK).refit(train)

@@ -14,6 +14,7 @@ from c3d_asv.control.outer import (
     NEAR,
     LyapunovOuterLoop,
     OuterLoopParams,
+    approach_aim,
     far_law,
     lyapunov_v1,
     lyapunov_v1_dot,
@@ -189,7 +190,7 @@ def test_v2_decreases_under_exact_tracking():
 
 
 def test_approach_is_bow_first_and_turns_the_right_way():
-    loop = LyapunovOuterLoop(params=OuterLoopParams())
+    loop = LyapunovOuterLoop(params=OuterLoopParams(approach_lookahead_m=math.inf))  # the goal as the aim
     # heading straight at a goal 20 m east: full speed ahead, no turn
     u, r = loop.reference(eta=(-20.0, 0.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 1.0))
     assert u == loop.params.u_max and abs(r) < 1e-12
@@ -268,7 +269,8 @@ def test_invalid_params_raise_scenario_error(field, value):
 
 def test_turn_aware_speed_limits():
     # far mode, goal 45 deg to port: forward limit u_max cos(45 deg)^p, and u r <= a_lat
-    p = OuterLoopParams(u_max=0.6, slowdown_power=4.0, lateral_accel_max=math.inf, r_max=0.5, r_min=-0.5)
+    p = OuterLoopParams(u_max=0.6, slowdown_power=4.0, lateral_accel_max=math.inf, r_max=0.5, r_min=-0.5,
+                        approach_lookahead_m=math.inf)
     u, r = LyapunovOuterLoop(params=p).reference(eta=(-10.0, -10.0, 0.0), nu=(0, 0, 0), goal=(0, 0, 0))
     assert u == pytest.approx(0.6 * math.cos(math.pi / 4) ** 4)
     p2 = replace(p, lateral_accel_max=0.05)
@@ -398,10 +400,11 @@ def test_line_of_sight_heading_reference_sign():
 
 def test_approach_braking_limits_the_forward_speed_near_the_goal():
     goal = (0.0, 0.0, 0.0)
-    p = OuterLoopParams(approach_decel=0.05)
+    p = OuterLoopParams(approach_decel=0.05, approach_lookahead_m=math.inf)
     for d in (1.6, 2.5, 4.0):   # (no sway: the skid limit is inactive)   # facing the goal, d m west of it
         u, _ = LyapunovOuterLoop(params=p).reference(eta=(-d, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
-        u_free, _ = LyapunovOuterLoop(params=OuterLoopParams()).reference(eta=(-d, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
+        u_free, _ = LyapunovOuterLoop(params=replace(p, approach_decel=math.inf)).reference(
+            eta=(-d, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
         assert u == pytest.approx(min(u_free, math.sqrt(2 * 0.05 * (d - 0.5))), rel=1e-9)
     u_far, _ = LyapunovOuterLoop(params=p).reference(eta=(-20.0, 0.0, 0.0), nu=(0, 0, 0), goal=goal)
     assert u_far == p.u_max
@@ -419,3 +422,39 @@ def test_skid_aware_approach_speed():
     assert u2 == pytest.approx(0.15)
     u3, _ = LyapunovOuterLoop(params=replace(p, skid_gain=0.0)).reference(eta=eta, nu=(0.5, -0.9, 0.0), goal=goal)
     assert u3 == pytest.approx(p.u_max)
+
+
+def test_approach_aim_is_a_lookahead_point_on_the_goal_line():
+    goal = (10.0, 5.0, math.radians(30.0))
+    c, s_ = math.cos(goal[2]), math.sin(goal[2])
+    # 20 m behind the goal along its heading and 4 m to port: aim 3 m ahead of the projection
+    eta = (goal[0] - 20.0 * c - 4.0 * s_, goal[1] - 20.0 * s_ + 4.0 * c, 0.0)
+    ax, ay, apsi = approach_aim(eta=eta, goal=goal, lookahead_m=3.0, direct_m=6.5)
+    assert (ax, ay) == pytest.approx((goal[0] - 17.0 * c, goal[1] - 17.0 * s_), abs=1e-9) and apsi == goal[2]
+    # within the direct distance behind it, or ahead of it, or with the lookahead off: the goal
+    for along in (-6.0, 0.0, 3.0):
+        near = (goal[0] + along * c - 4.0 * s_, goal[1] + along * s_ + 4.0 * c, 0.0)
+        assert approach_aim(eta=near, goal=goal, lookahead_m=3.0, direct_m=6.5) == pytest.approx(goal)
+    assert approach_aim(eta=eta, goal=goal, lookahead_m=math.inf) == pytest.approx(goal)
+
+
+def _kinematic_arrival(params: OuterLoopParams, start, goal) -> float:
+    """Heading error (rad) when a unicycle that follows the references exactly first gets
+    within d_bar of the goal."""
+    loop = LyapunovOuterLoop(params=params)
+    x, y, psi = start
+    for _ in range(3000):
+        u, r = loop.reference(eta=(x, y, psi), nu=(u if _ else 0.0, 0.0, 0.0), goal=goal)
+        x, y, psi = x + 0.1 * u * math.cos(psi), y + 0.1 * u * math.sin(psi), psi + 0.1 * r
+        if math.hypot(x - goal[0], y - goal[1]) < params.d_bar:
+            return abs(wrap_angle(psi - goal[2]))
+    raise AssertionError("never arrived")
+
+
+def test_lookahead_approach_arrives_closer_to_the_goal_heading():
+    goal = (12.0, 9.0, math.radians(60.0))
+    # starts behind the goal line, far enough behind for the line of sight to converge
+    for start in ((0.0, 0.0, 0.0), (4.0, -6.0, 1.0), (0.0, -6.0, 0.5)):
+        aligned = _kinematic_arrival(OuterLoopParams(), start, goal)
+        direct = _kinematic_arrival(OuterLoopParams(approach_lookahead_m=math.inf), start, goal)
+        assert aligned < 0.5 * direct and aligned < math.radians(15.0)

@@ -28,6 +28,8 @@ DURATION = 100.0  # s
 
 def _run(*, faults=(), model=None, excitation_s: float = EXCITATION, seed: int = 0, **settings):
     sc = replace(rs.station_scenario(duration_s=DURATION), manual_retrain_s=(TRIGGER,), faults=tuple(faults))
+    # both kinds of candidate (closed-form refit and network retrain) must fail safely
+    settings = {"adaptation": "both", **settings}
     sup = rs.supervisor(model=model, detector=rs.SILENT_DETECTOR, excitation_s=excitation_s, rehearsal_s=(0.0,),
                         **settings)
     res = run_scenario(sc, sup, seed=seed)

@@ -47,7 +47,7 @@ NAN = (10.0, 2.0)
 RETRAIN_AT_S = 3.0
 C3D_S = 400.0  # at most; the run ends at the retrain decision
 C3D_RETRAIN_AT_S = 1.0
-GPS_S = 40.0
+GPS_S = 50.0  # the approach along the goal line arrives after about 30 s
 GPS_DATUM = (47.6, -122.3)  # not the frontseat's default, so both sides must use the one given
 TOPICS = {
     "odom": "/wamv/sensors/position/p3d_wamv",

@@ -27,6 +27,7 @@ import numpy as np
 
 from c3d_asv.control.base import Event
 from c3d_asv.control.lqr import KoopmanLQR, KoopmanLQRParams, LiftedLinearModel
+from c3d_asv.control.navigation import PoseFilter, PoseFilterParams
 from c3d_asv.control.outer import LyapunovOuterLoop, OuterLoopParams
 from c3d_asv.errors import RiccatiError, ScenarioError
 
@@ -43,14 +44,21 @@ class CascadeParams:
     ----------
     stale_after_s : float
         A pose or velocity sample older than this (by its stamp) is invalid, s.
+    pose_filter : PoseFilterParams
+        The pose filter in front of the outer loop (:mod:`c3d_asv.control.navigation`; the
+        PID baseline uses the same one). ``PoseFilterParams(enabled=False)``: the raw fix, as
+        in the paper.
     """
 
     stale_after_s: float = 0.5
+    pose_filter: PoseFilterParams = PoseFilterParams()
 
     def __post_init__(self) -> None:
         v = self.stale_after_s
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
             raise ScenarioError(f"cascade.stale_after_s: must be a finite number > 0, got {v!r}")
+        if not isinstance(self.pose_filter, PoseFilterParams):
+            raise ScenarioError("cascade.pose_filter: expected PoseFilterParams")
 
 
 def observation_problem(obs, *, stale_after_s: float) -> str | None:
@@ -120,6 +128,7 @@ class CascadeController:
         self.cascade_params = cascade
         self.outer = LyapunovOuterLoop(params=outer)
         self.inner = KoopmanLQR(model=model, params=lqr)
+        self.pose_filter = PoseFilter(params=cascade.pose_filter)
         self.goal = (0.0, 0.0, 0.0)
         self._failsafe = False
         self._status: dict[str, Any] = {}
@@ -136,6 +145,7 @@ class CascadeController:
         self.goal = (float(g[0]), float(g[1]), float(g[2]))
         self.outer.reset()
         self.inner.reset()
+        self.pose_filter.reset()
         self.events = []
         self._failsafe = False
         self._tracking_error = 0.0
@@ -156,8 +166,8 @@ class CascadeController:
         if problem is not None:
             return self._safe(obs, problem)
         self.resume_if_failsafe(t)
-        eta = np.asarray(obs.eta, dtype=float)
         nu = np.asarray(obs.nu, dtype=float)
+        eta = np.array(self.pose_filter.update(t=t, eta=obs.eta, nu=nu, pose_stamp=float(obs.pose_stamp)))
         self._before_step(obs)
         u_ref, r_ref = self.outer.reference(eta=eta, nu=nu, goal=self.goal)
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
@@ -221,6 +231,7 @@ class CascadeController:
         if self._failsafe:
             self._failsafe = False
             self.inner.reset()
+            self.pose_filter.reset()
             self._event(t, "resume", {})
 
     @property

@@ -131,6 +131,27 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
    in the limit it arrives slowly exactly when it skids; on a vessel that does not skid the
    limit is inactive (:math:`|v|` of a few cm/s).
 
+10. *Approach along the goal line* (``approach_lookahead_m`` finite, default 3 m, with
+    ``approach_direct_m`` = 6.5 m; :func:`approach_aim`): a vessel more than
+    ``approach_direct_m`` behind the goal (along the goal heading) steers the far law to
+    the point ``approach_lookahead_m`` ahead of its projection on the line through the
+    goal along the goal heading (line-of-sight guidance), and only over the last
+    ``approach_direct_m`` to the goal itself. It then arrives close to the goal heading and
+    need not turn on the spot at the goal, where a hull with little sway damping (and a bent
+    thruster that pushes sideways) skids out of the near region and loops round the goal.
+    The V1 law and its :math:`\\dot V_1 < 0` hold with respect to the aim point; once
+    within ``approach_direct_m`` the aim is the goal and the law is the one above. Tuned
+    with C3D nominal on tuning problems (:mod:`c3d_asv.control.tuning`; mean distance m +
+    mean heading rad over the paper's window): on seeds 1000-1015 nominal and changed
+    (32 problems) 1.597 without it, 1.472 with (3 m, 5 m), 1.562 with (3 m, 8 m); on
+    seeds 1016-1047 (64 problems) 2.072, 1.767 and 1.773; on seeds 1048-1079 1.804,
+    1.680, 1.684 with (3 m, 6.5 m) and 1.708; lookahead 2 m / 4.5 m with 6.5 m: 1.698 /
+    1.742. Within the noise of 5 m and 6.5 m the larger (the smaller change of the paper's
+    law) is the default. The whole-run VRX score gets slightly worse on the tuning problems
+    (3.37 -> 3.60 on seeds 1048-1079): the longer path arrives later. The PID baseline
+    (:mod:`c3d_asv.control.pid`) steers to the same aim point (tuning objective 3.14 ->
+    2.76 on seeds 1048-1079).
+
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
 (12 nominal problems from seed 2000, 12 changed ones from 2100; the defaults were tuned on
@@ -169,6 +190,7 @@ __all__ = [
     "near_law",
     "near_terms",
     "near_heading_reference",
+    "approach_aim",
     "lyapunov_v1",
     "lyapunov_v2",
     "lyapunov_v1_dot",
@@ -262,6 +284,12 @@ class OuterLoopParams:
         Lateral offset that starts the zig-zag manoeuvre, m (``inf``: never; addition 7).
     zigzag_step_m : float
         How far ahead/astern of the goal the goal line is moved in the zig-zag, m.
+    approach_lookahead_m : float
+        Line-of-sight lookahead of the far mode on the goal line, m (``inf``: steer to the
+        goal itself, the paper's law; addition 10).
+    approach_direct_m : float
+        Along-track distance behind the goal within which the far mode steers to the goal
+        itself, m (addition 10).
     singular_eps : float
         Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
     d_eps : float
@@ -292,6 +320,8 @@ class OuterLoopParams:
     lateral_speed: float = 0.1
     zigzag_lateral_m: float = math.inf
     zigzag_step_m: float = 1.0
+    approach_lookahead_m: float = 3.0
+    approach_direct_m: float = 6.5
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
@@ -299,7 +329,7 @@ class OuterLoopParams:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
                      "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed", "approach_decel", "skid_gain", "skid_floor",
-                     "zigzag_lateral_m", "zigzag_step_m",
+                     "zigzag_lateral_m", "zigzag_step_m", "approach_lookahead_m", "approach_direct_m",
                      "exit_distance_max"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
@@ -320,6 +350,8 @@ class OuterLoopParams:
             raise ScenarioError(f"outer.lateral_max: must be in (0, pi/2), got {self.lateral_max!r}")
         if not (0.0 < self.lateral_speed < math.inf):
             raise ScenarioError(f"outer.lateral_speed: must be finite and > 0, got {self.lateral_speed!r}")
+        if not self.approach_lookahead_m > 0.0:
+            raise ScenarioError(f"outer.approach_lookahead_m: must be > 0, got {self.approach_lookahead_m!r}")
         if not self.zigzag_lateral_m > 0.0:
             raise ScenarioError(f"outer.zigzag_lateral_m: must be > 0, got {self.zigzag_lateral_m!r}")
         if not (0.0 < self.zigzag_step_m < math.inf):
@@ -485,6 +517,40 @@ def _near(eta, nu, goal, params: OuterLoopParams, line_offset: float = 0.0,
     return u_d, r_d, r_lo, r_hi
 
 
+def approach_aim(*, eta, goal, lookahead_m: float, direct_m: float = 0.0) -> tuple[float, float, float]:
+    """Point the far mode steers to, m, m, rad: the goal, or a lookahead point on the goal line.
+
+    A vessel more than ``direct_m`` behind the goal (along-track coordinate
+    :math:`s = e_x\\cos\\psi_g + e_y\\sin\\psi_g < -d_{direct}`) steers to the point
+    :math:`\\Delta` = ``lookahead_m`` ahead of its projection on the line through the goal
+    along the goal heading (line-of-sight guidance, at most up to the goal), so that it
+    arrives on that line, close to the goal heading; closer, ahead of the goal, or with
+    ``lookahead_m`` not finite and positive, the aim is the goal itself (module notes,
+    addition 10).
+
+    Parameters
+    ----------
+    eta : array_like (3,)
+        Pose (m, m, rad).
+    goal : array_like (3,)
+        Goal pose (m, m, rad).
+    lookahead_m : float
+        :math:`\\Delta`, m (``inf`` or 0: off).
+    direct_m : float
+        :math:`d_{direct}`, m.
+    """
+    delta = lookahead_m
+    if not 0.0 < delta < math.inf:
+        return float(goal[0]), float(goal[1]), float(goal[2])
+    psi_g = float(goal[2])
+    c, s_ = math.cos(psi_g), math.sin(psi_g)
+    along = (float(eta[0]) - float(goal[0])) * c + (float(eta[1]) - float(goal[1])) * s_
+    if along >= -direct_m:
+        return float(goal[0]), float(goal[1]), psi_g
+    ahead = min(along + delta, 0.0)
+    return float(goal[0]) + ahead * c, float(goal[1]) + ahead * s_, psi_g
+
+
 def near_heading_reference(*, eta, nu, goal, params: OuterLoopParams) -> float:
     """Heading reference of the near mode, rad: the goal heading, plus the lateral correction.
 
@@ -609,7 +675,7 @@ class LyapunovOuterLoop:
     Examples
     --------
     >>> loop = LyapunovOuterLoop(params=OuterLoopParams())
-    >>> u_ref, r_ref = loop.reference(eta=(-10.0, -10.0, 0.0), nu=(0.0, 0.0, 0.0),
+    >>> u_ref, r_ref = loop.reference(eta=(-3.0, -3.0, 0.0), nu=(0.0, 0.0, 0.0),
     ...                               goal=(0.0, 0.0, 0.0))
     >>> loop.mode, round(u_ref, 3), round(r_ref, 3)  # goal 45 deg to port: 0.6 cos(45 deg)^4
     ('far', 0.15, 0.5)
@@ -697,7 +763,9 @@ class LyapunovOuterLoop:
             los = p.zigzag_lateral_m == math.inf or self._zz != 0.0
             u_d, r_d, r_lo, r_hi = _near(eta, nu, goal, p, offset, los)
         else:
-            u_d, r_d, u_lo, u_hi = _far(eta, nu, goal, p, self._reverse)
+            aim = goal if self._reverse else approach_aim(eta=eta, goal=goal, lookahead_m=p.approach_lookahead_m,
+                                                          direct_m=p.approach_direct_m)
+            u_d, r_d, u_lo, u_hi = _far(eta, nu, aim, p, self._reverse)
         u_ref = _clip(u_d, u_lo, u_hi)
         r_ref = _clip(r_d, r_lo, r_hi)
         self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode, "reverse": self._reverse}

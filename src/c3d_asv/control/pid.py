@@ -36,7 +36,8 @@ import numpy as np
 
 from c3d_asv.control.base import Event
 from c3d_asv.control.cascade import CascadeParams, observation_problem
-from c3d_asv.control.outer import FAR, NEAR, wrap_angle
+from c3d_asv.control.navigation import PoseFilter
+from c3d_asv.control.outer import FAR, NEAR, approach_aim, wrap_angle
 from c3d_asv.errors import ScenarioError
 
 __all__ = ["PIDParams", "PIDController"]
@@ -66,6 +67,9 @@ class PIDParams:
         Clamp of the integrator states, m s and rad s.
     control_dt : float
         Control period, s (the integrators integrate error times this).
+    approach_lookahead_m, approach_direct_m : float
+        The far-mode aim point of the cascade's outer loop (0: the goal itself), m; see
+        :func:`c3d_asv.control.outer.approach_aim`.
     """
 
     kp_d: float = 0.5
@@ -82,6 +86,8 @@ class PIDParams:
     i_limit_d: float = 10.0
     i_limit_h: float = 5.0
     control_dt: float = 0.1
+    approach_lookahead_m: float = 3.0
+    approach_direct_m: float = 6.5
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -131,6 +137,7 @@ class PIDController:
             raise ScenarioError(f"pid: expected PIDParams, got {type(params).__name__}")
         self.params = params
         self.cascade_params = cascade
+        self.pose_filter = PoseFilter(params=cascade.pose_filter)
         self.name = name
         self.events: list[Event] = []
         self.reset(goal=(0.0, 0.0, 0.0))
@@ -147,6 +154,7 @@ class PIDController:
         self._i_h = 0.0
         self._failsafe = False
         self._last_t = 0.0
+        self.pose_filter.reset()
         self._status: dict[str, Any] = {"mode": "idle", "d_g": float("nan"), "e_d": 0.0, "e_h": 0.0,
                                         "surge": 0.0, "yaw": 0.0}
 
@@ -164,9 +172,10 @@ class PIDController:
         if self._failsafe:
             self._failsafe = False
             self._i_d = self._i_h = 0.0
+            self.pose_filter.reset()
             self.events.append(Event(self._last_t, "resume", {}))
         p = self.params
-        x, y, psi = (float(v) for v in obs.eta)
+        x, y, psi = self.pose_filter.update(t=float(obs.t), eta=obs.eta, nu=obs.nu, pose_stamp=float(obs.pose_stamp))
         u, r = float(obs.nu[0]), float(obs.nu[2])
         gx, gy, gpsi = self.goal
         dx, dy = gx - x, gy - y
@@ -184,9 +193,15 @@ class PIDController:
         c, s = math.cos(psi), math.sin(psi)
         along = dx * c + dy * s                      # signed distance to the goal along the bow
         if self._mode == FAR:
+            if p.approach_lookahead_m > 0.0:         # steer to the aim point, drive on the distance
+                ax, ay, _ = approach_aim(eta=(x, y, psi), goal=self.goal, lookahead_m=p.approach_lookahead_m,
+                                         direct_m=p.approach_direct_m)
+                dx, dy = ax - x, ay - y
+                along = dx * c + dy * s
+            d_aim = math.hypot(dx, dy)
             e_h = wrap_angle(math.atan2(dy, dx) - psi)
-            e_d = d
-            scale = max(0.0, along / d) ** p.turn_power if d > 0.0 else 0.0
+            e_d = d_aim
+            scale = max(0.0, along / d_aim) ** p.turn_power if d_aim > 0.0 else 0.0
         else:
             e_h = wrap_angle(gpsi - psi)
             e_d = along

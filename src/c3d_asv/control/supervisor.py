@@ -13,11 +13,14 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   for bit, is a break).
 - ``EXCITING``: the random walk drives the thrusters for ``excitation_s`` seconds and the
   measured transitions are recorded (Algorithm 1: "Collect dataset D_retrain using random walk").
-- ``RETRAINING``: a background thread warm-starts the deep Koopman model on the new data
-  (``DeepKoopman.retrain``) while the loop keeps station with the *old* model (the loop
-  never waits for training). Candidates (``rehearsal_s``): the new data alone (the paper's
-  retrain) and the new data plus some of the nominal data, which keeps the lifting sane where
-  a short excitation does not reach. A candidate counts only if the cascade designed on it
+- ``RETRAINING``: a background thread makes candidate models from the new data while the
+  loop keeps station with the *old* model (the loop never waits for training). By default
+  (``adaptation="refit"``) the lifting is kept and ``A, B, d`` are recomputed in closed form
+  on the new data with the nominal data as a down-weighted prior (``DeepKoopman.refit``,
+  milliseconds; candidates ``prior_weights``); ``adaptation="retrain"`` warm-starts the
+  network itself (``DeepKoopman.retrain``, the paper's retrain; candidates ``rehearsal_s``:
+  the new data alone and the new data plus some of the nominal data, which keeps the lifting
+  sane where a short excitation does not reach). A candidate counts only if the cascade designed on it
   passes a closed-loop station-keeping simulation on the model itself
   (:func:`validate_in_simulation`: Algorithm 1's "validate the cascade controller in
   simulation"; no other simulator of the changed vessel exists on board); the best of those
@@ -27,7 +30,9 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   detector then relearns: it is off for ``relearn_s`` while closed-loop transitions are
   recorded, then a fresh detector is primed with the excitation data and those transitions
   (they describe the vessel as it is now; the old reference would keep alarming on the same
-  change) and station keeping goes on with detection.
+  change), with the nominal data as a prior of total weight ``detector_prior_weight``
+  relative to them (a minute of data alone leaves the reference model unsure wherever the
+  vessel later goes), and station keeping goes on with detection.
 
 Thresholds. The detector's thresholds are calibrated for a target false-alarm rate on
 nominal closed-loop runs of tuning seeds (:func:`calibrated_detector`, cached).
@@ -59,7 +64,7 @@ import math
 import os
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -179,14 +184,15 @@ def _jsonable(obj: Any) -> Any:
     return repr(obj)
 
 
-def _code_digest() -> str:
-    """Digest of the source of the modules that produce a nominal model (simulator, excitation,
-    data, learning), so a cache entry made by other code is not reused."""
+def _code_digest(folders: tuple[str, ...] = ("vessel", "excitation", "koopman")) -> str:
+    """Digest of the source of the modules that produce a cached result (by default those of a
+    nominal model: simulator, excitation, data, learning), so a cache entry made by other code
+    is not reused."""
     import c3d_asv
 
     root = Path(c3d_asv.__file__).parent
     h = hashlib.sha256()
-    for folder in ("vessel", "excitation", "koopman"):
+    for folder in folders:
         for f in sorted((root / folder).glob("*.py")):
             h.update(f.name.encode())
             h.update(f.read_bytes())
@@ -358,6 +364,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     path = None
     if cache_key is not None:
         payload = {"format": _CACHE_FORMAT, "model": cache_key, "base": _jsonable(_detector_fields(base)),
+                   "code": _code_digest(("control", "detection")),
                    "calibration": _jsonable(calibration), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
                    # the monitored problems themselves, so the cache follows any change of them
@@ -413,7 +420,12 @@ class SupervisorParams:
     excitation_s : float
         Duration of the random-walk excitation after an alarm, s.
     excitation : RandomWalkParams or None
-        Random-walk parameters (``None``: defaults).
+        Random-walk parameters (``None``: the defaults of ``RandomWalkParams``, with
+        ``std = dither_std`` in the dither mode).
+    dither_std : float
+        Standard deviation of the random walk added to the station-keeping command in the
+        dither mode when ``excitation`` is None (the closed-form refit needs little
+        excitation; a strong dither throws the vessel off its approach).
     excitation_seed : int
         Seed of the first excitation (the n-th uses ``excitation_seed + n``).
     retrain_budget_s : float
@@ -442,6 +454,34 @@ class SupervisorParams:
         Rehearsing some old data keeps the lifting well-behaved where 45 s of new data do not
         reach (a retrain on the new data alone often yields a lifted model that is unstable
         in closed loop); the acceptance test on new data only still decides.
+    adaptation : {"refit", "retrain", "both"}
+        How the candidates are made. ``"retrain"``: the paper's warm-start training of the
+        network on the new data (candidates ``rehearsal_s``). ``"refit"`` (default, beyond the
+        paper): the lifting and the input map are kept and only ``A, B, d`` are recomputed
+        in closed form (eq. (12) as weighted least squares, :meth:`DeepKoopman.refit`) on the
+        new data plus the nominal data with total weight ``prior_weights``; a change of
+        thrusters or of mass keeps the velocity dynamics linear in the same lifted features,
+        so this is the part of the model that changes, and it is determined by far fewer
+        samples than the network. ``"both"``: all candidates of both kinds.
+    prior_weights : tuple of float
+        Refit candidates: the nominal data's total weight relative to the new data's.
+    detector_prior_weight : float
+        Weight of the nominal data, relative to the new data, in the reference of the
+        detector relearned after a retrain (0: the new data alone). On changed tuning
+        problems (seeds 1112-1135, 24 runs of 150 s, about 28 min monitored after the
+        retrains) 0 gave 24 false alarms, 0.3 gave 13 and 1.0 gave 20.
+
+    Measured (C3D on changed-vessel tuning problems, :func:`~c3d_asv.control.tuning.changed_tuning_case`,
+    objective mean distance m + mean heading rad over the paper's window, before the
+    approach along the goal line of the outer loop existed): seeds 1100-1111, the former
+    defaults (``adaptation="retrain"``, 60 s of dither with std 0.55, 10 s budget) 4.98, with
+    3 problems never back within 2 m after the swap; ``"refit"``, 15 s, std 0.25: 3.07;
+    std 0.1: 3.70; ``"both"``: 3.12 (C3D nominal: 2.61). Seeds 1112-1135: ``"refit"``, 15 s,
+    std 0.1: 2.31, std 0.25: 2.48 (C3D nominal 2.15). A model of the changed vessel refitted
+    offline from 60 s of random walk and handed to the cascade from the start gave 2.27
+    against 2.15 with the nominal model on the same problems: on these changes the LQR's
+    integrator absorbs the model error and the outer loop, not the model, limits the
+    accuracy; a short, gentle excitation costs the least.
     validate : bool
         Run :func:`validate_in_simulation` on a new model before accepting it (Algorithm 1,
         "validate the cascade controller in simulation"); without it only the Riccati
@@ -459,10 +499,12 @@ class SupervisorParams:
         Change point detector settings (``None``: defaults).
     """
 
-    excitation_s: float = 60.0
+    excitation_s: float = 15.0
     excitation: Any = None
+    dither_std: float = 0.1
+    detector_prior_weight: float = 0.3
     excitation_seed: int = 0
-    retrain_budget_s: float = 10.0
+    retrain_budget_s: float = 2.0
     deterministic: bool = True
     holdout_fraction: float = 0.25
     accept_horizon: int = 20
@@ -470,12 +512,15 @@ class SupervisorParams:
     max_retrains: int = 1
     relearn_s: float = 60.0
     rehearsal_s: tuple[float, ...] = (150.0, 300.0, 0.0)
+    adaptation: str = "refit"
+    prior_weights: tuple[float, ...] = (0.1, 0.3, 1.0)
     validate: bool = True
     excitation_mode: str = "dither"
     detector: Any = None
 
     def __post_init__(self) -> None:
-        for name in ("excitation_s", "retrain_budget_s", "relearn_s", "accept_margin", "holdout_fraction"):
+        for name in ("excitation_s", "retrain_budget_s", "relearn_s", "accept_margin", "holdout_fraction",
+                     "dither_std", "detector_prior_weight"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ScenarioError(f"supervisor.{name}: must be a finite number >= 0, got {v!r}")
@@ -493,6 +538,12 @@ class SupervisorParams:
         if (not isinstance(reh, tuple) or not reh or any(isinstance(v, bool) or not isinstance(v, (int, float))
                                                           or not (0.0 <= v < math.inf) for v in reh)):
             raise ScenarioError(f"supervisor.rehearsal_s: must be a non-empty tuple of seconds >= 0, got {reh!r}")
+        pw = self.prior_weights
+        if (not isinstance(pw, tuple) or not pw or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                                                        or not (0.0 <= v < math.inf) for v in pw)):
+            raise ScenarioError(f"supervisor.prior_weights: must be a non-empty tuple of numbers >= 0, got {pw!r}")
+        if self.adaptation not in ("refit", "retrain", "both"):
+            raise ScenarioError(f"supervisor.adaptation: must be 'refit', 'retrain' or 'both', got {self.adaptation!r}")
         for name in ("deterministic", "validate"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"supervisor.{name}: must be true or false")
@@ -791,7 +842,10 @@ class C3DSupervisor:
     def _start_excitation(self, t: float) -> None:
         from c3d_asv.excitation import RandomWalkParams, RandomWalkSource
 
-        rw = self.params.excitation if self.params.excitation is not None else RandomWalkParams()
+        rw = self.params.excitation
+        if rw is None:
+            rw = RandomWalkParams(std=self.params.dither_std) if self.params.excitation_mode == "dither" \
+                else RandomWalkParams()
         self._exc_source = RandomWalkSource(rw, seed=self.params.excitation_seed + self._retrains,
                                             control_dt=self.control_dt)
         self.state = EXCITING
@@ -900,16 +954,25 @@ class C3DSupervisor:
                 old_err = _prediction_error(old.to_fast(), hold, params.accept_horizon)
                 res.update(old_error=old_err, candidates=[])
                 best = None
-                for seconds in rehearsal:
-                    parts = [train]
-                    if seconds > 0 and nominal is not None and len(nominal):
-                        k = min(len(nominal), int(round(seconds / control_dt)))
-                        parts.append(nominal.subset(np.arange(k)))
+                candidates: list[tuple[str, float]] = []
+                if params.adaptation in ("refit", "both"):
+                    candidates += [("prior_weight", float(w)) for w in params.prior_weights]
+                if params.adaptation in ("retrain", "both"):
+                    candidates += [("rehearsal_s", float(s)) for s in rehearsal]
+                has_nominal = nominal is not None and len(nominal) > 0
+                for kind, amount in candidates:
                     try:
-                        new = old.retrain(TransitionSet.concat(parts), max_wall_s=budget)
+                        if kind == "prior_weight":
+                            new = old.refit(train, prior=nominal if has_nominal else None, prior_weight=amount)
+                        else:
+                            parts = [train]
+                            if amount > 0 and has_nominal:
+                                k = min(len(nominal), int(round(amount / control_dt)))
+                                parts.append(nominal.subset(np.arange(k)))
+                            new = old.retrain(TransitionSet.concat(parts), max_wall_s=budget)
                         new_fast = new.to_fast()
                     except (C3DInputError, ArithmeticError, RuntimeError, ValueError) as exc:
-                        res["candidates"].append({"rehearsal_s": seconds, "error": f"{type(exc).__name__}: {exc}"})
+                        res["candidates"].append({kind: amount, "error": f"{type(exc).__name__}: {exc}"})
                         continue
                     err = _prediction_error(new_fast, hold, params.accept_horizon)
                     if params.validate:
@@ -921,7 +984,7 @@ class C3DSupervisor:
                             ok, why = True, ""
                         except RiccatiError as exc:
                             ok, why = False, f"no stabilising LQR: {exc}"
-                    res["candidates"].append({"rehearsal_s": seconds, "error": err, "valid": ok, "why": why})
+                    res["candidates"].append({kind: amount, "error": err, "valid": ok, "why": why})
                     if ok and math.isfinite(err) and (best is None or err < best[0]):
                         best = (err, new, new_fast)
                 if best is None:
@@ -960,8 +1023,8 @@ class C3DSupervisor:
         reason = res.get("reason")
         self._job = None
         if accepted:
+            # the swap's event (or riccati_failed) follows retrain_done in the log
             ok = self.cascade.set_model(res["fast"], t=t, version=f"retrain-{job.version}")
-            self._take_cascade_events()
             if ok:
                 self._dkr = res["model"]
                 self._version = job.version
@@ -972,6 +1035,7 @@ class C3DSupervisor:
             "start_s": job.start_t, "end_s": t, "wall_s": wall, "accepted": accepted, "reason": reason,
             "old_error": res.get("old_error"), "new_error": res.get("new_error"), "version": job.version,
             "candidates": res.get("candidates", [])})
+        self._take_cascade_events()
         self.state = STATION_KEEPING
         self._prev = None
         # accepted or not, the vessel is now described by the new data: the detector relearns
@@ -986,7 +1050,7 @@ class C3DSupervisor:
         recorded = self._recorded_data()
         if len(recorded):
             streams.append(recorded)
-        self._new_detector(streams)
+        self._new_detector(streams, relearned=True)
         self._relearning = False
         self._clear_recording()
         self._prev = None
@@ -998,12 +1062,23 @@ class C3DSupervisor:
             job.thread.join()
 
     # -- helpers --------------------------------------------------------------------------
-    def _new_detector(self, datasets) -> None:
-        self.detector = self._detector_class(self._detector_params)
+    def _new_detector(self, datasets, *, relearned: bool = False) -> None:
+        params = self._detector_params
+        self.detector = self._detector_class(params)
         streams = []
         for data in datasets:
             if data is not None and len(data):
                 streams.extend(_streams(data))
+        prior = self.params.detector_prior_weight
+        nominal = self._nominal_data
+        if relearned and prior > 0.0 and nominal is not None and len(nominal) and streams:
+            # the nominal data as a down-weighted prior of the relearned reference
+            n_new = sum(len(a) for _, a in streams)
+            try:
+                self.detector.prime(_streams(nominal))
+                self.detector.discount_reference(weight=min(1.0, prior * n_new / len(nominal)))
+            except (C3DInputError, ArithmeticError):
+                self.detector = self._detector_class(params)
         if streams:
             try:
                 self.detector.prime(streams)

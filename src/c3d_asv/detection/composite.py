@@ -131,6 +131,12 @@ class CompositeDetector:
         if self.residual_test is not None:
             self.residual_test.prime(streams)
 
+    def discount_reference(self, *, weight: float) -> None:
+        """Down-weight the residual test's reference before priming with new data
+        (:meth:`ResidualChangeDetector.discount_reference`)."""
+        if self.residual_test is not None:
+            self.residual_test.discount_reference(weight=weight)
+
     def reset(self) -> None:
         """Clear every test (call after a retrain, then :meth:`prime`)."""
         for test in (self.parameter_test, self.residual_test, self.tracking_test):

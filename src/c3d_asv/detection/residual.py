@@ -291,6 +291,31 @@ class ResidualChangeDetector(PackedStateCopy):
         self._ints[rk.C_MODE] = 0
         self._out[:] = 0.0
 
+    def discount_reference(self, *, weight: float) -> None:
+        """Scale the reference sums by ``weight`` and forget the innovation scale.
+
+        Used before priming with data of a changed vessel: the earlier data then count as
+        ``weight`` times their number of samples in the reference regression (a prior that
+        fills what the new data do not determine), while the innovation scale and the
+        observer are learnt again from the new data alone (:meth:`prime` after this).
+
+        Parameters
+        ----------
+        weight : float
+            Factor in [0, 1] on the reference sums (0: forget the reference entirely).
+        """
+        w = float(weight)
+        if not (0.0 <= w <= 1.0):
+            raise DetectorInputError(f"weight: must be in [0, 1], got {weight!r}")
+        if not self._allocated:
+            return
+        self._views["szz"][:] *= w
+        self._views["sxz"][:] *= w
+        self._ints[rk.K_REF] = int(round(w * int(self._ints[rk.K_REF])))
+        self._views["esum"][:] = 0.0
+        self._ints[rk.K_VAR] = 0
+        self._restart_stream()
+
     # ------------------------------------------------------------------ read-only state
     @property
     def params(self) -> DetectorParams:

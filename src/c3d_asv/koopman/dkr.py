@@ -366,13 +366,18 @@ def _map_bounds(imap: MonotoneInputMap | None) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _closed_form(g: torch.Tensor, g_next: torch.Tensor, u: torch.Tensor, ridge: float,
-                 affine: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``[A, B, d] = Gbar [G; U; 1]^+`` (eq. (12), with the optional affine row)."""
+                 affine: bool, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``[A, B, d] = Gbar [G; U; 1]^+`` (eq. (12), with the optional affine row).
+
+    ``weights`` (N,), optional: row weights of a weighted least-squares version of eq. (12)
+    (:meth:`DeepKoopman.refit`).
+    """
     parts = [g, u] + ([torch.ones(g.shape[0], 1, dtype=g.dtype)] if affine else [])
     v = torch.cat(parts, dim=1)
-    gram = v.T @ v
+    vw = v if weights is None else v * weights[:, None]
+    gram = vw.T @ v
     lam = ridge * torch.trace(gram) / gram.shape[0]
-    k = torch.linalg.solve(gram + lam * torch.eye(gram.shape[0], dtype=gram.dtype), v.T @ g_next)
+    k = torch.linalg.solve(gram + lam * torch.eye(gram.shape[0], dtype=gram.dtype), vw.T @ g_next)
     r, m = g.shape[1], u.shape[1]
     d = k[r + m] if affine else torch.zeros(g_next.shape[1], dtype=g.dtype)
     return k[:r].T, k[r:r + m].T, d
@@ -656,6 +661,62 @@ class DeepKoopman(PredictorMixin):
         new.meta["warm_start"] = True
         return new
 
+    def refit(self, data: TransitionSet, *, prior: TransitionSet | None = None,
+              prior_weight: float = 0.0) -> "DeepKoopman":
+        """Closed-form adaptation: eq. (12) again on new data, the lifting and input map kept.
+
+        The network ``theta`` and the input map ``h`` stay as they are; only
+        ``[A_g, A_w, B_g, d_g]`` are recomputed, by the weighted least squares
+
+        .. math:: \\min_K \\sum_{new} \\|g(\\nu_{k+1}) - K v_k\\|^2
+                  + \\beta \\sum_{prior} \\|g(\\nu_{k+1}) - K v_k\\|^2,
+                  \\qquad v_k = [z_k; h(a_k); 1],
+
+        with :math:`\\beta` such that the prior rows weigh ``prior_weight`` times the new rows
+        in total (``beta = prior_weight * n_new / n_prior``). A change of the vessel's thrusters
+        (efficiency, direction) or of its mass and inertia keeps the velocity dynamics linear in
+        the same features with other coefficients (:math:`\\dot\\nu = M^{-1}(\\tau(a) - D(\\nu)\\nu)`
+        with a new :math:`M` or :math:`\\tau`), which is exactly what this re-estimates; the prior
+        (e.g. the nominal data) keeps the coefficients the new data do not determine. It takes
+        milliseconds and needs far fewer samples than training the network.
+
+        Parameters
+        ----------
+        data : TransitionSet
+            New transitions.
+        prior : TransitionSet, optional
+            Earlier transitions (the nominal data), weighted by ``prior_weight``.
+        prior_weight : float
+            Total weight of ``prior`` relative to ``data``, >= 0.
+
+        Returns
+        -------
+        DeepKoopman
+            A **new** model; ``self`` is not modified.
+        """
+        self._require_fitted()
+        data = self._check_data(data)
+        if isinstance(prior_weight, bool) or not isinstance(prior_weight, (int, float)) or not (
+                0.0 <= prior_weight < math.inf):
+            raise C3DInputError(f"prior_weight: must be a finite number >= 0, got {prior_weight!r}")
+        new = DeepKoopman(self.params)
+        net = _Lifting(self.params).double()
+        net.load_state_dict(self._net.state_dict())
+        new._net = net
+        weights = None
+        combined = data
+        if prior is not None and len(prior) and prior_weight > 0.0:
+            if not isinstance(prior, TransitionSet):
+                raise C3DInputError(f"prior: expected a TransitionSet, got {type(prior).__name__}")
+            combined = TransitionSet.concat([data, prior])
+            beta = prior_weight * len(data) / len(prior)
+            weights = np.concatenate([np.ones(len(data)), np.full(len(prior), beta)])
+        new._finalise(combined, weights=weights)
+        new.history = self.history
+        new.meta = dict(self.meta)
+        new.meta.update({"refit": True, "n_transitions": len(data), "prior_weight": float(prior_weight)})
+        return new
+
     def _check_data(self, data: TransitionSet) -> TransitionSet:
         if not isinstance(data, TransitionSet):
             raise C3DInputError(f"fit takes a TransitionSet, got {type(data).__name__}")
@@ -748,7 +809,7 @@ class DeepKoopman(PredictorMixin):
         finally:
             torch.set_num_threads(old_threads)
 
-    def _matrices(self, net: _Lifting, b: _Batch) -> tuple[torch.Tensor, ...]:
+    def _matrices(self, net: _Lifting, b: _Batch, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         p = self.params
         g = net(b.nu)
         gn = net(b.nu_next)
@@ -758,7 +819,9 @@ class DeepKoopman(PredictorMixin):
             z, gn_r, w = g, gn, w_all
         else:
             z, gn_r, w = torch.cat([g[b.rows], past[b.rows]], dim=1), gn[b.rows], w_all[b.rows]
-        top = _closed_form(z, gn_r, w, p.ridge, p.affine)
+            if weights is not None:
+                weights = weights[b.rows]
+        top = _closed_form(z, gn_r, w, p.ridge, p.affine, weights)
         if p.include_state:
             c_g = torch.cat([torch.diag(net.scale), torch.zeros(3, p.r_g - 3, dtype=torch.float64)], dim=1)
         else:
@@ -821,7 +884,7 @@ class DeepKoopman(PredictorMixin):
             val = _Fit(g=g, w_all=w_all, past=self._past(w_all, va), z=g, gn=g, w=w_all, top=fit.top, c_g=fit.c_g)
             return float(self._rollout_loss(val, va, inv_scale))
 
-    def _finalise(self, data: TransitionSet) -> None:
+    def _finalise(self, data: TransitionSet, weights: np.ndarray | None = None) -> None:
         b = _Batch(data, 1, self.params.input_delay_steps)
         if b.n_rows < self.params.r + 3:
             raise DegenerateDataError(
@@ -829,7 +892,8 @@ class DeepKoopman(PredictorMixin):
                 " the data; too few for eq. (12)")
         p = self.params
         with torch.no_grad():
-            fit = self._matrices(self._net, b)
+            wt = None if weights is None else torch.as_tensor(np.asarray(weights, dtype=np.float64))
+            fit = self._matrices(self._net, b, wt)
             a_m, b_m, d_m = _assemble(*fit.top, p.input_delay_steps)
             c_m = torch.cat([fit.c_g, torch.zeros(3, p.r - p.r_g, dtype=torch.float64)], dim=1)
         check_lifted_rank(fit.z.numpy(), fit.w.numpy(), affine=p.affine, what="DKR lifted training data")
