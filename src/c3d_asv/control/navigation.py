@@ -22,6 +22,14 @@ deviation :math:`\\sigma` the estimate's noise is :math:`\\sigma\\sqrt{\\lambda 
 (0.18 m -> 0.029 m for ``tau = 2 s`` at 10 Hz); a velocity bias :math:`b` gives a position
 bias :math:`b\\,\\tau`. A fix more than ``reset_distance_m`` from the prediction (a restart,
 a jump of the reference) re-initialises the filter; so does :meth:`PoseFilter.reset`.
+
+Off by default: on the built-in tests nominal, motor and motor_rudder (seeds 1000-1003,
+mean distance m + mean heading rad, before the outer loop's approach along the goal line)
+the filter gave 0.954 against 0.871 without it for the oracle cascade, 0.927 against 0.867
+for C3D nominal and 1.888 against 1.589 for the PID: with the paper's 0.18 m fixes the
+errors come from the lateral drift of an underactuated hull, not from the position noise.
+It is there for position fixes noisier than the paper's (``CascadeParams.pose_filter``,
+used by the cascade and the PID alike).
 """
 
 from __future__ import annotations
