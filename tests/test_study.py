@@ -187,6 +187,17 @@ def test_rerun_reuses_everything_and_changed_settings_recompute(study, tmp_path)
                       .read_text())["duration_s"] == 30.0
 
 
+def test_a_run_stored_by_other_code_is_recomputed(tmp_path, monkeypatch):
+    import c3d_asv.experiments.study as study_mod
+
+    small = _config(tests=("nominal",), controllers=("pid",), seeds=(0,))
+    first = run_study(small, out_dir=tmp_path, executor=SerialExecutor(), progress=False, report=False)
+    assert first.computed == 1
+    monkeypatch.setattr(study_mod, "_code_digest", lambda: "another-version-of-the-code")
+    again = run_study(small, out_dir=tmp_path, executor=SerialExecutor(), progress=False, report=False)
+    assert again.computed == 1 and again.reused == 0
+
+
 def test_a_failing_run_is_reported_retried_and_does_not_stop_the_others(tmp_path):
     cfg = _config(tests=("motor",), controllers=("pid", "boom"), seeds=(0,), duration_s=20.0)
     outcome = run_study(cfg, out_dir=tmp_path, executor=SerialExecutor(), progress=False)

@@ -27,6 +27,7 @@ system.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import json
@@ -279,9 +280,24 @@ def _scenario_key(scenario: Scenario) -> str:
     return repr(replace(scenario, source=""))
 
 
+@functools.lru_cache(maxsize=1)
+def _code_digest() -> str:
+    """Digest of the source that produces a run (simulator, learning, detection, control,
+    scoring), so that a run stored by other code is recomputed, not reused."""
+    import c3d_asv
+
+    root = Path(c3d_asv.__file__).parent
+    h = hashlib.sha256()
+    for folder in ("vessel", "excitation", "koopman", "detection", "control", "experiments"):
+        for f in sorted((root / folder).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _run_key(*, scenario: Scenario, controller: str, seed: int, duration_s: float, factory: str, quick: bool) -> str:
-    text = "\n".join([__version__, _scenario_key(scenario), controller, str(seed), repr(float(duration_s)),
-                      factory, str(bool(quick))])
+    text = "\n".join([__version__, _code_digest(), _scenario_key(scenario), controller, str(seed),
+                      repr(float(duration_s)), factory, str(bool(quick))])
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:20]
 
 
