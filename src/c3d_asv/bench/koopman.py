@@ -22,6 +22,10 @@ the paper's sensor noise, changes and faults left out):
 - ``lift_us``: ``FastKoopman.lift`` of one velocity, per call, microseconds: the best of 7
   timing runs (the usual estimate of the intrinsic cost on a shared machine; the median is
   reported as ``lift_us_median``);
+- ``relearning``: for the changed scenarios ``motor``, ``motor_rudder`` and
+  ``motor_rudder_load``, ``rmse_10s`` on the changed vessel of the nominal model and of the
+  model adapted from 15 s and 60 s of random walk after the change, by the closed-form refit
+  (C3D's default) and by warm-start retraining (the paper's), with wall times;
 - ``floor_10s``: the error floor of *any* model linear in the inputs
   (:func:`~c3d_asv.koopman.metrics.linear_input_floor`, fitted on 3000 s of data), for
   reading the goal "dkr 30 % below the better baseline" against what eq. (3) allows.
@@ -84,8 +88,8 @@ def _edmdc_selected(train, *, affine: bool = False, delay: int = 0) -> EDMDc:
     return EDMDc(EDMDcParams(degree=degree, affine=affine, input_delay_steps=delay)).fit(train)
 
 
-def _motor_retrain_data(seconds: float, seed: int):
-    sc = load_scenario("motor")
+def _motor_retrain_data(seconds: float, seed: int, scenario: str = "motor"):
+    sc = load_scenario(scenario)
     plant = sc.make_plant(changes=True, faults=False)
     t_change = max(sc.change_times_s, default=0.0)
     n_pre = int(round((t_change + 1.0) / plant.control_dt))
@@ -93,6 +97,37 @@ def _motor_retrain_data(seconds: float, seed: int):
     cmds = RandomWalk().generate(n_steps=n, control_dt=plant.control_dt, seed=seed)
     data = collect(plant, cmds, seed=seed, initial_pose=sc.initial_pose)
     return data.subset(data.t >= t_change + 1.0)
+
+
+def _relearning(model: DeepKoopman, nominal_train, *, quick: bool) -> dict:
+    """Prediction error on a changed vessel after relearning from a little of its data.
+
+    For each built-in changed scenario (``motor``, ``motor_rudder``, ``motor_rudder_load``):
+    random-walk data recorded after the change (``seconds`` of it, seed 77) adapt the deployed
+    nominal DKR by the closed-form refit (``DeepKoopman.refit``, nominal training data as a
+    prior of weight 0.3, the supervisor's default) or by warm-start retraining
+    (``DeepKoopman.retrain``, the paper's); ``rmse_10s`` on 120 s of other data of the changed
+    vessel (seed 78), with the unadapted nominal model as the reference, and the wall time.
+    """
+    out: dict = {}
+    for name in ("motor", "motor_rudder", "motor_rudder_load"):
+        test = _motor_retrain_data(120.0, seed=78, scenario=name)
+        row = {"nominal": round(prediction_rmse(model, test, horizons=(100,))[100], 4)}
+        for seconds in ((15.0,) if quick else (15.0, 60.0)):
+            data = _motor_retrain_data(seconds, seed=77, scenario=name)
+            t0 = time.perf_counter()
+            refit = model.refit(data, prior=nominal_train, prior_weight=0.3)
+            wall_refit = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            retrained = model.retrain(data)
+            wall_retrain = time.perf_counter() - t0
+            key = f"{seconds:g}s"
+            row[f"refit_{key}"] = round(prediction_rmse(refit, test, horizons=(100,))[100], 4)
+            row[f"retrain_{key}"] = round(prediction_rmse(retrained, test, horizons=(100,))[100], 4)
+            row[f"refit_{key}_wall_s"] = round(wall_refit, 4)
+            row[f"retrain_{key}_wall_s"] = round(wall_retrain, 3)
+        out[name] = row
+    return out
 
 
 def run(*, quick: bool = False) -> dict:
@@ -171,6 +206,8 @@ def _run(*, quick: bool) -> dict:
         model.retrain(retrain_data)
         ham_retrain_walls.append(time.perf_counter() - t0)
 
+    relearning = _relearning(ham_models[0], train, quick=quick)
+
     fast = models[0].to_fast()
     nu = test.nu[len(test) // 2].copy()
     fast.lift(nu)
@@ -239,6 +276,7 @@ def _run(*, quick: bool) -> dict:
             "best_epoch": [m.history.best_epoch for m in ham_models],
             "r": ham_models[0].r,
         },
+        "relearning": relearning,
         "input_delay_steps": delay,
         "edmdc_degree": edmdc_degrees,
         "dkr_epochs": [len(m.history.train_loss) for m in models],

@@ -779,7 +779,7 @@ class DeepKoopman(PredictorMixin):
                 last = epoch == epochs - 1
                 out_of_time = max_wall_s is not None and time.perf_counter() - t0 > max_wall_s
                 if (epoch + 1) % p.eval_every == 0 or last or out_of_time:
-                    score = self._validate(net, tr, va, inv_scale) if va is not None else float(loss)
+                    score = self._validate(net, tr, va, inv_scale) if va is not None else float(loss.detach())
                     val_epochs.append(epoch + 1)
                     val_losses.append(score)
                     if score < best_val:
