@@ -41,7 +41,6 @@ from __future__ import annotations
 import json
 import math
 import threading
-import warnings
 from collections import Counter
 from typing import Any
 
@@ -379,7 +378,7 @@ def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeo
     C3DInputError
         No master answered within ``master_timeout_s``.
     """
-    from c3d_asv.ros.runtime import init_node, require_ros
+    from c3d_asv.ros.runtime import init_node, require_ros, sync_publisher
 
     rospy = require_ros()
     from geometry_msgs.msg import PoseStamped
@@ -392,10 +391,8 @@ def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeo
     init_node(config.node_name, sim_time=config.sim_time, timeout_s=master_timeout_s)
     clock = _Clock(rospy)
     topics = config.topics
-    with warnings.catch_warnings():  # queue_size=None: synchronous sends, no hand-off to a queue thread
-        warnings.simplefilter("ignore", SyntaxWarning)
-        left = rospy.Publisher(topics.left_cmd, Float32, queue_size=None, tcp_nodelay=True)
-        right = rospy.Publisher(topics.right_cmd, Float32, queue_size=None, tcp_nodelay=True)
+    left = sync_publisher(topics.left_cmd, data_class=Float32)  # synchronous sends, no hand-off to a queue thread
+    right = sync_publisher(topics.right_cmd, data_class=Float32)
     status_pub = rospy.Publisher(topics.status, String, queue_size=10, latch=True)
     publish_lock = threading.Lock()
     last_pub = [-math.inf]

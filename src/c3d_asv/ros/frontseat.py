@@ -84,7 +84,7 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
     int
         0 when the duration was completed, 130 when interrupted first.
     """
-    from c3d_asv.ros.runtime import init_node, require_ros
+    from c3d_asv.ros.runtime import init_node, require_ros, sync_publisher
 
     rospy = require_ros()
     from geometry_msgs.msg import PoseStamped
@@ -112,7 +112,7 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
                 cmd[side][1] = sim_t[0]
         return callback
 
-    odom_pub = rospy.Publisher(topics.odom, Odometry, queue_size=10, tcp_nodelay=True)
+    odom_pub = sync_publisher(topics.odom, data_class=Odometry)  # the state leaves in this thread, at once
     gps_pubs = None
     if config.publish_gps_imu:
         from geometry_msgs.msg import Vector3Stamped
@@ -121,9 +121,9 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
         from c3d_asv.ros.gpsimu import Datum, geodetic_from_local
 
         datum = Datum(*config.gps_datum)
-        gps_pubs = (rospy.Publisher(topics.gps_fix, NavSatFix, queue_size=10, tcp_nodelay=True),
-                    rospy.Publisher(topics.gps_vel, Vector3Stamped, queue_size=10, tcp_nodelay=True),
-                    rospy.Publisher(topics.imu, Imu, queue_size=10, tcp_nodelay=True))
+        gps_pubs = (sync_publisher(topics.gps_fix, data_class=NavSatFix),
+                    sync_publisher(topics.gps_vel, data_class=Vector3Stamped),
+                    sync_publisher(topics.imu, data_class=Imu))
 
         def publish_gps_imu(t: float, eta, nu) -> None:
             fix_pub, vel_pub, imu_pub = gps_pubs

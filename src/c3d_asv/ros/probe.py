@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     from c3d_asv.io import atomic_write_json
     from c3d_asv.ros.config import Topics
     from c3d_asv.ros.convert import quaternion_from_yaw, world_from_body
-    from c3d_asv.ros.runtime import init_node, require_ros
+    from c3d_asv.ros.runtime import init_node, require_ros, sync_publisher
 
     rospy = require_ros()
     from nav_msgs.msg import Odometry
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
                 states_seen.append(state)
 
     rospy.Subscriber(topics.status, String, on_status, queue_size=10)
-    pub = rospy.Publisher(topics.odom, Odometry, queue_size=1, tcp_nodelay=True)
+    pub = sync_publisher(topics.odom, data_class=Odometry)  # as the frontseat: the state leaves in this thread
     s_left = rospy.Subscriber(topics.left_cmd, Float32, on_cmd("left"), queue_size=10, tcp_nodelay=True)
     s_right = rospy.Subscriber(topics.right_cmd, Float32, on_cmd("right"), queue_size=10, tcp_nodelay=True)
     deadline = time.monotonic() + args.connect_timeout

@@ -7,7 +7,7 @@ from types import ModuleType
 
 from c3d_asv.errors import C3DInputError
 
-__all__ = ["RosUnavailableError", "ROS_PACKAGES", "HINT", "require_ros", "ros_available"]
+__all__ = ["RosUnavailableError", "ROS_PACKAGES", "HINT", "require_ros", "ros_available", "sync_publisher"]
 
 #: The Debian 12 packages the nodes need (``make test`` installs them as root).
 ROS_PACKAGES: tuple[str, ...] = (
@@ -106,3 +106,34 @@ def init_node(name: str, *, sim_time: bool, timeout_s: float) -> None:
 
         xmlrpc.client.ServerProxy(uri).setParam(f"/{name}", "/use_sim_time", True)
     rospy.init_node(name, anonymous=False)
+
+
+def sync_publisher(topic: str, *, data_class):
+    """A ``rospy.Publisher`` that sends in the caller's thread (``queue_size=None``, TCP_NODELAY).
+
+    A queued publisher hands each message to a per-connection thread and then yields the GIL
+    (``time.sleep(0)``), so the message leaves only when that thread is next scheduled: on a
+    busy machine, one more wake-up on the state-to-command path. A synchronous publisher
+    writes the (small, loopback) message to each subscriber's socket in the publishing thread;
+    the price is that a subscriber which stops reading while staying connected eventually
+    blocks the publisher once its socket buffer is full (megabytes: minutes of state messages).
+    rospy warns about ``queue_size=None`` (a SyntaxWarning); it is chosen here, so the warning
+    is silenced.
+
+    Parameters
+    ----------
+    topic : str
+        Topic name.
+    data_class : type
+        The ROS message class.
+
+    Returns
+    -------
+    rospy.Publisher
+    """
+    import warnings
+
+    rospy = require_ros()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SyntaxWarning)
+        return rospy.Publisher(topic, data_class, queue_size=None, tcp_nodelay=True)
