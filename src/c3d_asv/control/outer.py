@@ -132,7 +132,7 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
    limit is inactive (:math:`|v|` of a few cm/s).
 
 10. *Approach along the goal line* (``approach_lookahead_m`` finite, default 3 m, with
-    ``approach_direct_m`` = 6.5 m; :func:`approach_aim`): a vessel more than
+    ``approach_direct_m`` = 8 m; :func:`approach_aim`): a vessel more than
     ``approach_direct_m`` behind the goal (along the goal heading) steers the far law to
     the point ``approach_lookahead_m`` ahead of its projection on the line through the
     goal along the goal heading (line-of-sight guidance), and only over the last
@@ -146,8 +146,9 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     (32 problems) 1.597 without it, 1.472 with (3 m, 5 m), 1.562 with (3 m, 8 m); on
     seeds 1016-1047 (64 problems) 2.072, 1.767 and 1.773; on seeds 1048-1079 1.804,
     1.680, 1.684 with (3 m, 6.5 m) and 1.708; lookahead 2 m / 4.5 m with 6.5 m: 1.698 /
-    1.742. Within the noise of 5 m and 6.5 m the larger (the smaller change of the paper's
-    law) is the default. The whole-run VRX score gets slightly worse on the tuning problems
+    1.742; on seeds 1000-1047 (96 problems) 1.709 (6.5 m), 1.703 (8 m), 1.802 (10 m). Pooled
+    over the 160 problems 6.5 m and 8 m are equal within the noise (1.699 and 1.705); the
+    larger (the smaller change of the paper's law) is the default. The whole-run VRX score gets slightly worse on the tuning problems
     (3.37 -> 3.60 on seeds 1048-1079): the longer path arrives later. The PID baseline
     (:mod:`c3d_asv.control.pid`) steers to the same aim point (tuning objective 3.14 ->
     2.76 on seeds 1048-1079).
@@ -321,7 +322,7 @@ class OuterLoopParams:
     zigzag_lateral_m: float = math.inf
     zigzag_step_m: float = 1.0
     approach_lookahead_m: float = 3.0
-    approach_direct_m: float = 6.5
+    approach_direct_m: float = 8.0
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 

@@ -87,7 +87,7 @@ class PIDParams:
     i_limit_h: float = 5.0
     control_dt: float = 0.1
     approach_lookahead_m: float = 3.0
-    approach_direct_m: float = 6.5
+    approach_direct_m: float = 8.0
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
