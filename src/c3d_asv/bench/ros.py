@@ -7,12 +7,14 @@ Starts a ``rosmaster`` on a free loopback port, the backseat (``c3d ros backseat
 commands (std_msgs/Float32) that answer it have arrived. The latency covers serialisation,
 loopback TCP both ways, the backseat's fail-safe checks and the controller's ``command``.
 
-Reported: ``state_to_command_ms_median`` and ``state_to_command_ms_p99`` over the answered
-states (after 10 warm-up states), ``lost`` (states with no answer within 90 % of a period),
-``samples``, ``rate_hz``, ``mode``, ``controller`` (the C3D supervisor by default), the
-supervisor states seen during the measurement and the 1-minute load average of the machine
-(the tail is sensitive to other processes competing for the CPU). The states come from the
-nominal scenario's simulator closed on the returned commands. Goal: median <= 2 ms, p99 <= 10 ms.
+Reported: ``state_to_command_ms_median`` and ``state_to_command_ms_p99`` over all the states
+sent after 10 warm-up states (a late answer is timed as it is; a state still unanswered after
+0.5 s, ``lost``, enters the percentiles at 500 ms, a lower bound, so a lost state can never
+improve them), ``samples`` (states answered), ``rate_hz``, ``mode``, ``controller`` (the C3D
+supervisor by default), the supervisor states seen during the measurement and the 1-minute
+load average of the machine (the tail is sensitive to other processes competing for the CPU).
+The states come from the nominal scenario's simulator closed on the returned commands. Goal:
+median <= 2 ms, p99 <= 10 ms.
 """
 
 from __future__ import annotations
@@ -52,16 +54,17 @@ def run(*, quick: bool = False) -> dict:
             probe = master.spawn([sys.executable, "-m", "c3d_asv.ros.probe", "--count", str(count),
                                   "--rate", str(rate), "--out", str(out), "--scenario", BENCH_SCENARIO],
                                  name="probe")
-            code = probe.wait(timeout_s=60 + count / rate * 2)
+            code = probe.wait(timeout_s=60 + count * (1.0 / rate + 0.5))  # every state may wait 0.5 s
             if code != 0 or not out.is_file():
                 raise RuntimeError(f"probe failed (exit {code}):\n{probe.output()}\nbackseat:\n{backseat.output()}")
         data = json.loads(out.read_text())
-    lat = np.asarray(data["latency_ms"], dtype=float)
+    answered = np.asarray(data["latency_ms"], dtype=float)
+    lat = np.concatenate([answered, np.full(int(data["lost"]), 1e3 * float(data["answer_timeout_s"]))])
     return {
         "state_to_command_ms_median": round(float(np.median(lat)), 3),
         "state_to_command_ms_p99": round(float(np.percentile(lat, 99)), 3),
         "lost": int(data["lost"]),
-        "samples": int(lat.size),
+        "samples": int(answered.size),
         "rate_hz": rate,
         "mode": "event",
         "controller": spec,

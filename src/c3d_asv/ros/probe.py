@@ -7,7 +7,12 @@ its detector see a physically consistent vessel. For each state it publishes
 (nav_msgs/Odometry stamped with the wall clock just before publishing) it waits for one
 message on each thrust topic and records ``max(arrival_left, arrival_right) - stamp`` (ms):
 the state-to-command latency across the two processes, including (de)serialisation, loopback
-TCP and the controller's ``command``. Writes ``{"latency_ms": [...], "lost": n, "sent": n, "supervisor_states": [...],
+TCP and the controller's ``command``. It waits up to ``--answer-timeout`` (default 0.5 s, the
+fail-safe's timeout) for an answer, so that a late answer is timed as what it is rather than
+taken for the answer to the next state; a state unanswered by then counts as ``lost``. The
+next state follows one period after the previous one (at once after an overrun: no burst).
+The state is published synchronously, as the frontseat does
+(:func:`~c3d_asv.ros.runtime.sync_publisher`). Writes ``{"latency_ms": [...], "lost": n, "sent": n, "answer_timeout_s": s, "supervisor_states": [...],
 "event_counts": {...}, "failsafe_reason": ...}`` (the last two from the backseat's status).
 """
 
@@ -35,7 +40,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
     p.add_argument("--connect-timeout", type=float, default=20.0)
+    p.add_argument("--answer-timeout", type=float, default=0.5,
+                   help="s to wait for both commands before a state counts as lost (default: the fail-safe's 0.5 s)")
     args = p.parse_args(argv)
+    if not args.answer_timeout > 0:
+        p.error(f"--answer-timeout must be > 0 s, got {args.answer_timeout!r}")
 
     from c3d_asv.io import atomic_write_json
     from c3d_asv.ros.config import Topics
@@ -117,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         sent = time.time()
         m.header.stamp = rospy.Time.from_sec(sent)
         pub.publish(m)
-        ok = both.wait(timeout=0.9 * period)
+        # a late answer is waited for (and timed), so that it cannot be taken for the next state's
+        ok = both.wait(timeout=args.answer_timeout)
         if ok:
             with lock:
                 command = np.array([values["left"], values["right"]])
@@ -130,11 +140,14 @@ def main(argv: list[str] | None = None) -> int:
         delay = t_next - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+        else:  # after an overrun (a late answer): the next state at once, then the normal spacing, no burst
+            t_next = time.monotonic()
         if rospy.is_shutdown():
             break
     time.sleep(0.6)  # one more status
     with lock:
-        report = {"latency_ms": latencies, "lost": lost, "sent": args.count, "supervisor_states": list(states_seen),
+        report = {"latency_ms": latencies, "lost": lost, "sent": args.count, "answer_timeout_s": args.answer_timeout,
+                  "supervisor_states": list(states_seen),
                   "event_counts": last_status.get("event_counts", {}), "failsafe_reason": last_status.get("failsafe_reason")}
     atomic_write_json(args.out, report)
     rospy.signal_shutdown("done")
