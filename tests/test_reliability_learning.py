@@ -104,7 +104,7 @@ def test_a_diverging_training_run_is_refused(monkeypatch):
         return (loss * float("inf") if calls["n"] > 3 else loss), l1
 
     monkeypatch.setattr(DeepKoopman, "_loss", diverging)
-    sup, res = _run()
+    sup, res = _run(adaptation="retrain")  # only the network training has a loss to diverge
     assert calls["n"] > 3  # the retrain really ran into the divergence
     _check_kept_and_station(sup, res, reason="diverged")
 
@@ -146,6 +146,9 @@ class _RetrainsToUnstabilisable:
 
     def retrain(self, data, *, max_wall_s=None, progress=False):
         return _Retrained(self._dkr.retrain(data, max_wall_s=max_wall_s, progress=progress))
+
+    def refit(self, data, *, prior=None, prior_weight=0.0):
+        return _Retrained(self._dkr.refit(data, prior=prior, prior_weight=prior_weight))
 
     def __getattr__(self, name):
         return getattr(self._dkr, name)

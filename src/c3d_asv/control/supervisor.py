@@ -424,8 +424,11 @@ class SupervisorParams:
         ``std = dither_std`` in the dither mode).
     dither_std : float
         Standard deviation of the random walk added to the station-keeping command in the
-        dither mode when ``excitation`` is None (the closed-form refit needs little
-        excitation; a strong dither throws the vessel off its approach).
+        dither mode when ``excitation`` is None. The closed-form refit with the nominal prior
+        needs no more excitation than closed-loop operation gives, and every dither throws
+        the vessel off its course: on changed tuning problems (seeds 1000-1047, 48 problems,
+        objective as below, with the approach along the goal line) 0.1 gave 2.476, 0.03
+        gave 2.248 and 0.01 gave 2.204 (C3D nominal 2.186).
     excitation_seed : int
         Seed of the first excitation (the n-th uses ``excitation_seed + n``).
     retrain_budget_s : float
@@ -501,7 +504,7 @@ class SupervisorParams:
 
     excitation_s: float = 15.0
     excitation: Any = None
-    dither_std: float = 0.1
+    dither_std: float = 0.01
     detector_prior_weight: float = 0.3
     excitation_seed: int = 0
     retrain_budget_s: float = 2.0
