@@ -146,7 +146,9 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
             imu_pub.publish(imu)
             fix_pub.publish(fix)
     truth_pub = rospy.Publisher(topics.truth, Odometry, queue_size=10)
-    clock_pub = rospy.Publisher("/clock", Clock, queue_size=10, tcp_nodelay=True) if config.sim_time else None
+    # /clock synchronous too: it leaves before the state stamped with it (a queued /clock could
+    # arrive after the state, which the backseat would then see stamped ahead of its clock)
+    clock_pub = sync_publisher("/clock", data_class=Clock) if config.sim_time else None
     goal_pub = rospy.Publisher(topics.goal, PoseStamped, queue_size=1, latch=True) if config.publish_goal else None
     left_sub = rospy.Subscriber(topics.left_cmd, Float32, on_cmd("left"), queue_size=10, tcp_nodelay=True)
     right_sub = rospy.Subscriber(topics.right_cmd, Float32, on_cmd("right"), queue_size=10, tcp_nodelay=True)
