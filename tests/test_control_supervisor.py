@@ -234,3 +234,26 @@ def test_dither_mode_stays_near_the_goal(nominal):
         ctl.close()
         far[mode] = worst
     assert far["dither"] < far["random_walk"]
+
+
+def test_relearned_detector_gets_its_own_calibrated_threshold(nominal):
+    """The calibration also sets the threshold of a detector relearned from a short record with
+    the nominal prior (never below the nominal one), it is cached with the rest, and the
+    supervisor's detector after a retrain uses it."""
+    from c3d_asv.control.supervisor import calibrated_detector
+
+    model, data, cache = nominal
+    calib = DetectorCalibration(n_runs=4, run_s=120.0)
+    kwargs = dict(model=model, nominal_data=data, calibration=calib, cache_dir=cache, cache_key="relearn-test")
+    params = calibrated_detector(relearn_prime_s=45.0, relearn_prior_weight=0.3, **kwargs)
+    assert params.residual_h_relearned is not None and math.isfinite(params.residual_h_relearned)
+    assert params.residual_h_relearned >= params.residual_h
+    assert calibrated_detector(relearn_prime_s=45.0, relearn_prior_weight=0.3, **kwargs) == params  # cache
+    assert calibrated_detector(**kwargs).residual_h_relearned is None
+    det = replace(QUIET, tests=("residual", "tracking"), residual_h=1e6, residual_h_relearned=2e6,
+                  state_scale=params.state_scale, input_scale=params.input_scale)
+    ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=replace(FAST_SUP, detector=det))
+    assert ctl.detector.params.residual_h == 1e6
+    _run(ctl, Simulator(), goal=(8.0, 4.0, 0.5), steps=400, trigger_at=20)
+    assert "detector_reset" in [e.kind for e in ctl.events]
+    assert ctl.detector.params.residual_h == 2e6

@@ -117,7 +117,9 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
         key = training_key(vessel=vessel, training=settings.nominal, control_dt=control_dt, physics_dt=physics_dt)
         det = calibrated_detector(model=model, nominal_data=data, calibration=settings.calibration,
                                   outer=settings.outer, lqr=settings.lqr, vessel=vessel, control_dt=control_dt,
-                                  physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key)
+                                  physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key,
+                                  relearn_prime_s=sup.excitation_s + sup.relearn_s,
+                                  relearn_prior_weight=sup.detector_prior_weight)
         sup = replace(sup, detector=det)
     return C3DSupervisor(model=model, nominal_data=data, outer=settings.outer, lqr=settings.lqr,
                          cascade=settings.cascade, supervisor=sup, control_dt=control_dt, name="c3d")

@@ -32,7 +32,8 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   (they describe the vessel as it is now; the old reference would keep alarming on the same
   change), with the nominal data as a prior of total weight ``detector_prior_weight``
   relative to them (a minute of data alone leaves the reference model unsure wherever the
-  vessel later goes), and station keeping goes on with detection.
+  vessel later goes) and its own calibrated threshold (``residual_h_relearned``), and station
+  keeping goes on with detection.
 
 Thresholds. The detector's thresholds are calibrated for a target false-alarm rate on
 nominal closed-loop runs of tuning seeds (:func:`calibrated_detector`, cached).
@@ -326,7 +327,8 @@ def _detector_fields(params) -> dict[str, Any]:
 def calibrated_detector(*, model, nominal_data, base=None, calibration: DetectorCalibration = DetectorCalibration(),
                         outer: OuterLoopParams = OuterLoopParams(), lqr: KoopmanLQRParams = KoopmanLQRParams(),
                         vessel=None, control_dt: float = 0.1, physics_dt: float = 0.01,
-                        cache_dir: str | os.PathLike | None = None, cache_key: str | None = None):
+                        cache_dir: str | os.PathLike | None = None, cache_key: str | None = None,
+                        relearn_prime_s: float | None = None, relearn_prior_weight: float = 0.0):
     """Detector settings calibrated for a target false-alarm rate on nominal closed-loop runs.
 
     Parameters
@@ -349,6 +351,15 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         Cache folder; with ``cache_key``, the result is stored there as JSON.
     cache_key : str, optional
         Key of the nominal model (see :func:`training_key`).
+    relearn_prime_s : float, optional
+        Also set ``residual_h_relearned``: the threshold of a detector relearned after a
+        retrain from ``relearn_prime_s`` seconds of data with the nominal data as a prior of
+        weight ``relearn_prior_weight`` (as :class:`C3DSupervisor` does), for the same
+        false-alarm rate. Each monitored run's first ``relearn_prime_s`` seconds are that
+        short record, the rest is monitored, and the block maxima give the threshold as in
+        :func:`c3d_asv.detection.calibrate` (never below ``residual_h``).
+    relearn_prior_weight : float
+        See ``relearn_prime_s``.
 
     Returns
     -------
@@ -366,6 +377,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         payload = {"format": _CACHE_FORMAT, "model": cache_key, "base": _jsonable(_detector_fields(base)),
                    "code": _code_digest(("control", "detection")),
                    "calibration": _jsonable(calibration), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
+                   "relearn": [relearn_prime_s, relearn_prior_weight],
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
                    # the monitored problems themselves, so the cache follows any change of them
                    "cases": [repr(tuning_case(calibration.first_seed + i)) for i in range(calibration.n_runs)]}
@@ -399,10 +411,55 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     params = calibrate(prime + monitored, calibration.false_alarms_per_hour, base=base,
                        prime_fraction=len(prime) / (len(prime) + len(monitored)),
                        delay_candidates=range(0, calibration.max_delay_steps + 1))
+    if relearn_prime_s is not None:
+        params = replace(params, residual_h_relearned=_relearned_threshold(
+            params, nominal_data, monitored, prime_s=float(relearn_prime_s), prior_weight=float(relearn_prior_weight),
+            target_per_hour=calibration.false_alarms_per_hour))
     if path is not None:
         # thresholds can be inf (a test that never produced a statistic): JSON's Infinity
         atomic_write_text(path, json.dumps(_jsonable_plain(_detector_fields(params)), indent=2, allow_nan=True))
     return params
+
+
+def _relearned_threshold(params, nominal_data, monitored, *, prime_s: float, prior_weight: float,
+                         target_per_hour: float, block_s: float = 60.0, margin: float = 1.1) -> float:
+    """Residual threshold of a relearned detector (see :func:`calibrated_detector`)."""
+    from c3d_asv.detection import ResidualChangeDetector
+    from c3d_asv.detection.calibration import _block_maxima, gumbel_threshold
+
+    if "residual" not in params.tests:
+        return params.residual_h
+    free = replace(params, residual_h=math.inf, tests=("residual",))
+    series = []
+    for st in monitored:
+        k = int(round(prime_s / st.dt))
+        if st.n_steps <= k + 1:
+            continue
+        det = ResidualChangeDetector(free)
+        try:
+            if prior_weight > 0.0 and nominal_data is not None and len(nominal_data):
+                det.prime(_streams(nominal_data))
+                det.discount_reference(weight=min(1.0, prior_weight * k / len(nominal_data)))
+            det.prime([(st.nu[:k + 1], st.a[:k])])
+        except (C3DInputError, ArithmeticError):
+            continue
+        vals = np.full(st.n_steps - k, np.nan)
+        for j in range(k, st.n_steps):
+            det.update(st.nu[j], st.a[j], st.nu[j + 1])
+            if det.warmed_up:
+                vals[j - k] = det.statistic
+        series.append(vals)
+    if not series:
+        return params.residual_h
+    block = max(1, int(round(block_s / monitored[0].dt)))
+    maxima, warm = _block_maxima(series, block)
+    if maxima.size == 0:
+        return params.residual_h
+    thr, _, _ = gumbel_threshold(maxima, exceed_prob=target_per_hour * block * monitored[0].dt / 3600.0)
+    observed = max((float(np.nanmax(v)) for v in series if np.isfinite(v).any()), default=-math.inf)
+    if math.isfinite(observed) and target_per_hour * warm * monitored[0].dt / 3600.0 < 1.0:
+        thr = max(thr, observed * margin)
+    return float(max(thr, params.residual_h))
 
 
 def _jsonable_plain(d: dict[str, Any]) -> dict[str, Any]:
@@ -470,9 +527,16 @@ class SupervisorParams:
         Refit candidates: the nominal data's total weight relative to the new data's.
     detector_prior_weight : float
         Weight of the nominal data, relative to the new data, in the reference of the
-        detector relearned after a retrain (0: the new data alone). On changed tuning
-        problems (seeds 1112-1135, 24 runs of 150 s, about 28 min monitored after the
-        retrains) 0 gave 24 false alarms, 0.3 gave 13 and 1.0 gave 20.
+        detector relearned after a retrain (0: the new data alone). Its threshold is
+        ``residual_h_relearned`` of the detector settings when the calibration set it
+        (:func:`calibrated_detector` with ``relearn_prime_s``, which the factory passes),
+        else ``residual_h``. On nominal closed-loop runs, a reference relearned from 75 s
+        needs a threshold of about 49000 alone, 22 with weight 0.3, 9 with 1.0 (nominal
+        threshold 8.2, seeds 1000-1019). On changed tuning problems (seeds 1000-1047, 48 runs
+        of 150 s, about 56 min monitored after the retrains) with the calibrated thresholds:
+        1 false alarm with 0.1 (threshold 69), 7 with 0.3 (24), 19 with 1.0 (13), against 21
+        with 0.3 and the nominal threshold: a heavier prior keeps more of the old vessel in the
+        reference, a lighter one needs a threshold that only a large second change reaches.
 
     Measured (C3D on changed-vessel tuning problems, :func:`~c3d_asv.control.tuning.changed_tuning_case`,
     objective mean distance m + mean heading rad over the paper's window, before the
@@ -1067,6 +1131,9 @@ class C3DSupervisor:
     # -- helpers --------------------------------------------------------------------------
     def _new_detector(self, datasets, *, relearned: bool = False) -> None:
         params = self._detector_params
+        if relearned and getattr(params, "residual_h_relearned", None) is not None:
+            # a reference relearned from a minute of data: the threshold calibrated for that
+            params = replace(params, residual_h=params.residual_h_relearned)
         self.detector = self._detector_class(params)
         streams = []
         for data in datasets:

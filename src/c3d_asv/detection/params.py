@@ -158,6 +158,13 @@ class DetectorParams:
         CUSUM drift :math:`\\kappa` (in standard deviations of the innovation).
     residual_h : float
         CUSUM threshold (in standard deviations); sets the false-alarm rate.
+    residual_h_relearned : float or None
+        Threshold for a detector whose reference was relearned from little data (after a
+        retrain the supervisor primes a fresh detector with about a minute of the vessel as
+        it is now, with the nominal data as a down-weighted prior: a reference model that is
+        less certain, whose innovations are larger where the vessel later goes); ``None``:
+        ``residual_h``. Set by the supervisor's calibration
+        (:func:`~c3d_asv.control.supervisor.calibrated_detector`).
     gap : int
         Samples a pair waits before it joins the reference (so that a change is not
         learnt before it can be detected), also applied to the innovation variance.
@@ -207,6 +214,7 @@ class DetectorParams:
     observer_gain: float = 0.3
     residual_drift: float = 1.0
     residual_h: float = 12.0
+    residual_h_relearned: float | None = None
     gap: int = 50
     refit_every: int = 50
     min_reference: int = 300
@@ -267,6 +275,8 @@ class DetectorParams:
         _num("observer_gain", self.observer_gain, 0.0, strict=True, hi=1.0)
         _num("residual_drift", self.residual_drift, 0.0, strict=False)
         _num("residual_h", self.residual_h, 0.0, strict=True, hi=math.inf)
+        if self.residual_h_relearned is not None:
+            _num("residual_h_relearned", self.residual_h_relearned, 0.0, strict=True, hi=math.inf)
         _int("gap", self.gap, 1)
         _int("refit_every", self.refit_every, 1)
         _int("min_reference", self.min_reference, 1)
@@ -296,8 +306,8 @@ class DetectorParams:
         for k in ("state_scale", "input_scale", "tests"):
             if out[k] is not None:
                 out[k] = list(out[k])
-        for k in ("c2", "cusum_h", "residual_h", "c1"):
-            if math.isinf(out[k]):
+        for k in ("c2", "cusum_h", "residual_h", "c1", "residual_h_relearned"):
+            if out[k] is not None and math.isinf(out[k]):
                 out[k] = "inf"
         out["lift"] = self.lift is not None
         out["input_map"] = self.input_map is not None
