@@ -29,7 +29,9 @@ the filter gave 0.954 against 0.871 without it for the oracle cascade, 0.927 aga
 for C3D nominal and 1.888 against 1.589 for the PID: with the paper's 0.18 m fixes the
 errors come from the lateral drift of an underactuated hull, not from the position noise.
 It is there for position fixes noisier than the paper's (``CascadeParams.pose_filter``,
-used by the cascade and the PID alike).
+used by the cascade and the PID alike): with 1 m of position noise on the ``nominal`` test
+(seeds 1000-1001) it took C3D nominal's mean heading error from 9.7 deg to 1.1 deg (distance
+0.76 -> 0.85 m) and the PID's from 53 deg to 5.0 deg (distance 1.84 -> 1.33 m).
 """
 
 from __future__ import annotations
