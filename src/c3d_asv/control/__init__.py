@@ -13,6 +13,7 @@ from c3d_asv.control.base import Controller, Event
 from c3d_asv.control.cascade import CascadeController, CascadeParams
 from c3d_asv.control.factory import CONTROLLER_NAMES, ControllerSettings, make_controller
 from c3d_asv.control.lqr import KoopmanLQR, KoopmanLQRParams, LinearLiftedModel
+from c3d_asv.control.navigation import PoseFilter, PoseFilterParams
 from c3d_asv.control.oracle import OracleController, OracleModel, OracleParams
 from c3d_asv.control.outer import LyapunovOuterLoop, OuterLoopParams
 from c3d_asv.control.pid import PIDController, PIDParams
@@ -44,6 +45,8 @@ __all__ = [
     "OuterLoopParams",
     "PIDController",
     "PIDParams",
+    "PoseFilter",
+    "PoseFilterParams",
     "SupervisorParams",
     "make_controller",
     "nominal_model",
