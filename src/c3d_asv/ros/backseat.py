@@ -337,9 +337,26 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True) -> Contr
             settings = dataclasses.replace(settings,
                                            supervisor=dataclasses.replace(settings.supervisor, deterministic=False))
         controller = make_controller(spec, plant=plant, settings=settings)
+        _warm_up(controller, control_dt=float(getattr(plant, "control_dt", 0.1)))
     if not isinstance(controller, Controller):
         raise C3DInputError(f"--controller {spec!r}: built a {type(controller).__name__}, not a Controller")
     return controller
+
+
+def _warm_up(controller, *, control_dt: float, steps: int = 3) -> None:
+    """A few commands on a made-up state, then a reset, before any subscription.
+
+    The first call of the compiled kernels (lifting, detector, simulator-side numba code)
+    compiles or loads them, about 2.5 s on a fresh install: done here, the node's first real
+    states are answered at once instead of being lost to the compilation.
+    """
+    from c3d_asv.vessel.observation import Observation
+
+    controller.reset(goal=(10.0, 5.0, 0.5))
+    for k in range(steps):
+        t = k * control_dt
+        controller.command(Observation(t, np.zeros(3), np.array([0.1, 0.0, 0.0]), t, t))
+    controller.reset(goal=(0.0, 0.0, 0.0))
 
 
 # ---------------------------------------------------------------------------------- the node
