@@ -15,6 +15,15 @@ supervisor by default), the supervisor states seen during the measurement and th
 load average of the machine (the tail is sensitive to other processes competing for the CPU).
 The states come from the nominal scenario's simulator closed on the returned commands. Goal:
 median <= 2 ms, p99 <= 10 ms.
+
+On the project's 2-core virtual machine the median is about 1 ms; the p99 is not stable:
+5-25 ms from run to run, with or without other load (three runs on an idle machine, load
+0.2-0.5: 17.2, 21.9, 24.8 ms; 300-state runs 15-41 ms with a spike roughly every second at
+random). The slow samples are threads that wait runnable for 10-70 ms before they run
+(measured with per-thread run-queue times); with two idle-priority busy loops keeping both
+virtual CPUs awake one 300-state run gave 7.9 ms and two full runs 24.8 and 14.4 ms. The
+code path itself takes well under a millisecond (``c3d bench control``: 45 us per C3D step;
+the states and commands are published in the calling thread, no queue thread hop).
 """
 
 from __future__ import annotations
