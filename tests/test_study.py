@@ -137,6 +137,8 @@ def test_goal_rows_are_measured_and_judged(study):
     a = res["summary"]["motor_rudder_load"]["c3d"]["mean_distance_error_m"]["mean"]
     b = res["summary"]["motor_rudder_load"]["pid"]["mean_distance_error_m"]["mean"]
     assert imp["pass"] is ((1 - a / b) >= 0.4)
+    o = res["summary"]["motor_rudder_load"]["oracle"]["mean_distance_error_m"]["mean"]
+    assert imp["note"] == f"for reference, `oracle` (true model): motor_rudder_load {100 * (1 - o / b):.0f} % below"
     paper = {r["claim"]: r for r in res["paper"]}
     assert paper["detection delay, real_motor"]["paper"] == "6.6 s"
     assert paper["detection delay, real_motor"]["holds"] is True

@@ -279,13 +279,18 @@ def evaluate_goals(results: dict[str, Any], *, goals: StudyGoals = StudyGoals(),
             measured = f"worst {_f(worst, unit)} ({wt})" if worst is not None else "n/a"
             if missing:
                 measured += f"; not scored: {', '.join(missing)}"
-            rows.append(_row(goal, measured, (not missing) and worst < lim))
+            rows.append(_row(goal, measured, (not missing) and worst < lim,
+                             _oracle_worst_note(summary, members, goals.oracle, stat, unit, c)))
     # improvement over the baselines and closeness to the oracle
     members = [t for t in _group_tests(groups, goals.improvement_group, tests) if t in changed_tests]
     for base in goals.baselines:
         goal = (f"`{c}` at least {goals.min_improvement:.0%} below `{base}` in mean distance error "
                 f"in every changed {goals.improvement_group} test")
-        rows.append(_improvement_row(goal, summary, members, c, base, goals.min_improvement))
+        row = _improvement_row(goal, summary, members, c, base, goals.min_improvement)
+        if goals.oracle != c and all(goals.oracle in summary.get(t, {}) for t in members) and members:
+            ref = _improvement_row(goal, summary, members, goals.oracle, base, goals.min_improvement)
+            row["note"] = f"for reference, `{goals.oracle}` (true model): {ref['measured']}"
+        rows.append(row)
     goal = (f"`{c}` within {goals.oracle_tolerance:.0%} of `{goals.oracle}` in mean distance error "
             f"in every changed {goals.improvement_group} test")
     ratios = {}
@@ -336,6 +341,17 @@ def evaluate_goals(results: dict[str, Any], *, goals: StudyGoals = StudyGoals(),
     else:
         rows.append(_row(goal, measured, timing["total_wall_s"] <= goals.wall_limit_s))
     return rows
+
+
+def _oracle_worst_note(summary, members, oracle: str, stat: str, unit: str, c: str) -> str:
+    """``"for reference, `oracle` worst ..."`` when the oracle ran every one of ``members``."""
+    if oracle == c or not members or not all(oracle in summary.get(t, {}) for t in members):
+        return ""
+    vals = {t: _stat(summary, t, oracle, stat) for t in members}
+    if any(v is None for v in vals.values()):
+        return ""
+    wt = max(vals, key=lambda t: vals[t])
+    return f"for reference, `{oracle}` (true model): worst {_f(vals[wt], unit)} ({wt})"
 
 
 def _improvement_row(goal, summary, members, c, base, need) -> dict[str, Any]:
