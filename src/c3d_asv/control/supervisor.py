@@ -1028,6 +1028,10 @@ class C3DSupervisor:
                     candidates += [("rehearsal_s", float(s)) for s in rehearsal]
                 has_nominal = nominal is not None and len(nominal) > 0
                 for kind, amount in candidates:
+                    method = "refit" if kind == "prior_weight" else "retrain"
+                    if not callable(getattr(old, method, None)):
+                        res["candidates"].append({kind: amount, "error": f"the model has no {method}()"})
+                        continue
                     try:
                         if kind == "prior_weight":
                             new = old.refit(train, prior=nominal if has_nominal else None, prior_weight=amount)
