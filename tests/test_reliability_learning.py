@@ -176,3 +176,21 @@ def test_a_retrained_model_without_a_stabilising_lqr_is_refused(validate):
         solve_gain(A=broken.A, B=broken.B, C=broken.C, params=KoopmanLQRParams())
     sup, res = _run(model=_RetrainsToUnstabilisable(nominal), validate=validate)
     _check_kept_and_station(sup, res, reason="stabilising")
+
+
+class _NoRefit:
+    """A model that can be retrained but not refitted (e.g. one of the user's own)."""
+
+    def __init__(self, dkr) -> None:
+        self._dkr = dkr
+
+    def __getattr__(self, name):
+        if name == "refit":
+            raise AttributeError(name)
+        return getattr(self._dkr, name)
+
+
+def test_a_model_that_cannot_refit_is_refused_by_name():
+    nominal, _ = rs.small_nominal()
+    sup, res = _run(model=_NoRefit(nominal), adaptation="refit")
+    _check_kept_and_station(sup, res, reason="has no refit()")
