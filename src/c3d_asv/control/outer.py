@@ -148,8 +148,9 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     1.680, 1.684 with (3 m, 6.5 m) and 1.708; lookahead 2 m / 4.5 m with 6.5 m: 1.698 /
     1.742; on seeds 1000-1047 (96 problems) 1.709 (6.5 m), 1.703 (8 m), 1.802 (10 m). Pooled
     over the 160 problems 6.5 m and 8 m are equal within the noise (1.699 and 1.705); the
-    larger (the smaller change of the paper's law) is the default. The whole-run VRX score gets slightly worse on the tuning problems
-    (3.37 -> 3.60 on seeds 1048-1079): the longer path arrives later. The PID baseline
+    larger (the smaller change of the paper's law) is the default. The whole-run VRX score
+    gets slightly worse on the tuning problems (3.37 -> 3.60 on seeds 1048-1079): the longer
+    path arrives later. The PID baseline
     (:mod:`c3d_asv.control.pid`) steers to the same aim point (tuning objective 3.14 ->
     2.76 on seeds 1048-1079).
 

@@ -20,8 +20,8 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   milliseconds; candidates ``prior_weights``); ``adaptation="retrain"`` warm-starts the
   network itself (``DeepKoopman.retrain``, the paper's retrain; candidates ``rehearsal_s``:
   the new data alone and the new data plus some of the nominal data, which keeps the lifting
-  sane where a short excitation does not reach). A candidate counts only if the cascade designed on it
-  passes a closed-loop station-keeping simulation on the model itself
+  sane where a short excitation does not reach). A candidate counts only if the cascade
+  designed on it passes a closed-loop station-keeping simulation on the model itself
   (:func:`validate_in_simulation`: Algorithm 1's "validate the cascade controller in
   simulation"; no other simulator of the changed vessel exists on board); the best of those
   on held-out new data (the last ``holdout_fraction`` of the excitation, not used for
