@@ -257,3 +257,35 @@ def test_relearned_detector_gets_its_own_calibrated_threshold(nominal):
     _run(ctl, Simulator(), goal=(8.0, 4.0, 0.5), steps=400, trigger_at=20)
     assert "detector_reset" in [e.kind for e in ctl.events]
     assert ctl.detector.params.residual_h == 2e6
+
+
+def test_default_refit_learns_a_changed_vessel_in_closed_loop(nominal):
+    """With the default relearning (closed-form refit from 15 s of dithered closed-loop data), a
+    manual retrain on a vessel whose starboard motor is at half efficiency is accepted, and the
+    swapped-in model predicts closed-loop data of that vessel from another run (another seed,
+    the nominal cascade steering) better than the nominal model does."""
+    from c3d_asv.koopman import TransitionSet, prediction_rmse
+
+    _, _, cache = nominal
+    model, data = nominal_model(vessel=wamv16(), training=NominalTraining(), cache_dir=cache)  # the default one
+    change = (MotorEfficiency(time_s=0.0, side="starboard", factor=0.5),)
+    ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=replace(SupervisorParams(), detector=QUIET))
+    _run(ctl, Simulator(changes=change), goal=(10.0, 5.0, 0.4), steps=300, trigger_at=50)
+    done = [e for e in ctl.events if e.kind == "retrain_done"]
+    assert len(done) == 1 and done[0].detail["accepted"] is True, done[0].detail
+    assert ctl.model_version == 1 and ctl.model is not model
+    # independent closed-loop data of the changed vessel
+    cascade = CascadeController(model=model.to_fast())
+    sim = Simulator(changes=change)
+    obs = sim.reset(seed=77, initial_pose=(2.0, -3.0, 1.0))
+    cascade.reset(goal=(-6.0, 8.0, -0.5))
+    t, nu, a = [obs.t], [obs.nu.copy()], []
+    for _ in range(400):
+        a.append(cascade.command(obs))
+        obs = sim.step(a[-1])
+        t.append(obs.t)
+        nu.append(obs.nu.copy())
+    held_out = TransitionSet.from_trajectory(t=np.array(t), nu=np.array(nu), a=np.array(a))
+    old = prediction_rmse(model, held_out, horizons=(20,))[20]
+    new = prediction_rmse(ctl.model, held_out, horizons=(20,))[20]
+    assert new < 0.95 * old, (new, old)
