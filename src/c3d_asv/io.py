@@ -1,7 +1,10 @@
-"""Atomic file writes: a result or model is either absent or complete, never half-written."""
+"""Files: atomic writes (a result or model is either absent or complete, never half-written)
+and the digest of the package's own source that keys cached results."""
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import os
 import tempfile
@@ -9,7 +12,23 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_savefig"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_savefig", "source_digest"]
+
+
+@functools.lru_cache(maxsize=None)
+def source_digest(folders: tuple[str, ...]) -> str:
+    """Hex digest (16 characters) of the ``*.py`` files in these sub-packages of ``c3d_asv``.
+
+    Part of every cache key (nominal models, detector calibrations, study runs), so that a
+    result made by other code is recomputed, not reused.
+    """
+    root = Path(__file__).parent
+    h = hashlib.sha256()
+    for folder in folders:
+        for f in sorted((root / folder).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def atomic_write(path: str | Path, writer: Callable[[Any], None], *, mode: str = "wb") -> Path:

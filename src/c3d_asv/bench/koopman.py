@@ -88,7 +88,7 @@ def _edmdc_selected(train, *, affine: bool = False, delay: int = 0) -> EDMDc:
     return EDMDc(EDMDcParams(degree=degree, affine=affine, input_delay_steps=delay)).fit(train)
 
 
-def _motor_retrain_data(seconds: float, seed: int, scenario: str = "motor"):
+def _changed_data(seconds: float, seed: int, scenario: str = "motor"):
     sc = load_scenario(scenario)
     plant = sc.make_plant(changes=True, faults=False)
     t_change = max(sc.change_times_s, default=0.0)
@@ -111,10 +111,10 @@ def _relearning(model: DeepKoopman, nominal_train, *, quick: bool) -> dict:
     """
     out: dict = {}
     for name in ("motor", "motor_rudder", "motor_rudder_load"):
-        test = _motor_retrain_data(120.0, seed=78, scenario=name)
+        test = _changed_data(120.0, seed=78, scenario=name)
         row = {"nominal": round(prediction_rmse(model, test, horizons=(100,))[100], 4)}
         for seconds in ((15.0,) if quick else (15.0, 60.0)):
-            data = _motor_retrain_data(seconds, seed=77, scenario=name)
+            data = _changed_data(seconds, seed=77, scenario=name)
             t0 = time.perf_counter()
             refit = model.refit(data, prior=nominal_train, prior_weight=0.3)
             wall_refit = time.perf_counter() - t0
@@ -195,7 +195,7 @@ def _run(*, quick: bool) -> dict:
         for name, model in fitted.items():
             results[name].append(prediction_rmse(model, test, horizons=_HORIZONS))
 
-    retrain_data = _motor_retrain_data(60.0, seed=77)
+    retrain_data = _changed_data(60.0, seed=77)
     retrain_walls, ham_retrain_walls = [], []
     for model in models[: 1 if quick else 3]:
         t0 = time.perf_counter()

@@ -76,6 +76,7 @@ from c3d_asv.control.cascade import CascadeController, CascadeParams, observatio
 from c3d_asv.control.lqr import KoopmanLQRParams, solve_gain
 from c3d_asv.control.outer import OuterLoopParams
 from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError, RiccatiError, ScenarioError
+from c3d_asv.io import source_digest
 
 __all__ = [
     "STATION_KEEPING",
@@ -185,25 +186,10 @@ def _jsonable(obj: Any) -> Any:
     return repr(obj)
 
 
-def _code_digest(folders: tuple[str, ...] = ("vessel", "excitation", "koopman")) -> str:
-    """Digest of the source of the modules that produce a cached result (by default those of a
-    nominal model: simulator, excitation, data, learning), so a cache entry made by other code
-    is not reused."""
-    import c3d_asv
-
-    root = Path(c3d_asv.__file__).parent
-    h = hashlib.sha256()
-    for folder in folders:
-        for f in sorted((root / folder).glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
-
-
 def training_key(*, vessel, training: NominalTraining, control_dt: float, physics_dt: float) -> str:
     """Hex digest identifying a nominal model: vessel, data, training settings, periods, code."""
     dkr, rw = training.resolved(vessel=vessel, control_dt=control_dt)
-    payload = {"format": _CACHE_FORMAT, "code": _code_digest(), "vessel": _jsonable(vessel),
+    payload = {"format": _CACHE_FORMAT, "code": source_digest(("vessel", "excitation", "koopman")), "vessel": _jsonable(vessel),
                "duration_s": training.duration_s,
                "seed": training.seed, "dkr": _jsonable(dkr), "excitation": _jsonable(rw),
                "control_dt": repr(float(control_dt)), "physics_dt": repr(float(physics_dt))}
@@ -375,7 +361,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     path = None
     if cache_key is not None:
         payload = {"format": _CACHE_FORMAT, "model": cache_key, "base": _jsonable(_detector_fields(base)),
-                   "code": _code_digest(("control", "detection")),
+                   "code": source_digest(("control", "detection")),
                    "calibration": _jsonable(calibration), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
                    "relearn": [relearn_prime_s, relearn_prior_weight],
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
@@ -422,23 +408,25 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
 
 
 def _relearned_threshold(params, nominal_data, monitored, *, prime_s: float, prior_weight: float,
-                         target_per_hour: float, block_s: float = 60.0, margin: float = 1.1) -> float:
+                         target_per_hour: float) -> float:
     """Residual threshold of a relearned detector (see :func:`calibrated_detector`)."""
     from c3d_asv.detection import ResidualChangeDetector
-    from c3d_asv.detection.calibration import _block_maxima, gumbel_threshold
+    from c3d_asv.detection.calibration import threshold_for_rate
 
-    if "residual" not in params.tests:
+    if "residual" not in params.tests or not monitored:
         return params.residual_h
-    free = replace(params, residual_h=math.inf, tests=("residual",))
+    free = ResidualChangeDetector(replace(params, residual_h=math.inf, tests=("residual",)))
+    use_prior = prior_weight > 0.0 and nominal_data is not None and len(nominal_data) > 0
+    if use_prior:
+        free.prime(_streams(nominal_data))  # once; each run starts from a copy
     series = []
     for st in monitored:
         k = int(round(prime_s / st.dt))
         if st.n_steps <= k + 1:
             continue
-        det = ResidualChangeDetector(free)
+        det = free.copy()
         try:
-            if prior_weight > 0.0 and nominal_data is not None and len(nominal_data):
-                det.prime(_streams(nominal_data))
+            if use_prior:
                 det.discount_reference(weight=min(1.0, prior_weight * k / len(nominal_data)))
             det.prime([(st.nu[:k + 1], st.a[:k])])
         except (C3DInputError, ArithmeticError):
@@ -451,15 +439,8 @@ def _relearned_threshold(params, nominal_data, monitored, *, prime_s: float, pri
         series.append(vals)
     if not series:
         return params.residual_h
-    block = max(1, int(round(block_s / monitored[0].dt)))
-    maxima, warm = _block_maxima(series, block)
-    if maxima.size == 0:
-        return params.residual_h
-    thr, _, _ = gumbel_threshold(maxima, exceed_prob=target_per_hour * block * monitored[0].dt / 3600.0)
-    observed = max((float(np.nanmax(v)) for v in series if np.isfinite(v).any()), default=-math.inf)
-    if math.isfinite(observed) and target_per_hour * warm * monitored[0].dt / 3600.0 < 1.0:
-        thr = max(thr, observed * margin)
-    return float(max(thr, params.residual_h))
+    thr, _, _, n_maxima, _, _ = threshold_for_rate(series, dt=monitored[0].dt, target_per_hour=target_per_hour)
+    return params.residual_h if n_maxima == 0 else float(max(thr, params.residual_h))
 
 
 def _jsonable_plain(d: dict[str, Any]) -> dict[str, Any]:
@@ -754,6 +735,7 @@ class C3DSupervisor:
                                          name=name)
         self._detector_params = supervisor.detector if supervisor.detector is not None else DetectorParams()
         self._detector_class = CompositeDetector
+        self._prior_detector = self._primed_prior_detector()
         self.events: list[Event] = []
         self._job: _Job | None = None
         self.reset(goal=(0.0, 0.0, 0.0))
@@ -1133,26 +1115,40 @@ class C3DSupervisor:
             job.thread.join()
 
     # -- helpers --------------------------------------------------------------------------
-    def _new_detector(self, datasets, *, relearned: bool = False) -> None:
+    def _relearned_params(self):
+        """Detector settings after a retrain: the threshold calibrated for a relearned reference."""
         params = self._detector_params
-        if relearned and getattr(params, "residual_h_relearned", None) is not None:
-            # a reference relearned from a minute of data: the threshold calibrated for that
+        if getattr(params, "residual_h_relearned", None) is not None:
             params = replace(params, residual_h=params.residual_h_relearned)
+        return params
+
+    def _primed_prior_detector(self):
+        """A relearned-settings detector primed with the nominal data, built once here so that
+        the control loop only copies it after a retrain (priming takes tens of ms); None
+        without a prior."""
+        nominal = self._nominal_data
+        if not (self.params.detector_prior_weight > 0.0 and nominal is not None and len(nominal)):
+            return None
+        det = self._detector_class(self._relearned_params())
+        try:
+            det.prime(_streams(nominal))
+        except (C3DInputError, ArithmeticError):
+            return None
+        return det
+
+    def _new_detector(self, datasets, *, relearned: bool = False) -> None:
+        params = self._relearned_params() if relearned else self._detector_params
         self.detector = self._detector_class(params)
         streams = []
         for data in datasets:
             if data is not None and len(data):
                 streams.extend(_streams(data))
-        prior = self.params.detector_prior_weight
-        nominal = self._nominal_data
-        if relearned and prior > 0.0 and nominal is not None and len(nominal) and streams:
+        if relearned and self._prior_detector is not None and streams:
             # the nominal data as a down-weighted prior of the relearned reference
             n_new = sum(len(a) for _, a in streams)
-            try:
-                self.detector.prime(_streams(nominal))
-                self.detector.discount_reference(weight=min(1.0, prior * n_new / len(nominal)))
-            except (C3DInputError, ArithmeticError):
-                self.detector = self._detector_class(params)
+            self.detector = self._prior_detector.copy()
+            self.detector.discount_reference(
+                weight=min(1.0, self.params.detector_prior_weight * n_new / len(self._nominal_data)))
         if streams:
             try:
                 self.detector.prime(streams)

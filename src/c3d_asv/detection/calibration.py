@@ -41,7 +41,7 @@ from c3d_asv.detection.tracking import TrackingErrorDetector
 from c3d_asv.errors import DetectorInputError
 
 __all__ = ["NominalStream", "CalibrationReport", "TestCalibration", "calibrate",
-           "calibration_report", "gumbel_threshold", "record_statistics"]
+           "calibration_report", "gumbel_threshold", "record_statistics", "threshold_for_rate"]
 
 _EULER = 0.5772156649015329
 
@@ -278,6 +278,39 @@ def _block_maxima(series: Sequence[np.ndarray], block: int) -> tuple[np.ndarray,
     return np.asarray(maxima), warm
 
 
+def threshold_for_rate(series: Sequence[np.ndarray], *, dt: float, target_per_hour: float,
+                       block_s: float = 60.0, margin: float = 1.1) -> tuple[float, float, float, int, float, float]:
+    """Threshold of a decision statistic for ``target_per_hour`` false alarms (module notes 2-3).
+
+    Parameters
+    ----------
+    series : sequence of numpy.ndarray
+        The statistic along each monitored stream (NaN where it could not alarm).
+    dt : float
+        Sample period, s.
+    target_per_hour : float
+        False alarms per hour.
+    block_s, margin : float
+        Block length of the maxima, s, and the factor on the largest observed value that
+        floors the threshold when the monitored time allows less than one alarm.
+
+    Returns
+    -------
+    (threshold, mu, beta, n_maxima, hours, observed) : tuple
+        The threshold, the Gumbel fit, the number of block maxima, the monitored (warm)
+        hours and the largest observed value (``-inf`` if none).
+    """
+    block = max(1, int(round(block_s / dt)))
+    maxima, warm = _block_maxima(series, block)
+    hours = warm * dt / 3600.0
+    finite = [v[np.isfinite(v)] for v in series]
+    observed = max((float(v.max()) for v in finite if v.size), default=-math.inf)
+    thr, mu, beta = gumbel_threshold(maxima, exceed_prob=target_per_hour * block * dt / 3600.0)
+    if math.isfinite(observed) and target_per_hour * hours < 1.0:
+        thr = max(thr, observed * margin if observed > 0 else observed + 1e-9)
+    return thr, mu, beta, int(maxima.size), hours, observed
+
+
 def _scales(streams: Sequence[NominalStream]) -> tuple[tuple[float, ...], tuple[float, ...]]:
     nu = np.vstack([s.nu for s in streams])
     a = np.vstack([s.a for s in streams])
@@ -382,26 +415,18 @@ def calibration_report(
         best = min(delay_scores, key=delay_scores.get)
         params = dataclasses.replace(params, input_delay_steps=best)
     stats = record_statistics(params, prime, monitor)
-    block = max(1, int(round(block_s / dt)))
-    q = rate * block * dt / 3600.0
     fields_of = {"residual": "residual_h", "theta": "cusum_h" if params.rule == "cusum" else "c1",
                  "tracking": "c2"}
     results = []
     updates: dict = {}
     for test, series in stats.items():
-        maxima, warm = _block_maxima(series, block)
-        hours = warm * dt / 3600.0
-        finite = [v[np.isfinite(v)] for v in series]
-        observed = max((float(v.max()) for v in finite if v.size), default=-math.inf)
-        thr, mu, beta = gumbel_threshold(maxima, exceed_prob=q)
-        if math.isfinite(observed) and rate * hours < 1.0:
-            floor = observed * margin if observed > 0 else observed + 1e-9
-            thr = max(thr, floor)
+        thr, mu, beta, n_maxima, hours, observed = threshold_for_rate(
+            series, dt=dt, target_per_hour=rate, block_s=block_s, margin=margin)
         if test == "tracking" and not (math.isfinite(observed) and observed > 0):
             thr = params.c2  # no tracking errors in the data: keep the given threshold
         if test != "tracking":
             thr = max(thr, 1e-9)
-        results.append(TestCalibration(test, fields_of[test], float(thr), int(maxima.size), hours,
+        results.append(TestCalibration(test, fields_of[test], float(thr), n_maxima, hours,
                                        observed, mu, beta))
         updates[fields_of[test]] = float(thr)
     params = dataclasses.replace(params, **updates)

@@ -27,7 +27,6 @@ system.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import importlib
 import json
@@ -45,7 +44,7 @@ from c3d_asv import __version__
 from c3d_asv.errors import C3DInputError
 from c3d_asv.experiments.executors import Executor, SerialExecutor
 from c3d_asv.experiments.scenario import Scenario, load_scenario
-from c3d_asv.io import atomic_write, atomic_write_json
+from c3d_asv.io import atomic_write, atomic_write_json, source_digest
 
 __all__ = [
     "PAPER_TESTS",
@@ -280,19 +279,10 @@ def _scenario_key(scenario: Scenario) -> str:
     return repr(replace(scenario, source=""))
 
 
-@functools.lru_cache(maxsize=1)
 def _code_digest() -> str:
     """Digest of the source that produces a run (simulator, learning, detection, control,
     scoring), so that a run stored by other code is recomputed, not reused."""
-    import c3d_asv
-
-    root = Path(c3d_asv.__file__).parent
-    h = hashlib.sha256()
-    for folder in ("vessel", "excitation", "koopman", "detection", "control", "experiments"):
-        for f in sorted((root / folder).glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    return source_digest(("vessel", "excitation", "koopman", "detection", "control", "experiments"))
 
 
 def _run_key(*, scenario: Scenario, controller: str, seed: int, duration_s: float, factory: str, quick: bool) -> str:
