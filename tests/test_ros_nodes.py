@@ -149,8 +149,13 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
             master.set_param("/use_sim_time", True)
         recorder = master.spawn(["rosbag", "record", "-O", str(bag), "/clock", *TOPICS.values()], name="rosbag")
         master.wait_for(subscribed=[TOPICS["odom"], TOPICS["left"], TOPICS["status"]], by=recorder, timeout_s=30)
+        # the gate's margins are in simulated seconds: 0.5 s of the wall clock, as on a boat (the
+        # /clock and the states reach the backseat on separate threads, which this machine may
+        # hold for tens of milliseconds)
+        margins = ["--timeout", str(0.5 * speed), "--max-future", str(0.5 * speed)] if speed is not None else []
         backseat = master.spawn(ros_node_argv("backseat", "--controller", controller, "--scenario", backseat_scenario,
-                                         *sim, "--mode", mode, *backseat_args), name="backseat", extra_env=env)
+                                         *sim, "--mode", mode, *margins, *backseat_args), name="backseat",
+                                extra_env=env)
         # the recorder must be connected to the backseat's outputs before the run starts
         master.wait_for_connections(node="/c3d_backseat", topics=[TOPICS["left"], TOPICS["right"], TOPICS["status"]],
                                     timeout_s=60, by=backseat)

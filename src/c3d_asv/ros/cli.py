@@ -160,9 +160,13 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     b.add_argument("--rate", type=_positive_float, default=None,
                    help="control rate, Hz (default: the scenario's, else 10)")
     b.add_argument("--timeout", type=_positive_float, default=0.5,
-                   help="no valid state for this long -> zero thrust, s (default 0.5)")
+                   help="no valid state for this long -> zero thrust, s on the node's clock (default 0.5; "
+                        "under simulated time running k times faster than the wall clock, 0.5 k keeps the "
+                        "same wall-clock margin)")
     b.add_argument("--max-future", type=_positive_float, default=0.5,
-                   help="largest accepted lead of a state stamp over the clock, s (default 0.5)")
+                   help="largest accepted lead of a state stamp over the clock, s on the node's clock "
+                        "(default 0.5; scale it as --timeout under accelerated simulated time: the /clock "
+                        "and the state topics arrive on separate threads)")
     b.add_argument("--watchdog-hz", type=_positive_float, default=20.0, help="fail-safe check rate, Hz")
     b.add_argument("--status-hz", type=_positive_float, default=2.0, help="status rate, Hz")
     b.add_argument("--twist-frame", choices=("world", "body"), default="world",
