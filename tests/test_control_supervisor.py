@@ -289,3 +289,30 @@ def test_default_refit_learns_a_changed_vessel_in_closed_loop(nominal):
     old = prediction_rmse(model, held_out, horizons=(20,))[20]
     new = prediction_rmse(ctl.model, held_out, horizons=(20,))[20]
     assert new < 0.95 * old, (new, old)
+
+
+def test_detector_calibrated_in_the_operating_weather_raises_no_alarm_in_a_gale(nominal, tmp_path):
+    """In a 7 m/s wind (the tuning problems blow 0-4 m/s) the detector calibrated in the tuning
+    breezes takes the wind for a change of the unchanged vessel; calibrated in the plant's own
+    weather (``DetectorCalibration.weather="operating"``) it does not, while the cascade holds
+    station the same (closed loop on the simulator, default nominal model)."""
+    from c3d_asv.control.tuning import calibration_case, tuning_case
+    from c3d_asv.experiments.run import run_scenario
+    from c3d_asv.experiments.scenario import builtin_text, load_scenario
+
+    _, _, cache = nominal
+    path = tmp_path / "gale.toml"
+    path.write_text(builtin_text("nominal").replace("speed_mps = 2.0", "speed_mps = 7.0"))
+    scenario = load_scenario(path)
+    assert calibration_case(1000, environment=scenario.environment) != tuning_case(1000)
+    out = {}
+    for weather in ("tuning", "operating"):
+        plant = scenario.make_plant()
+        settings = ControllerSettings(calibration=DetectorCalibration(weather=weather))
+        ctl = make_controller("c3d", plant=plant, settings=settings, cache_dir=cache)
+        out[weather] = run_scenario(scenario, ctl, seed=21, duration_s=120.0, plant=plant).metrics
+    assert out["tuning"]["detection_times_s"], out["tuning"]["detection_times_s"]
+    assert out["operating"]["detection_times_s"] == [] and out["operating"]["false_alarms"] == 0
+    assert out["operating"]["mean_distance_error_m"] < 2.5
+    with pytest.raises(ScenarioError, match="calibration.weather"):
+        DetectorCalibration(weather="storm")

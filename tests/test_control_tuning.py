@@ -34,3 +34,34 @@ def test_changed_cases_are_reproducible_and_in_the_documented_ranges():
 def test_evaluation_seeds_are_refused(seed):
     with pytest.raises(ScenarioError):
         changed_tuning_case(seed)
+
+
+def test_calibration_cases_take_the_operating_weather_and_keep_the_tuning_problems_otherwise():
+    from dataclasses import replace
+
+    from c3d_asv.control.tuning import calibration_case
+    from c3d_asv.vessel import Current, Environment, WaveDrift, Wind
+
+    breeze = Environment(wind=Wind(speed_mps=2.0, direction_deg=190.0))
+    for seed in range(1000, 1010):
+        assert calibration_case(seed) == tuning_case(seed)
+        assert calibration_case(seed, environment=breeze) == tuning_case(seed)
+    gale = Environment(wind=Wind(speed_mps=8.0, direction_deg=30.0, gust_std_mps=0.7, gust_tau_s=3.0),
+                       waves=WaveDrift(enabled=True, amplitude_m=0.2, direction_deg=50.0),
+                       current=Current(speed_mps=0.3, direction_deg=-60.0))
+    speeds = []
+    for seed in range(1000, 1040):
+        base, case = tuning_case(seed), calibration_case(seed, environment=gale)
+        assert (case.goal, case.initial_pose, case.changes) == (base.goal, base.initial_pose, base.changes)
+        w = case.environment.wind
+        assert w.direction_deg == base.environment.wind.direction_deg      # random directions stay
+        assert w.speed_mps == pytest.approx(base.environment.wind.speed_mps * 2.5)  # [0, 4] -> [0, 10] m/s
+        assert (w.gust_std_mps, w.gust_tau_s) == (0.7, 3.0)
+        # waves and current keep their directions relative to the wind
+        assert case.environment.waves.direction_deg - w.direction_deg == pytest.approx(20.0)
+        assert case.environment.current.direction_deg - w.direction_deg == pytest.approx(-90.0)
+        assert replace(case.environment.waves, direction_deg=50.0) == gale.waves
+        speeds.append(w.speed_mps)
+    assert max(speeds) > 8.0 and min(speeds) < 4.0
+    with pytest.raises(ScenarioError, match="environment"):
+        calibration_case(1000, environment="gale")

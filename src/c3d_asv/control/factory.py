@@ -119,7 +119,9 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
                                   outer=settings.outer, lqr=settings.lqr, vessel=vessel, control_dt=control_dt,
                                   physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key,
                                   relearn_prime_s=sup.excitation_s + sup.relearn_s,
-                                  relearn_prior_weight=sup.detector_prior_weight)
+                                  relearn_prior_weight=sup.detector_prior_weight,
+                                  environment=getattr(plant, "environment", None)
+                                  if settings.calibration.weather == "operating" else None)
         sup = replace(sup, detector=det)
     return C3DSupervisor(model=model, nominal_data=data, outer=settings.outer, lqr=settings.lqr,
                          cascade=settings.cascade, supervisor=sup, control_dt=control_dt, name="c3d")

@@ -277,6 +277,19 @@ class DetectorCalibration:
         First tuning seed.
     max_delay_steps : int
         Input delays 0..max tried for the residual test, control periods.
+    weather : {"tuning", "operating"}
+        The weather of the monitored runs. ``"tuning"`` (default): the tuning problems'
+        breezes of 0-4 m/s from random directions, the same for every vessel. ``"operating"``:
+        the environment of the plant the controller is built for
+        (:func:`~c3d_asv.control.tuning.calibration_case`: its wind range, gusts, waves and
+        current, from random directions), so that weather harsher than the tuning problems is
+        not taken for a change of the vessel; a detector calibrated in a gale is, in turn, far
+        less sensitive there. Measured (seed 11, nominal WAM-V 16 in a 7 m/s wind, C3D):
+        ``"tuning"`` alarmed at 3.5 s on the unchanged vessel, ``"operating"`` not at all
+        (threshold 706 against 8.2). In the study's lake tests (gusts 0.5 m/s, chop) it gave
+        a nominal threshold of 13.0 against 8.2 and no fewer false alarms after the retrains
+        (24 against 19 in 20 runs): those come from the nominal prior of the relearned
+        detector describing the trimmed vessel badly, not from the weather.
     """
 
     enabled: bool = True
@@ -285,10 +298,13 @@ class DetectorCalibration:
     run_s: float = 150.0
     first_seed: int = 1000
     max_delay_steps: int = 6
+    weather: str = "tuning"
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ScenarioError("calibration.enabled: must be true or false")
+        if self.weather not in ("tuning", "operating"):
+            raise ScenarioError(f"calibration.weather: must be 'tuning' or 'operating', got {self.weather!r}")
         for name in ("false_alarms_per_hour", "run_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
@@ -314,7 +330,8 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                         outer: OuterLoopParams = OuterLoopParams(), lqr: KoopmanLQRParams = KoopmanLQRParams(),
                         vessel=None, control_dt: float = 0.1, physics_dt: float = 0.01,
                         cache_dir: str | os.PathLike | None = None, cache_key: str | None = None,
-                        relearn_prime_s: float | None = None, relearn_prior_weight: float = 0.0):
+                        relearn_prime_s: float | None = None, relearn_prior_weight: float = 0.0,
+                        environment=None):
     """Detector settings calibrated for a target false-alarm rate on nominal closed-loop runs.
 
     Parameters
@@ -346,12 +363,17 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         :func:`c3d_asv.detection.calibrate` (never below ``residual_h``).
     relearn_prior_weight : float
         See ``relearn_prime_s``.
+    environment : Environment, optional
+        The operating environment: the monitored problems are
+        :func:`~c3d_asv.control.tuning.calibration_case` in it (its wind range, gusts, waves and
+        current), so that weather alone does not raise alarms. ``None``: the tuning problems'
+        breezes of 0-4 m/s.
 
     Returns
     -------
     DetectorParams
     """
-    from c3d_asv.control.tuning import tuning_case
+    from c3d_asv.control.tuning import calibration_case
     from c3d_asv.detection import DetectorParams, NominalStream, calibrate
     from c3d_asv.io import atomic_write_text
     from c3d_asv.vessel import Simulator, wamv16
@@ -366,7 +388,8 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                    "relearn": [relearn_prime_s, relearn_prior_weight],
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
                    # the monitored problems themselves, so the cache follows any change of them
-                   "cases": [repr(tuning_case(calibration.first_seed + i)) for i in range(calibration.n_runs)]}
+                   "cases": [repr(calibration_case(calibration.first_seed + i, environment=environment))
+                             for i in range(calibration.n_runs)]}
         key = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
         path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"detector-{key}.json"
         if path.is_file():
@@ -380,7 +403,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     monitored = []
     n = int(round(calibration.run_s / control_dt))
     for i in range(calibration.n_runs):
-        case = tuning_case(calibration.first_seed + i)
+        case = calibration_case(calibration.first_seed + i, environment=environment)
         sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt, environment=case.environment)
         ctl = CascadeController(model=fast, outer=outer, lqr=lqr)
         obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)

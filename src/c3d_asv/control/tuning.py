@@ -31,7 +31,7 @@ from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.vessel import AddedLoad, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
 
-__all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "evaluate_case", "objective", "coordinate_search",
+__all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "calibration_case", "evaluate_case", "objective", "coordinate_search",
            "FIRST_TUNING_SEED", "UNREACHED_PENALTY"]
 
 #: Tuning seeds start here; evaluation seeds are below.
@@ -72,6 +72,43 @@ def tuning_case(seed: int) -> TuningCase:
     initial = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
     wind = Wind(speed_mps=rng.uniform(0.0, 4.0), direction_deg=rng.uniform(-180.0, 180.0))
     return TuningCase(seed, goal, initial, Environment(wind=wind))
+
+
+#: Largest mean wind of the tuning problems, m/s.
+TUNING_WIND_MAX_MPS = 4.0
+#: The operating wind is covered up to this factor over its mean.
+WIND_COVER = 1.25
+
+
+def calibration_case(seed: int, *, environment: Environment | None = None) -> TuningCase:
+    """The problem of a tuning seed in a vessel's operating ``environment`` (detector calibration).
+
+    A detector calibrated in calm water or a light breeze mistakes a gale or lake chop for a
+    change of the vessel. With ``environment``, the random goal, start and wind direction of
+    :func:`tuning_case` stay; the mean wind is drawn from ``[0, 1.25 v]`` (``v``: the
+    environment's mean wind) instead of ``[0, 4]`` m/s when that range is wider; the
+    environment's gusts, waves and current come along, turned with the wind (their directions
+    relative to it kept). An environment no harsher than the tuning problems (mean wind up to
+    3.2 m/s, no gusts, waves or current) gives exactly :func:`tuning_case`, as does ``None``.
+    """
+    base = tuning_case(seed)
+    if environment is None:
+        return base
+    if not isinstance(environment, Environment):
+        raise ScenarioError(f"environment: expected an Environment, got {type(environment).__name__}")
+    wind, waves, current = environment.wind, environment.waves, environment.current
+    scale = max(1.0, WIND_COVER * float(wind.speed_mps) / TUNING_WIND_MAX_MPS)
+    calm_extras = wind.gust_std_mps == 0.0 and not waves.enabled and current.speed_mps == 0.0 \
+        and current.variation_std_mps == 0.0
+    if scale == 1.0 and calm_extras:
+        return base
+    w0 = base.environment.wind
+    turn = w0.direction_deg - float(wind.direction_deg)
+    env = Environment(
+        wind=replace(wind, speed_mps=w0.speed_mps * scale, direction_deg=w0.direction_deg),
+        waves=replace(waves, direction_deg=float(waves.direction_deg) + turn),
+        current=replace(current, direction_deg=float(current.direction_deg) + turn))
+    return replace(base, environment=env)
 
 
 def changed_tuning_case(seed: int) -> TuningCase:

@@ -72,7 +72,8 @@ def _run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     plant = scenario.make_plant()
-    controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False)
+    controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False,
+                                  detector_weather=args.detector_weather)
     result = run_scenario(scenario, controller, seed=args.seed, duration_s=args.duration, plant=plant)
     out = write_run(result, out_dir=args.out, goal=scenario.goal)
     shown = {k: result.metrics.get(k) for k in _SHOWN}
@@ -124,6 +125,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=_seed, default=0, help="seed of the plant noise (default 0)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--duration", type=_duration, default=None, help="override the scenario's duration, s")
+    p.add_argument("--detector-weather", choices=("tuning", "operating"), default="tuning",
+                   help="c3d: calibrate the change detector in the tuning problems' breezes (default) or in "
+                        "the scenario's own wind, gusts, waves and current")
     p.set_defaults(func=_run)
 
     q = sub.add_parser("reproduce", help="the paper's study: tests x controllers x seeds, report and figures")

@@ -336,7 +336,8 @@ def _factory(path: str) -> Callable[..., Any]:
     return fn
 
 
-def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: bool = False):
+def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: bool = False,
+                     detector_weather: str = "tuning"):
     """The project's controllers by name, for a study run.
 
     Parameters
@@ -351,6 +352,8 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
         seeds are independent repetitions of the whole closed loop.
     quick : bool
         Unused: quick studies shorten the runs, not the controllers' settings.
+    detector_weather : {"tuning", "operating"}
+        ``DetectorCalibration.weather`` of ``c3d`` (where its detector is calibrated).
 
     Notes
     -----
@@ -363,7 +366,8 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
 
     settings = ControllerSettings()
     if name == "c3d":
-        settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed)))
+        settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed)),
+                           calibration=replace(settings.calibration, weather=detector_weather))
     return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
 
 
