@@ -189,7 +189,8 @@ def _jsonable(obj: Any) -> Any:
 def training_key(*, vessel, training: NominalTraining, control_dt: float, physics_dt: float) -> str:
     """Hex digest identifying a nominal model: vessel, data, training settings, periods, code."""
     dkr, rw = training.resolved(vessel=vessel, control_dt=control_dt)
-    payload = {"format": _CACHE_FORMAT, "code": source_digest(("vessel", "excitation", "koopman")), "vessel": _jsonable(vessel),
+    payload = {"format": _CACHE_FORMAT, "code": source_digest(("vessel", "excitation", "koopman")),
+               "vessel": _jsonable(vessel),
                "duration_s": training.duration_s,
                "seed": training.seed, "dkr": _jsonable(dkr), "excitation": _jsonable(rw),
                "control_dt": repr(float(control_dt)), "physics_dt": repr(float(physics_dt))}

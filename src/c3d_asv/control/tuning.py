@@ -31,13 +31,17 @@ from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.vessel import AddedLoad, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
 
-__all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "calibration_case", "evaluate_case", "objective", "coordinate_search",
-           "FIRST_TUNING_SEED", "UNREACHED_PENALTY"]
+__all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "calibration_case", "evaluate_case", "objective",
+           "coordinate_search", "FIRST_TUNING_SEED", "UNREACHED_PENALTY", "TUNING_WIND_MAX_MPS"]
 
 #: Tuning seeds start here; evaluation seeds are below.
 FIRST_TUNING_SEED = 1000
 #: Objective of a case in which the vessel never gets within 2 m.
 UNREACHED_PENALTY = 10.0 + math.pi
+#: Largest mean wind of the tuning problems, m/s.
+TUNING_WIND_MAX_MPS = 4.0
+#: :func:`calibration_case` covers an operating wind up to this factor over its mean.
+WIND_COVER = 1.25
 
 
 @dataclass(frozen=True)
@@ -70,14 +74,8 @@ def tuning_case(seed: int) -> TuningCase:
     dist = rng.uniform(8.0, 25.0)
     goal = (dist * math.cos(bearing), dist * math.sin(bearing), rng.uniform(-math.pi, math.pi))
     initial = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
-    wind = Wind(speed_mps=rng.uniform(0.0, 4.0), direction_deg=rng.uniform(-180.0, 180.0))
+    wind = Wind(speed_mps=rng.uniform(0.0, TUNING_WIND_MAX_MPS), direction_deg=rng.uniform(-180.0, 180.0))
     return TuningCase(seed, goal, initial, Environment(wind=wind))
-
-
-#: Largest mean wind of the tuning problems, m/s.
-TUNING_WIND_MAX_MPS = 4.0
-#: The operating wind is covered up to this factor over its mean.
-WIND_COVER = 1.25
 
 
 def calibration_case(seed: int, *, environment: Environment | None = None) -> TuningCase:
