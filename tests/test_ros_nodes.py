@@ -297,6 +297,17 @@ def test_ros_is_installed():
     assert Path(rospy.__file__).exists()
 
 
+def _against_in_process(log: dict, ref, *, goal, last_s: float) -> tuple[float, float, float]:
+    """Largest distance between the ROS path and the in-process path, m, and the mean distance
+    to the goal over the last ``last_s`` seconds of each (ROS, in-process), m."""
+    dev = np.hypot(*(log["true_eta"][:, :2] - ref.true_eta[:, :2]).T).max()
+    g = np.asarray(goal[:2])
+    last = ref.t >= ref.t[-1] - last_s
+    err_ros = np.hypot(*(log["true_eta"][last, :2] - g).T).mean()
+    err_ref = np.hypot(*(ref.true_eta[last, :2] - g).T).mean()
+    return float(dev), float(err_ros), float(err_ref)
+
+
 def test_station_keeping_over_ros_matches_the_in_process_run(station_run):
     """Same controller, scenario and seed: the path over ROS stays within 0.25 m of the in-process
     path and the station-keeping error (mean distance to the goal over the last 30 s) within 0.1 m.
@@ -313,12 +324,8 @@ def test_station_keeping_over_ros_matches_the_in_process_run(station_run):
     assert log["t"].shape == ref.t.shape
     assert np.allclose(log["t"], ref.t)
     late = int((log["command_age_s"][:-1].max(axis=1) > 1e-9).sum())
-    dev = np.hypot(*(log["true_eta"][:, :2] - ref.true_eta[:, :2]).T)
-    assert dev.max() <= 0.25, f"path deviates by {dev.max():.3f} m ({late} steps without a fresh command)"
-    goal = np.asarray(scn.goal[:2])
-    last = ref.t >= STATION_S - 30.0
-    err_ros = np.hypot(*(log["true_eta"][last, :2] - goal).T).mean()
-    err_ref = np.hypot(*(ref.true_eta[last, :2] - goal).T).mean()
+    dev, err_ros, err_ref = _against_in_process(log, ref, goal=scn.goal, last_s=30.0)
+    assert dev <= 0.25, f"path deviates by {dev:.3f} m ({late} steps without a fresh command)"
     assert err_ref < 1.0  # the reference itself keeps station
     assert abs(err_ros - err_ref) <= 0.1, (err_ros, err_ref)
 
@@ -339,12 +346,8 @@ def test_station_keeping_over_ros_on_gps_and_imu(gps_imu_run):
     status = [json.loads(m.data) for _, m in gps_imu_run["messages"][TOPICS["status"]]]
     final = status[-1]
     assert final["states_accepted"] >= 0.95 * len(log["t"]) and sum(final["states_rejected"].values()) == 0
-    dev = np.hypot(*(log["true_eta"][:, :2] - ref.true_eta[:, :2]).T)
-    assert dev.max() <= 0.25, f"path deviates by {dev.max():.3f} m"
-    goal = np.asarray(scn.goal[:2])
-    last = ref.t >= GPS_S - 20.0
-    err_ros = np.hypot(*(log["true_eta"][last, :2] - goal).T).mean()
-    err_ref = np.hypot(*(ref.true_eta[last, :2] - goal).T).mean()
+    dev, err_ros, err_ref = _against_in_process(log, ref, goal=scn.goal, last_s=20.0)
+    assert dev <= 0.25, f"path deviates by {dev:.3f} m"
     assert err_ros < 1.5 and abs(err_ros - err_ref) <= 0.1, (err_ros, err_ref)
 
 
