@@ -54,6 +54,9 @@ def test_good_file_loads_in_radians(tmp_path):
         ("[vessel]\nplant = \"no_such_module_xyz:Boat\"\n", "vessel.plant"),
         ("[simulation]\nphysics_dt_s = 0.03\n", "simulation.control_dt_s"),
         ("colour = \"red\"\n", "colour"),
+        ("[vessel.thrust]\nforward_n = 0.0\nreverse_n = 10.0\n", "vessel.thrust.forward_n"),
+        ("[vessel.thrust]\nforward_n = 40.0\n", "vessel.thrust.reverse_n"),
+        ("[vessel.thrust]\nforward_n = 40.0\nreverse_n = -5.0\n", "vessel.thrust.reverse_n"),
     ],
 )
 def test_bad_files_give_one_line_naming_the_field(tmp_path, capsys, extra, field):
@@ -65,6 +68,31 @@ def test_bad_files_give_one_line_naming_the_field(tmp_path, capsys, extra, field
     assert len(err.strip().splitlines()) == 1
     assert field in err
     assert "Traceback" not in err
+
+
+def test_thrust_table_gives_another_motor_the_same_curve_shape(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(GOOD + "[vessel]\noverrides = { mass = 35.0, izz = 9.0, xg = 0.0 }\n"
+                 "[vessel.thrust]\nforward_n = 40.0\nreverse_n = 20.0\n")
+    scenario = load_scenario(f)
+    curve, base = scenario.params.curve, load_scenario("nominal").params.curve
+    assert float(curve.thrust(1.0)) == pytest.approx(40.0)
+    assert float(curve.thrust(-1.0)) == pytest.approx(-20.0)
+    cmds = np.linspace(-1.0, 1.0, 41)
+    fwd, rev = cmds > 0.01, cmds <= 0.01
+    # same dead band and S-shape: each branch is the preset's, scaled
+    np.testing.assert_allclose(curve.thrust(cmds)[fwd] / 40.0, base.thrust(cmds)[fwd] / float(base.thrust(1.0)),
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(curve.thrust(cmds)[rev] / 20.0, base.thrust(cmds)[rev] / -float(base.thrust(-1.0)),
+                               rtol=1e-12, atol=1e-12)
+    # the simulator uses it: full thrust on both motors from rest accelerates 35 kg by 80 N
+    plant = scenario.make_plant()
+    plant.reset(seed=0)
+    for _ in range(20):            # past the input delay and the thrust lag
+        plant.step((1.0, 1.0))
+    assert float(np.sum(plant.truth.thrust)) == pytest.approx(80.0, rel=0.05)
+    one_way = load_scenario("nominal").params.curve.scaled(forward_n=40.0, reverse_n=0.0)
+    assert float(one_way.thrust(-1.0)) == 0.0 and float(one_way.thrust(0.6)) > 0.0
 
 
 def test_external_plant_by_import_path(tmp_path, monkeypatch):

@@ -11,6 +11,11 @@ Example file::
     duration_s = 200.0
     [vessel]
     preset = "wamv16"            # or plant = "package.module:Class" with [vessel.plant_kwargs]
+    [vessel.overrides]           # any VesselParams field, e.g. another hull
+    mass = 300.0
+    [vessel.thrust]              # another motor: thrust at command +1 and -1 (magnitude), N
+    forward_n = 240.0
+    reverse_n = 100.0
     [initial]
     x_m = 0.0
     y_m = 0.0
@@ -31,7 +36,7 @@ from __future__ import annotations
 import importlib
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -63,11 +68,17 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
+class _Thrust(_Strict):
+    forward_n: float = Field(gt=0.0, le=1e6, allow_inf_nan=False)
+    reverse_n: float = Field(ge=0.0, le=1e6, allow_inf_nan=False)
+
+
 class _Vessel(_Strict):
     preset: Literal[tuple(PRESETS)] = "wamv16"  # type: ignore[valid-type]
     plant: str | None = None
     plant_kwargs: dict[str, Any] = {}
     overrides: dict[str, float] = {}
+    thrust: _Thrust | None = None
 
     @field_validator("plant")
     @classmethod
@@ -319,6 +330,9 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         params = PRESETS[f.vessel.preset]()
         if f.vessel.overrides:
             params = params.with_overrides(**f.vessel.overrides)
+        if f.vessel.thrust is not None:
+            params = replace(params, curve=params.curve.scaled(forward_n=f.vessel.thrust.forward_n,
+                                                               reverse_n=f.vessel.thrust.reverse_n))
         changes = []
         for i, c in enumerate(f.changes):
             required, optional = _CHANGE_FIELDS[c.kind]

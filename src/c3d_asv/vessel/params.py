@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from c3d_asv.errors import ScenarioError
+from c3d_asv.vessel._checks import check_number
 
 __all__ = ["GLFCurve", "ThrustCurve", "VesselParams", "wamv16", "PRESETS"]
 
@@ -58,6 +59,38 @@ class ThrustCurve:
         fwd = np.minimum(self.forward(x), self.max_forward_n)
         rev = np.maximum(self.reverse(x), self.max_reverse_n)
         return np.where(x > 0.01, fwd, rev)
+
+    def scaled(self, *, forward_n: float, reverse_n: float) -> "ThrustCurve":
+        """The same shape for another motor: thrust ``forward_n`` at command +1 and
+        ``-reverse_n`` at command -1, N.
+
+        Each branch (its levels ``a``, ``k`` and its saturation) is multiplied by the ratio of
+        the new to the present thrust at full command, so the curve keeps its dead band and its
+        S-shape; a user with a measured curve of another form can pass their own plant.
+
+        Parameters
+        ----------
+        forward_n : float
+            Thrust at command +1, N (> 0).
+        reverse_n : float
+            Magnitude of the thrust at command -1, N (>= 0; 0 for a motor that cannot reverse).
+
+        Raises
+        ------
+        ScenarioError
+            A value outside its range.
+        """
+        check_number("vessel.thrust.forward_n", forward_n, 1e-6, 1e6)
+        check_number("vessel.thrust.reverse_n", reverse_n, 0.0, 1e6)
+        fs = forward_n / float(self.thrust(1.0))
+        rs = reverse_n / -float(self.thrust(-1.0))
+        f, r = self.forward, self.reverse
+        return ThrustCurve(
+            forward=replace(f, a=f.a * fs, k=f.k * fs),
+            reverse=replace(r, a=r.a * rs, k=r.k * rs),
+            max_forward_n=self.max_forward_n * fs,
+            max_reverse_n=self.max_reverse_n * rs,
+        )
 
     def as_array(self) -> np.ndarray:
         """Coefficients packed for the compiled integrator (14 floats)."""
