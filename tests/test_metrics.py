@@ -44,6 +44,25 @@ def test_c3d_counts_after_the_last_swap_and_classifies_alarms():
     assert m["detection_delay_s"] == pytest.approx(3.0)
 
 
+def test_final_window_is_the_last_sixty_seconds_for_every_controller():
+    """The late-run errors cover the last 60 s whatever the paper's window does: the same
+    interval with and without a model swap, and also for a run that never arrives."""
+    t, eta = straight_line()
+    eta[-300:, 2] = math.radians(40.0)        # turns away 30 s before the end
+    last = t >= t[-1] - 60.0 - 1e-9
+    d = np.abs(eta[last, 0] - 20.0)
+    for events in ([], [Event(150.0, "model_swap")]):
+        m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=events, change_times_s=[])
+        assert m["final_window_start_s"] == pytest.approx(140.0)
+        assert m["final_mean_distance_error_m"] == pytest.approx(d.mean())
+        # 301 samples at 10 deg (140-170 s), 300 at 40 deg
+        assert m["final_mean_heading_error_deg"] == pytest.approx((301 * 10.0 + 300 * 40.0) / 601)
+    slow_t, slow_eta = straight_line(speed=0.01)
+    m = compute_metrics(t=slow_t, eta=slow_eta, goal=(20.0, 0.0, 0.0), events=[], change_times_s=[])
+    assert m["mean_distance_error_m"] is None
+    assert m["final_mean_distance_error_m"] == pytest.approx(20.0 - slow_eta[slow_t >= 140.0 - 1e-9, 0].mean())
+
+
 def test_never_reaching_gives_null_errors_and_a_reason():
     t, eta = straight_line(speed=0.01)
     m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=[], change_times_s=[])

@@ -6,7 +6,15 @@
   over the next ``window_s`` (60 s); for a controller that swaps models (C3D), from the first
   time within 2 m *after the last model swap* (the paper's "C3D after retraining");
 - ``vrx_pose_error``: VRX's station-keeping score, the mean over the run of
-  :math:`E = d + 0.75^d e_h` (heading error in rad).
+  :math:`E = d + 0.75^d e_h` (heading error in rad);
+- ``final_mean_distance_error_m``, ``final_mean_heading_error_deg`` (beyond the paper): the
+  same errors over the *last* ``window_s`` of the run, one interval for every controller.
+  The paper's window starts when the vessel first arrives (after the swap for C3D), so
+  controllers are scored over different stretches of time; an underactuated hull in a beam
+  wind drifts sideways while it holds the goal heading and re-approaches when it has drifted
+  out of the near region, so the errors depend on where in that cycle a window falls. The
+  final window compares how each controller holds station long after arriving and after
+  any relearning.
 """
 
 from __future__ import annotations
@@ -107,6 +115,9 @@ def compute_metrics(
         "reason": None,
         "vrx_pose_error": float(np.mean(d + 0.75**d * eh)) if len(d) else None,
         "final_distance_m": float(d[-1]) if len(d) else None,
+        "final_mean_distance_error_m": None,
+        "final_mean_heading_error_deg": None,
+        "final_window_start_s": None,
         "change_times_s": changes,
         "detection_times_s": detections,
         "detection_delay_s": delays[0] if delays else None,
@@ -114,6 +125,11 @@ def compute_metrics(
         "model_swaps_s": swaps,
         "false_alarms": false_alarms,
     }
+    if len(d):
+        last = t >= t[-1] - window_s - 1e-9
+        out.update(final_mean_distance_error_m=float(d[last].mean()),
+                   final_mean_heading_error_deg=float(np.degrees(eh[last]).mean()),
+                   final_window_start_s=float(t[last][0]))
     within = np.flatnonzero(d <= reach_radius_m)
     if within.size:
         out["reached_at_s"] = float(t[within[0]])

@@ -9,7 +9,10 @@ whose run produced it (``sem`` is the standard error of the mean, ``std(ddof=1) 
   ``std_heading_error_deg`` (deg): the paper's metrics (60 s from the first time within 2 m;
   for a controller that swaps models, after the last swap);
 - ``detection_delay_s`` (s): first detection after a change, for runs that detected one;
-- ``vrx_pose_error``: VRX's station-keeping score.
+- ``vrx_pose_error``: VRX's station-keeping score;
+- ``final_mean_distance_error_m`` (m), ``final_mean_heading_error_deg`` (deg): the errors over
+  the last scoring window (60 s) of each run, the same interval for every controller (beyond the paper; see
+  :mod:`c3d_asv.experiments.metrics`).
 
 It also holds ``goals`` (issue goals, measured, pass or fail), ``paper`` (the paper's numbers
 beside ours) and ``problems`` (runs where something went wrong).
@@ -58,6 +61,8 @@ STATISTICS: tuple[str, ...] = (
     "std_heading_error_deg",
     "detection_delay_s",
     "vrx_pose_error",
+    "final_mean_distance_error_m",
+    "final_mean_heading_error_deg",
 )
 
 
@@ -587,6 +592,16 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
                     f"{_pm(e['mean_heading_error_deg'])} | {_pm(e['std_heading_error_deg'])} | "
                     f"{_pm(e['detection_delay_s'])} | {e['false_alarms']} | {e['scored']} / {e['runs']} |"
                 )
+        lines += ["", f"Late in the run ({g['title'].lower()}): the errors over the last scoring window of "
+                  "every run (60 s unless the scenario sets another), one interval for every controller, and "
+                  "VRX's score over the whole run (see the notes of `c3d_asv.experiments.metrics`).", "",
+                  "| test | controller | last window: mean distance error (m) | last window: mean heading error (deg) "
+                  "| VRX pose error |", "|---|---|---|---|---|"]
+        for t in g["tests"]:
+            for c in cfg["controllers"]:
+                e = summary[t][c]
+                lines.append(f"| {t} | {c} | {_pm(e['final_mean_distance_error_m'])} | "
+                             f"{_pm(e['final_mean_heading_error_deg'])} | {_pm(e['vrx_pose_error'])} |")
     lines += ["", "## Figures", ""]
     for p in figures:
         rel = Path(p).relative_to(out_dir) if out_dir is not None and Path(p).is_relative_to(out_dir) else Path(p)
