@@ -118,3 +118,33 @@ def test_reset_validates_goal_and_clears_events():
     assert ctl.events == [] and ctl.goal == (1.0, 2.0, 0.5)
     with pytest.raises(ScenarioError, match="goal"):
         ctl.reset(goal=(1.0, np.nan, 0.0))
+
+
+def test_velocity_lowpass_is_validated():
+    with pytest.raises(ScenarioError, match="cascade.velocity_lowpass_s"):
+        CascadeParams(velocity_lowpass_s=-0.1)
+    with pytest.raises(ScenarioError, match="cascade.velocity_lowpass_s"):
+        CascadeParams(velocity_lowpass_s=math.inf)
+
+
+def test_velocity_lowpass_smooths_the_thrusters_in_closed_loop():
+    """On the simulator (the paper's sensor noise, the true-model cascade), the low-pass on
+    the velocity the inner loop feeds back makes the commands change less from one period
+    to the next while the vessel still reaches and holds the goal."""
+    from dataclasses import replace
+
+    from c3d_asv.control.factory import ControllerSettings, make_controller
+    from c3d_asv.experiments.run import run_scenario
+    from c3d_asv.experiments.scenario import load_scenario
+
+    scenario = load_scenario("nominal")
+    out = {}
+    for tau in (0.0, 0.14):
+        plant = scenario.make_plant()
+        settings = replace(ControllerSettings(), cascade=CascadeParams(velocity_lowpass_s=tau))
+        res = run_scenario(scenario, make_controller("oracle", plant=plant, settings=settings), seed=4, plant=plant)
+        out[tau] = res.metrics
+        assert np.all(np.isfinite(res.commands))
+        assert res.metrics["mean_distance_error_m"] is not None and res.metrics["mean_distance_error_m"] < 1.5
+    assert out[0.14]["command_step_mean"] < 0.75 * out[0.0]["command_step_mean"], \
+        (out[0.14]["command_step_mean"], out[0.0]["command_step_mean"])

@@ -63,6 +63,20 @@ def test_final_window_is_the_last_sixty_seconds_for_every_controller():
     assert m["final_mean_distance_error_m"] == pytest.approx(20.0 - slow_eta[slow_t >= 140.0 - 1e-9, 0].mean())
 
 
+def test_command_effort_counts_from_the_arrival():
+    """Command change per step and magnitude, both thrusters, from the first time within 2 m."""
+    t, eta = straight_line()
+    a = np.zeros((t.size, 2))
+    a[:360] = 0.9                                  # driving there at 0.9 (before 36 s)
+    a[360:, 0] = np.where(np.arange(t.size - 360) % 2 == 0, 0.2, -0.2)   # chatter +-0.2 on port
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=[], change_times_s=[], commands=a)
+    assert m["reached_at_s"] == pytest.approx(36.0)
+    assert m["command_step_mean"] == pytest.approx(0.4 * 0.5)        # 0.4 per step on one of two
+    assert m["command_abs_mean"] == pytest.approx(0.2 * 0.5)
+    assert compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=[],
+                           change_times_s=[])["command_step_mean"] is None
+
+
 def test_never_reaching_gives_null_errors_and_a_reason():
     t, eta = straight_line(speed=0.01)
     m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=[], change_times_s=[])

@@ -51,6 +51,16 @@ def test_run_command_rejects_an_unknown_controller_in_one_line(tmp_path, capsys)
     assert len(err) == 1 and "lqg" in err[0] and "c3d-nominal" in err[0]
 
 
+@pytest.mark.parametrize("value", ["-0.1", "inf", "soon"])
+def test_run_command_rejects_a_bad_velocity_lowpass_in_one_line(tmp_path, capsys, value):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "motor", "--controller", "c3d", "--velocity-lowpass", value, "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--velocity-lowpass" in err[-1] and "Traceback" not in "".join(err)
+    assert not (tmp_path / "metrics.json").exists()
+
+
 def test_reproduce_rejects_tuning_seeds_and_a_lonely_scheduler(tmp_path, capsys):
     assert main(["reproduce", "--seeds", "1001", "--out", str(tmp_path)]) == 2
     assert "below 1000" in capsys.readouterr().err

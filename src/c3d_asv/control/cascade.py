@@ -48,10 +48,22 @@ class CascadeParams:
         The pose filter in front of the outer loop (:mod:`c3d_asv.control.navigation`; the
         PID baseline uses the same one). ``PoseFilterParams(enabled=False)``: the raw fix, as
         in the paper.
+    velocity_lowpass_s : float
+        Time constant of a first-order low-pass on the measured velocity that the inner loop
+        lifts and feeds back, s (0: off, the measured velocity as in the paper; the outer loop
+        and the detector always see the measurement). For motors that should not chatter:
+        with the paper's sensor noise the cascade changes its commands by about 0.3 (of full
+        thrust) per control period while it holds station, the PID baseline by 0.1. Measured
+        with C3D nominal on 64 tuning problems (seeds 1064-1095, nominal and changed; objective
+        mean distance m + mean heading rad over the paper's window): 0.14 s (a smoothing
+        factor of 0.5 at 10 Hz) halved the command change (0.30 -> 0.16 per period) and raised
+        the objective from 1.47 to 1.64 (0.1 s: 1.61; 0.22 s: 1.72); on seeds 1048-1063 it
+        lowered it (2.01 -> 1.95). Off by default: it costs accuracy.
     """
 
     stale_after_s: float = 0.5
     pose_filter: PoseFilterParams = PoseFilterParams()
+    velocity_lowpass_s: float = 0.0
 
     def __post_init__(self) -> None:
         v = self.stale_after_s
@@ -59,6 +71,9 @@ class CascadeParams:
             raise ScenarioError(f"cascade.stale_after_s: must be a finite number > 0, got {v!r}")
         if not isinstance(self.pose_filter, PoseFilterParams):
             raise ScenarioError("cascade.pose_filter: expected PoseFilterParams")
+        v = self.velocity_lowpass_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < math.inf):
+            raise ScenarioError(f"cascade.velocity_lowpass_s: must be a finite number >= 0, got {v!r}")
 
 
 def observation_problem(obs, *, stale_after_s: float) -> str | None:
@@ -148,6 +163,8 @@ class CascadeController:
         self.pose_filter.reset()
         self.events = []
         self._failsafe = False
+        self._nu_f: np.ndarray | None = None
+        self._nu_f_t = 0.0
         self._tracking_error = 0.0
         k = int(getattr(self.inner.model, "input_delay_steps", 0) or 0)
         self._history = np.zeros((k, 2))  # the last k commands sent, oldest first
@@ -172,7 +189,7 @@ class CascadeController:
         u_ref, r_ref = self.outer.reference(eta=eta, nu=nu, goal=self.goal)
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
             return self._safe(obs, "non-finite reference (measurement out of range)")
-        z = self._lift(nu)
+        z = self._lift(self._smoothed(t, nu))
         if not math.isfinite(float(np.sum(z))):
             return self._safe(obs, "non-finite lifted state")
         inner_out = self.inner.step(nu=nu, nu_ref=np.array([u_ref, r_ref]), z=z)
@@ -226,10 +243,24 @@ class CascadeController:
             new[k - m:] = old[old.shape[0] - m:]
         self._history = new
 
+    def _smoothed(self, t: float, nu: np.ndarray) -> np.ndarray:
+        """The velocity the inner loop uses (``CascadeParams.velocity_lowpass_s``)."""
+        tau = self.cascade_params.velocity_lowpass_s
+        if tau <= 0.0:
+            return nu
+        dt = t - self._nu_f_t
+        if self._nu_f is None or not (math.isfinite(dt) and dt > 0.0):
+            self._nu_f = nu.copy()
+        else:
+            self._nu_f = self._nu_f + (1.0 - math.exp(-dt / tau)) * (nu - self._nu_f)
+        self._nu_f_t = t
+        return self._nu_f
+
     def resume_if_failsafe(self, t: float) -> None:
         """Leave the failsafe (event ``"resume"``, integrator zeroed) if it is active."""
         if self._failsafe:
             self._failsafe = False
+            self._nu_f = None
             self.inner.reset()
             self.pose_filter.reset()
             self._event(t, "resume", {})

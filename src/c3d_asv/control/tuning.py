@@ -135,14 +135,16 @@ def evaluate_case(make_controller: Callable[[Simulator], Any], case: TuningCase,
     n = int(round(duration_s / sim.control_dt))
     t = np.empty(n + 1)
     eta = np.empty((n + 1, 3))
+    cmds = np.empty((n + 1, 2))
     for k in range(n + 1):
         t[k] = obs.t
         eta[k] = sim.truth.eta
         a = ctl.command(obs)
+        cmds[k] = a
         if k < n:
             obs = sim.step(a)
     return compute_metrics(t=t, eta=eta, goal=case.goal, events=ctl.events,
-                           change_times_s=sorted({c.time_s for c in case.changes}))
+                           change_times_s=sorted({c.time_s for c in case.changes}), commands=cmds)
 
 
 def objective(metrics: dict) -> float:

@@ -40,14 +40,22 @@ def _seed(text: str) -> int:
     return v
 
 
-def _duration(text: str) -> float:
+def _parse_seconds(text: str, *, positive: bool) -> float:
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not (0.0 < v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    if not ((0.0 < v if positive else 0.0 <= v) and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number {'>' if positive else '>='} 0, got {text!r}")
     return v
+
+
+def _duration(text: str) -> float:
+    return _parse_seconds(text, positive=True)
+
+
+def _seconds(text: str) -> float:
+    return _parse_seconds(text, positive=False)
 
 
 def _seed_list(text: str) -> tuple[int, ...]:
@@ -73,7 +81,8 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     plant = scenario.make_plant()
     controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False,
-                                  detector_weather=args.detector_weather)
+                                  detector_weather=args.detector_weather,
+                                  velocity_lowpass_s=args.velocity_lowpass)
     result = run_scenario(scenario, controller, seed=args.seed, duration_s=args.duration, plant=plant)
     out = write_run(result, out_dir=args.out, goal=scenario.goal)
     shown = {k: result.metrics.get(k) for k in _SHOWN}
@@ -128,6 +137,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--detector-weather", choices=("tuning", "operating"), default="tuning",
                    help="c3d: calibrate the change detector in the tuning problems' breezes (default) or in "
                         "the scenario's own wind, gusts, waves and current")
+    p.add_argument("--velocity-lowpass", type=_seconds, default=0.0, metavar="S",
+                   help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
+                        "back, s (default 0: off; about 0.14 halves how much the thruster commands change "
+                        "per period, at some cost in accuracy)")
     p.set_defaults(func=_run)
 
     q = sub.add_parser("reproduce", help="the paper's study: tests x controllers x seeds, report and figures")

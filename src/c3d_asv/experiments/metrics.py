@@ -14,7 +14,12 @@
   wind drifts sideways while it holds the goal heading and re-approaches when it has drifted
   out of the near region, so the errors depend on where in that cycle a window falls. The
   final window compares how each controller holds station long after arriving and after
-  any relearning.
+  any relearning;
+- ``command_step_mean`` and ``command_abs_mean`` (beyond the paper; with the commands): the
+  mean change of the thruster commands from one control period to the next, :math:`|a_k -
+  a_{k-1}|`, and their mean magnitude, both thrusters, from the first time within 2 m to the
+  end of the run (command units, full thrust = 1): how hard the controller works its motors
+  while it holds station.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ def compute_metrics(
     reach_radius_m: float = 2.0,
     window_s: float = 60.0,
     count_after_last_swap: bool = True,
+    commands: np.ndarray | None = None,
 ) -> dict:
     """Metrics of one run.
 
@@ -64,6 +70,9 @@ def compute_metrics(
         Scoring window (see module docstring).
     count_after_last_swap : bool
         Start the window after the last ``model_swap`` event.
+    commands : ndarray (K, 2), optional
+        The thruster commands sent at the times ``t`` (for ``command_step_mean`` and
+        ``command_abs_mean``; ``None`` leaves them null).
 
     Returns
     -------
@@ -118,6 +127,8 @@ def compute_metrics(
         "final_mean_distance_error_m": None,
         "final_mean_heading_error_deg": None,
         "final_window_start_s": None,
+        "command_step_mean": None,
+        "command_abs_mean": None,
         "change_times_s": changes,
         "detection_times_s": detections,
         "detection_delay_s": delays[0] if delays else None,
@@ -133,6 +144,11 @@ def compute_metrics(
     within = np.flatnonzero(d <= reach_radius_m)
     if within.size:
         out["reached_at_s"] = float(t[within[0]])
+        if commands is not None:
+            a = np.asarray(commands, dtype=float)[within[0]:]
+            if a.shape[0] >= 2:
+                out["command_step_mean"] = float(np.abs(np.diff(a, axis=0)).mean())
+                out["command_abs_mean"] = float(np.abs(a).mean())
     eligible = within[t[within] >= start_after] if within.size else within
     if not eligible.size:
         if not within.size:

@@ -12,7 +12,9 @@ whose run produced it (``sem`` is the standard error of the mean, ``std(ddof=1) 
 - ``vrx_pose_error``: VRX's station-keeping score;
 - ``final_mean_distance_error_m`` (m), ``final_mean_heading_error_deg`` (deg): the errors over
   the last scoring window (60 s) of each run, the same interval for every controller (beyond the paper; see
-  :mod:`c3d_asv.experiments.metrics`).
+  :mod:`c3d_asv.experiments.metrics`);
+- ``command_step_mean``, ``command_abs_mean``: how much the thruster commands change from one
+  control period to the next, and their size, while holding station (command units).
 
 It also holds ``goals`` (issue goals, measured, pass or fail), ``paper`` (the paper's numbers
 beside ours) and ``problems`` (runs where something went wrong).
@@ -63,6 +65,8 @@ STATISTICS: tuple[str, ...] = (
     "vrx_pose_error",
     "final_mean_distance_error_m",
     "final_mean_heading_error_deg",
+    "command_step_mean",
+    "command_abs_mean",
 )
 
 
@@ -593,15 +597,19 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
                     f"{_pm(e['detection_delay_s'])} | {e['false_alarms']} | {e['scored']} / {e['runs']} |"
                 )
         lines += ["", f"Late in the run ({g['title'].lower()}): the errors over the last scoring window of "
-                  "every run (60 s unless the scenario sets another), one interval for every controller, and "
-                  "VRX's score over the whole run (see the notes of `c3d_asv.experiments.metrics`).", "",
+                  "every run (60 s unless the scenario sets another), one interval for every controller; "
+                  "VRX's score over the whole run; and how much the thruster commands change from one control period to the next "
+                  "and how large they are, from the first arrival within 2 m to the end (command units, full "
+                  "thrust = 1; see the notes of `c3d_asv.experiments.metrics`).", "",
                   "| test | controller | last window: mean distance error (m) | last window: mean heading error (deg) "
-                  "| VRX pose error |", "|---|---|---|---|---|"]
+                  "| VRX pose error | command change per step | mean command magnitude |",
+                  "|---|---|---|---|---|---|---|"]
         for t in g["tests"]:
             for c in cfg["controllers"]:
                 e = summary[t][c]
                 lines.append(f"| {t} | {c} | {_pm(e['final_mean_distance_error_m'])} | "
-                             f"{_pm(e['final_mean_heading_error_deg'])} | {_pm(e['vrx_pose_error'])} |")
+                             f"{_pm(e['final_mean_heading_error_deg'])} | {_pm(e['vrx_pose_error'])} | "
+                             f"{_pm(e['command_step_mean'])} | {_pm(e['command_abs_mean'])} |")
     lines += ["", "## Figures", ""]
     for p in figures:
         rel = Path(p).relative_to(out_dir) if out_dir is not None and Path(p).is_relative_to(out_dir) else Path(p)

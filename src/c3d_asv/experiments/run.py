@@ -120,6 +120,7 @@ def run_scenario(
     metrics = compute_metrics(
         t=t, eta=te, goal=scenario.goal, events=events, change_times_s=change_times,
         reach_radius_m=scenario.metrics.reach_radius_m, window_s=scenario.metrics.window_s,
+        commands=cmds,
     )
     metrics.update(
         scenario=scenario.name,

@@ -337,7 +337,7 @@ def _factory(path: str) -> Callable[..., Any]:
 
 
 def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: bool = False,
-                     detector_weather: str = "tuning"):
+                     detector_weather: str = "tuning", velocity_lowpass_s: float = 0.0):
     """The project's controllers by name, for a study run.
 
     Parameters
@@ -354,6 +354,8 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
         Unused: quick studies shorten the runs, not the controllers' settings.
     detector_weather : {"tuning", "operating"}
         ``DetectorCalibration.weather`` of ``c3d`` (where its detector is calibrated).
+    velocity_lowpass_s : float
+        ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off).
 
     Notes
     -----
@@ -365,6 +367,8 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     from c3d_asv.control.factory import ControllerSettings, make_controller
 
     settings = ControllerSettings()
+    if velocity_lowpass_s:
+        settings = replace(settings, cascade=replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
     if name == "c3d":
         settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed)),
                            calibration=replace(settings.calibration, weather=detector_weather))
