@@ -588,3 +588,19 @@ def test_backseat_config_state_source_and_datum_are_validated():
             BackseatConfig(**bad)
     with pytest.raises(C3DInputError):
         FrontseatConfig(gps_datum=(0.0, 200.0))
+
+
+def test_backseat_controllers_take_the_velocity_lowpass_and_reject_bad_values(capsys):
+    """``c3d ros backseat --velocity-lowpass S`` reaches the cascade; a negative value is a
+    one-line argparse error, checked before anything is built."""
+    from c3d_asv.cli import main
+    from c3d_asv.ros.backseat import resolve_controller
+    from c3d_asv.vessel import Simulator
+
+    oracle = resolve_controller("oracle", plant=Simulator(), velocity_lowpass_s=0.14)
+    assert oracle.cascade_params.velocity_lowpass_s == 0.14
+    assert resolve_controller("oracle", plant=Simulator()).cascade_params.velocity_lowpass_s == 0.0
+    with pytest.raises(SystemExit) as exc:
+        main(["ros", "backseat", "--controller", "oracle", "--velocity-lowpass", "-1"])
+    assert exc.value.code == 2
+    assert "--velocity-lowpass" in capsys.readouterr().err.strip().splitlines()[-1]

@@ -88,7 +88,9 @@ def _backseat(args: argparse.Namespace) -> int:
         goal=goal, sim_time=args.sim_time, node_name=args.node_name,
         state_source=args.state_source, datum=tuple(args.datum) if args.datum is not None else None,
     )
-    controller = resolve_controller(args.controller, plant=plant, realtime=True)
+    controller = resolve_controller(args.controller, plant=plant, realtime=True,
+                                    detector_weather=args.detector_weather,
+                                    velocity_lowpass_s=args.velocity_lowpass)
     return run_backseat(controller, config, master_timeout_s=args.master_timeout)
 
 
@@ -113,14 +115,22 @@ def _frontseat(args: argparse.Namespace) -> int:
     return run_frontseat(scenario, config, seed=seed, log_path=args.log, master_timeout_s=args.master_timeout)
 
 
-def _positive_float(text: str) -> float:
+def _finite_float(text: str, *, allow_zero: bool) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        raise argparse.ArgumentTypeError(f"must be {'>=' if allow_zero else '>'} 0, got {text}")
     return value
+
+
+def _positive_float(text: str) -> float:
+    return _finite_float(text, allow_zero=False)
+
+
+def _nonnegative_float(text: str) -> float:
+    return _finite_float(text, allow_zero=True)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -155,6 +165,12 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="initial goal (else --scenario's, else wait for the goal topic)")
     b.add_argument("--scenario", help="take the initial goal, the vessel and the control period from this "
                                       "scenario (name or file)")
+    b.add_argument("--detector-weather", choices=("tuning", "operating"), default="tuning",
+                   help="c3d: calibrate the change detector in the tuning problems' breezes (default) or in "
+                        "--scenario's own wind, gusts, waves and current")
+    b.add_argument("--velocity-lowpass", type=_nonnegative_float, default=0.0, metavar="S",
+                   help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
+                        "back, s (default 0: off)")
     b.add_argument("--mode", choices=("timer", "event"), default="timer",
                    help="timer: command on each control tick (default); event: on each state message")
     b.add_argument("--rate", type=_positive_float, default=None,
