@@ -102,6 +102,72 @@ def test_gain_matches_riccati_difference_iteration():
     assert np.max(np.abs(np.linalg.eigvals(At - Bt @ K))) < 1.0
 
 
+def test_command_rate_gain_matches_the_input_increment_formulation():
+    """With ``r_rate``, the gain on (i, z, w_prev) equals the LQR whose input is the increment
+    dw = w - w_prev (state (i, z, w_prev), w_prev advanced by dw), solved by Riccati
+    iteration: the same cost, parametrised the other way."""
+    A, B, C = _vessel_like()
+    params = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.5, 20.0), r=(1.0, 1.5), r_rate=(3.0, 2.0))
+    K, _ = solve_gain(A=A, B=B, C=C, params=params)
+    assert K.shape == (2, 9)
+    At, Bt, _ = augment(A=A, B=B, C=C)
+    Qi, Q, R = params.matrices()
+    Rd = params.rate_matrix()
+    Qt = np.zeros((7, 7))
+    Qt[:2, :2], Qt[2:, 2:] = Qi, C.T @ Q @ C
+    Ax = np.block([[At, Bt], [np.zeros((2, 7)), np.eye(2)]])
+    Bx = np.vstack([Bt, np.eye(2)])
+    Qx = np.zeros((9, 9))
+    Qx[:7, :7], Qx[7:, 7:] = Qt, R
+    Sx = np.vstack([np.zeros((7, 2)), R])          # 2 w_prev' R dw
+    Rx = R + Rd
+    Pk = Qx.copy()
+    for _ in range(50000):
+        G = np.linalg.solve(Rx + Bx.T @ Pk @ Bx, Bx.T @ Pk @ Ax + Sx.T)
+        Pn = Ax.T @ Pk @ Ax - (Ax.T @ Pk @ Bx + Sx) @ G + Qx
+        if np.max(np.abs(Pn - Pk)) < 1e-12 * np.max(np.abs(Pn)):
+            Pk = Pn
+            break
+        Pk = Pn
+    else:
+        pytest.fail("Riccati iteration did not converge")
+    Kx = np.linalg.solve(Rx + Bx.T @ Pk @ Bx, Bx.T @ Pk @ Ax + Sx.T)
+    # dw = -Kx x  <=>  w = w_prev - Kx x = -(Kx - [0 I]) x
+    expected = Kx - np.hstack([np.zeros((2, 7)), np.eye(2)])
+    np.testing.assert_allclose(K, expected, rtol=1e-6, atol=1e-8)
+    # zero weight: exactly the paper's gain
+    K0, _ = solve_gain(A=A, B=B, C=C, params=KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.5, 20.0), r=(1.0, 1.5)))
+    assert K0.shape == (2, 7)
+    with pytest.raises(ScenarioError, match="r_rate"):
+        KoopmanLQRParams(r_rate=(-1.0, 1.0))
+
+
+def test_command_rate_weight_smooths_the_commands_and_keeps_zero_steady_state_error():
+    """On a linear plant with measurement noise the rate weight makes the commands change less
+    from one period to the next, and a constant reference is still tracked exactly."""
+    A, B, C = _vessel_like()
+    steps = {}
+    for rate in (0.0, 3.0):
+        plant = _Plant(A, B, C)
+        lqr = KoopmanLQR(model=_StateModel(plant), params=KoopmanLQRParams(r_rate=(rate, rate),
+                                                                        integrator_limit=float("inf")))
+        rng = np.random.default_rng(5)
+        ref = np.array([0.4, 0.05])
+        cmds = []
+        for _ in range(3000):
+            noisy = plant.x.copy()
+            noisy[:3] += rng.normal(0.0, 0.01, size=3)
+            cmds.append(lqr.step(nu=noisy[:3], nu_ref=ref, z=noisy))
+            plant.step(cmds[-1])
+        steps[rate] = float(np.abs(np.diff(np.array(cmds[1000:]), axis=0)).mean())
+        quiet = _Plant(A, B, C)
+        lqr.reset()
+        for _ in range(3000):
+            quiet.step(lqr.step(nu=quiet.nu(), nu_ref=ref, z=quiet.x.copy()))
+        np.testing.assert_allclose(C_I @ quiet.nu(), ref, atol=1e-6)
+    assert steps[3.0] < 0.7 * steps[0.0], steps
+
+
 @pytest.mark.parametrize("ref", [(0.8, 0.0), (0.3, 0.1), (-0.2, -0.05)])
 def test_constant_reference_tracked_with_zero_steady_state_error(ref):
     A, B, C = _vessel_like()

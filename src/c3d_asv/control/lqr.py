@@ -37,6 +37,12 @@ Choices (documented here because the paper leaves them open):
   :math:`[h(a_{min}), h(a_{max})]` per channel (``model.input_bounds`` for the default
   limits), anti-windup acts on :math:`w`, and the command sent is
   :math:`a = h^{-1}(w)` (``model.input_inverse``).
+- *Command-rate weight* (beyond the paper; ``r_rate``, zero gives the paper's law exactly). The
+  state is augmented once more with the previous virtual input :math:`w_{k-1}`
+  (:math:`\\tilde z = (i, z, w_{k-1})`, :math:`w_{k-1}` advanced by the input itself) and the
+  stage cost gains :math:`(w_k - w_{k-1})^T R_\\Delta (w_k - w_{k-1})`, i.e. the cross term
+  :math:`2\\tilde z^T S w` with :math:`S = [0; 0; -R_\\Delta]` of the Riccati equation. The
+  previous input is the saturated virtual input the loop itself commanded last.
 - *Stabilising solution.* A solution is accepted only if it is finite and the closed loop
   :math:`\\tilde A - \\tilde B K` has spectral radius below ``1 - stability_margin``;
   otherwise :class:`~c3d_asv.errors.RiccatiError` is raised and the controller keeps its
@@ -150,6 +156,9 @@ class KoopmanLQRParams:
         (enters :math:`\\tilde Q` as :math:`C^T Q C`).
     r : sequence of 2 floats or 2x2
         :math:`R`, weight of the commands (port, starboard), positive definite.
+    r_rate : sequence of 2 floats or 2x2
+        :math:`R_\\Delta`, weight of the change of the commands from one period to the next,
+        positive semi-definite (zero: the paper's cost; module notes).
     a_min, a_max : float
         Command saturation (the thruster range is [-1, 1]).
     anti_windup : {"conditional", "none"}
@@ -164,6 +173,7 @@ class KoopmanLQRParams:
     q_i: tuple = (1.0, 8.0)
     q: tuple = (2.0, 0.0, 100.0)
     r: tuple = (1.0, 1.0)
+    r_rate: tuple = (0.0, 0.0)
     a_min: float = -1.0
     a_max: float = 1.0
     anti_windup: str = "conditional"
@@ -174,6 +184,8 @@ class KoopmanLQRParams:
         qi = _matrix("q_i", self.q_i, 2)
         q = _matrix("q", self.q, 3)
         r = _matrix("r", self.r, 2)
+        if np.linalg.eigvalsh(_matrix("r_rate", self.r_rate, 2)).min() < -1e-12:
+            raise ScenarioError("lqr.r_rate: must be positive semi-definite")
         if np.linalg.eigvalsh(qi).min() <= 0.0:
             raise ScenarioError("lqr.q_i: must be positive definite")
         if np.linalg.eigvalsh(q).min() < -1e-12:
@@ -197,6 +209,10 @@ class KoopmanLQRParams:
     def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Q_i, Q, R)`` as arrays."""
         return _matrix("q_i", self.q_i, 2), _matrix("q", self.q, 3), _matrix("r", self.r, 2)
+
+    def rate_matrix(self) -> np.ndarray:
+        """:math:`R_\\Delta` as a (2, 2) array."""
+        return _matrix("r_rate", self.r_rate, 2)
 
 
 def _check_model_shapes(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -249,10 +265,11 @@ def solve_gain(*, A, B, C, params: KoopmanLQRParams) -> tuple[np.ndarray, np.nda
 
     Returns
     -------
-    K : numpy.ndarray (2, 2 + r)
-        Feedback gain on :math:`\\tilde z = (i, z)`.
-    P : numpy.ndarray (2 + r, 2 + r)
-        Riccati solution.
+    K : numpy.ndarray (2, 2 + r) or (2, 4 + r)
+        Feedback gain on :math:`\\tilde z = (i, z)`, or on :math:`(i, z, w_{k-1})` with a
+        command-rate weight (module notes).
+    P : numpy.ndarray
+        Riccati solution, of the same order.
 
     Raises
     ------
@@ -267,14 +284,29 @@ def solve_gain(*, A, B, C, params: KoopmanLQRParams) -> tuple[np.ndarray, np.nda
     Qt = np.zeros((2 + r, 2 + r))
     Qt[:2, :2] = Qi
     Qt[2:, 2:] = C.T @ Q @ C
+    Rd = params.rate_matrix()
+    cross = None
+    if np.any(Rd != 0.0):                       # (i, z, w_prev): module notes
+        n = 2 + r
+        At2 = np.zeros((n + 2, n + 2))
+        At2[:n, :n] = At
+        Bt2 = np.zeros((n + 2, 2))
+        Bt2[:n] = Bt
+        Bt2[n:] = np.eye(2)
+        Qt2 = np.zeros((n + 2, n + 2))
+        Qt2[:n, :n] = Qt
+        Qt2[n:, n:] = Rd
+        cross = np.zeros((n + 2, 2))
+        cross[n:] = -Rd
+        At, Bt, Qt, R = At2, Bt2, Qt2, R + Rd
     try:
-        P = scipy.linalg.solve_discrete_are(At, Bt, Qt, R)
+        P = scipy.linalg.solve_discrete_are(At, Bt, Qt, R, s=cross)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise RiccatiError(f"discrete Riccati equation has no stabilising solution: {exc}") from exc
     if not np.all(np.isfinite(P)):
         raise RiccatiError("discrete Riccati equation solution is not finite")
     P = 0.5 * (P + P.T)
-    K = np.linalg.solve(R + Bt.T @ P @ Bt, Bt.T @ P @ At)
+    K = np.linalg.solve(R + Bt.T @ P @ Bt, Bt.T @ P @ At + (cross.T if cross is not None else 0.0))
     rho = float(np.max(np.abs(np.linalg.eigvals(At - Bt @ K))))
     if not math.isfinite(rho) or rho >= 1.0 - params.stability_margin:
         raise RiccatiError(f"LQR closed loop is not stable (spectral radius {rho:.6f})")
@@ -323,6 +355,7 @@ class KoopmanLQR:
         self._conditional = params.anti_windup == "conditional"
         self.integrator = np.zeros(2)
         self.last_unsaturated = np.zeros(2)
+        self._w_prev = np.zeros(2)
         self._bundle: tuple | None = None
         self.set_model(model)
 
@@ -337,8 +370,10 @@ class KoopmanLQR:
         """
         A, B, C = _check_model_shapes(model.A, model.B, model.C)
         K, P = solve_gain(A=A, B=B, C=C, params=self.params)
+        r = A.shape[0]
         Ki = np.ascontiguousarray(K[:, :2])
-        Kz = np.ascontiguousarray(K[:, 2:])
+        Kz = np.ascontiguousarray(K[:, 2:2 + r])
+        Kw = np.ascontiguousarray(K[:, 2 + r:]) if K.shape[1] > 2 + r else None
         CiC = np.ascontiguousarray(C_I @ C)
         inverse = getattr(model, "input_inverse", None)
         input_map = getattr(model, "input_map", None)
@@ -350,7 +385,7 @@ class KoopmanLQR:
             inverse = None
             bounds = (self._lo, self._lo, self._hi, self._hi)
         # one assignment: a concurrent reader sees either the old or the new bundle
-        self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse)
+        self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse, Kw)
 
     @property
     def model(self) -> LiftedLinearModel:
@@ -359,7 +394,8 @@ class KoopmanLQR:
 
     @property
     def K(self) -> np.ndarray:
-        """Feedback gain (2, 2 + r) on :math:`(i, z)`."""
+        """Feedback gain (2, 2 + r) on :math:`(i, z)` (with a command-rate weight (2, 4 + r) on
+        :math:`(i, z, w_{k-1})`)."""
         return self._bundle[1]
 
     @property
@@ -368,9 +404,10 @@ class KoopmanLQR:
         return self._bundle[2]
 
     def reset(self) -> None:
-        """Zero the integrator (``i_0 = 0``)."""
+        """Zero the integrator (``i_0 = 0``) and the remembered previous input."""
         self.integrator = np.zeros(2)
         self.last_unsaturated = np.zeros(2)
+        self._w_prev = np.zeros(2)
 
     # -- control ------------------------------------------------------------------------
     def step(self, *, nu: np.ndarray, nu_ref: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
@@ -391,13 +428,16 @@ class KoopmanLQR:
             Saturated command ``(a_port, a_starboard)`` (``model.input_inverse`` of the
             saturated virtual input for a model with an input map).
         """
-        model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse = self._bundle
+        model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse, Kw = self._bundle
         if z is None:
             z = model.lift(nu)
         i = self.integrator
         a_raw = -(Ki @ i) - (Kz @ z)
+        if Kw is not None:
+            a_raw = a_raw - Kw @ self._w_prev
         r0, r1 = float(a_raw[0]), float(a_raw[1])
         a = np.array([min(max(r0, lo0), hi0), min(max(r1, lo1), hi1)])
+        self._w_prev = a
         e = CiC @ z - nu_ref
         if self._conditional and (r0 > hi0 or r1 > hi1 or r0 < lo0 or r1 < lo1):
             push = -(Ki @ e)
