@@ -82,8 +82,12 @@ class ThrustCurve:
         """
         check_number("vessel.thrust.forward_n", forward_n, 1e-6, 1e6)
         check_number("vessel.thrust.reverse_n", reverse_n, 0.0, 1e6)
-        fs = forward_n / float(self.thrust(1.0))
-        rs = reverse_n / -float(self.thrust(-1.0))
+        full_fwd, full_rev = float(self.thrust(1.0)), -float(self.thrust(-1.0))
+        if not (full_fwd > 0.0 and full_rev > 0.0):
+            raise ScenarioError("vessel.thrust: the curve to scale gives no thrust at full command "
+                                f"(forward {full_fwd:g} N, reverse {-full_rev:g} N)")
+        fs = forward_n / full_fwd
+        rs = reverse_n / full_rev
         f, r = self.forward, self.reverse
         return ThrustCurve(
             forward=replace(f, a=f.a * fs, k=f.k * fs),
