@@ -79,7 +79,7 @@ def test_augmented_matrices_have_the_paper_structure():
 
 def test_gain_matches_riccati_difference_iteration():
     A, B, C = _vessel_like()
-    params = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.5, 20.0), r=(1.0, 1.5))
+    params = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.5, 20.0), r=(1.0, 1.5), r_rate=(0.0, 0.0))  # the paper's
     K, P = solve_gain(A=A, B=B, C=C, params=params)
     # independent: iterate P <- A'PA - A'PB (R + B'PB)^-1 B'PA + Q from P = Q to convergence
     At, Bt, _ = augment(A=A, B=B, C=C)
@@ -136,7 +136,8 @@ def test_command_rate_gain_matches_the_input_increment_formulation():
     expected = Kx - np.hstack([np.zeros((2, 7)), np.eye(2)])
     np.testing.assert_allclose(K, expected, rtol=1e-6, atol=1e-8)
     # zero weight: exactly the paper's gain
-    K0, _ = solve_gain(A=A, B=B, C=C, params=KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.5, 20.0), r=(1.0, 1.5)))
+    K0, _ = solve_gain(A=A, B=B, C=C, params=KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.5, 20.0), r=(1.0, 1.5),
+                                                               r_rate=(0.0, 0.0)))
     assert K0.shape == (2, 7)
     with pytest.raises(ScenarioError, match="r_rate"):
         KoopmanLQRParams(r_rate=(-1.0, 1.0))

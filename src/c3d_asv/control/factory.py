@@ -46,7 +46,8 @@ class ControllerSettings:
     oracle_lqr : KoopmanLQRParams
         The oracle's LQR weights. Its model holds the delay and lag states, so it takes the
         faster weights the outer loop was tuned with (``benchmarks/tune_outer.py``); ``lqr``
-        (tuned for the learned model, which has no delay states) would slow it down.
+        (tuned for the learned model, which has no delay states) would slow it down. Without
+        the command-rate weight of ``lqr``: the weights are the ones it was tuned with.
     supervisor : SupervisorParams
         Algorithm 1 state machine.
     nominal : NominalTraining
@@ -60,7 +61,8 @@ class ControllerSettings:
     cascade: CascadeParams = CascadeParams()
     pid: PIDParams = PIDParams()
     oracle: OracleParams = OracleParams()
-    oracle_lqr: KoopmanLQRParams = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.0, 20.0), r=(1.0, 1.0))
+    oracle_lqr: KoopmanLQRParams = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.0, 20.0), r=(1.0, 1.0),
+                                                    r_rate=(0.0, 0.0))
     supervisor: SupervisorParams = SupervisorParams()
     nominal: NominalTraining = NominalTraining()
     calibration: DetectorCalibration = DetectorCalibration()

@@ -159,6 +159,21 @@ class KoopmanLQRParams:
     r_rate : sequence of 2 floats or 2x2
         :math:`R_\\Delta`, weight of the change of the commands from one period to the next,
         positive semi-definite (zero: the paper's cost; module notes).
+
+    Notes
+    -----
+    Defaults. ``q_i``, ``r`` and the paper's form of the cost come from
+    ``benchmarks/tune_lqr.py`` (tuning seeds only). The command-rate weight ``r_rate = (2, 2)``
+    with the yaw-rate weight raised from 100 to 400 was chosen with C3D nominal on tuning
+    problems (:mod:`c3d_asv.control.tuning`, nominal and changed vessels; objective mean
+    distance m + mean heading rad over the paper's window; "last 60 s" the same over the end
+    of each 150 s run; command change: mean :math:`|a_k - a_{k-1}|` from the arrival on):
+    on seeds 1048-1095 (96 problems) 1.649 -> 1.593, last 60 s 1.728 -> 1.713, command change
+    0.29 -> 0.16 (``r_rate`` 1: 1.632 / 1.772 / 0.19; 4: 1.616 / 1.749 / 0.13; 2 with a yaw
+    weight of 800: 1.642 / 1.763 / 0.17); held out, seeds 1096-1127 (64 problems): 1.819 ->
+    1.815, last 60 s 1.861 -> 1.897, command change 0.28 -> 0.15. The same accuracy within the
+    noise with half the thruster chatter: the LQR inverts the thrusters' soft dead band, and
+    without the rate weight the sensor noise makes the commands jump across it.
     a_min, a_max : float
         Command saturation (the thruster range is [-1, 1]).
     anti_windup : {"conditional", "none"}
@@ -171,9 +186,9 @@ class KoopmanLQRParams:
     """
 
     q_i: tuple = (1.0, 8.0)
-    q: tuple = (2.0, 0.0, 100.0)
+    q: tuple = (2.0, 0.0, 400.0)
     r: tuple = (1.0, 1.0)
-    r_rate: tuple = (0.0, 0.0)
+    r_rate: tuple = (2.0, 2.0)
     a_min: float = -1.0
     a_max: float = 1.0
     anti_windup: str = "conditional"
@@ -335,8 +350,8 @@ class KoopmanLQR:
     ...                           B=np.array([[0.1, 0.1], [0.0, 0.0], [-0.05, 0.05]]),
     ...                           C=np.eye(3))
     >>> lqr = KoopmanLQR(model=plant, params=KoopmanLQRParams())
-    >>> lqr.K.shape
-    (2, 5)
+    >>> lqr.K.shape  # on (i, z, w_prev): the default weighs the command change too
+    (2, 7)
     >>> a0 = lqr.step(nu=np.zeros(3), nu_ref=np.array([0.5, 0.0]))
     >>> bool(np.all(a0 == 0.0))  # the integrator starts at zero: no command yet
     True

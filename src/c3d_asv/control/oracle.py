@@ -290,7 +290,7 @@ class OracleController(CascadeController):
         self._inverse = ThrustInverse(curve=base.curve)
         t_max = self._inverse.t_max
         self._t_max = t_max
-        lqr = KoopmanLQRParams(q_i=lqr.q_i, q=lqr.q, r=lqr.r, a_min=self._inverse.t_min / t_max,
+        lqr = KoopmanLQRParams(q_i=lqr.q_i, q=lqr.q, r=lqr.r, r_rate=lqr.r_rate, a_min=self._inverse.t_min / t_max,
                                a_max=1.0, anti_windup=lqr.anti_windup,
                                integrator_limit=lqr.integrator_limit,
                                stability_margin=lqr.stability_margin)
