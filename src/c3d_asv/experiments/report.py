@@ -11,8 +11,8 @@ whose run produced it (``sem`` is the standard error of the mean, ``std(ddof=1) 
 - ``detection_delay_s`` (s): first detection after a change, for runs that detected one;
 - ``vrx_pose_error``: VRX's station-keeping score;
 - ``final_mean_distance_error_m`` (m), ``final_mean_heading_error_deg`` (deg): the errors over
-  the last scoring window (60 s) of each run, the same interval for every controller (beyond the paper; see
-  :mod:`c3d_asv.experiments.metrics`);
+  the last scoring window (60 s) of each run, the same interval for every controller (beyond
+  the paper; see :mod:`c3d_asv.experiments.metrics`);
 - ``command_step_mean``, ``command_abs_mean``: how much the thruster commands change from one
   control period to the next, and their size, while holding station (command units).
 
@@ -598,9 +598,10 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
                 )
         lines += ["", f"Late in the run ({g['title'].lower()}): the errors over the last scoring window of "
                   "every run (60 s unless the scenario sets another), one interval for every controller; "
-                  "VRX's score over the whole run; and how much the thruster commands change from one control period to the next "
-                  "and how large they are, from the first arrival within 2 m to the end (command units, full "
-                  "thrust = 1; see the notes of `c3d_asv.experiments.metrics`).", "",
+                  "VRX's score over the whole run; and how much the thruster commands change from one "
+                  "control period to the next and how large they are, from the first arrival within 2 m to "
+                  "the end (command units, full thrust = 1; see the notes of `c3d_asv.experiments.metrics`).",
+                  "",
                   "| test | controller | last window: mean distance error (m) | last window: mean heading error (deg) "
                   "| VRX pose error | command change per step | mean command magnitude |",
                   "|---|---|---|---|---|---|---|"]
