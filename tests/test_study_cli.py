@@ -128,3 +128,19 @@ def test_quick_study_report_tables_are_filled(quick):
     assert len(goal_rows) == len(res["goals"]) >= 10
     assert all(("**pass**" in ln) or ("**FAIL**" in ln) or ("| n/a |" in ln) for ln in goal_rows)
     assert "| detection delay, motor | 3.6 s |" in text
+    # the late-run table: last-window errors, VRX score and command effort, as in results.json
+    late = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 7 and cells[0] in ("nominal", "motor"):
+            late[(cells[0], cells[1])] = cells
+    assert set(late) == set(rows)
+    for (t, c), cells in late.items():
+        e = res["summary"][t][c]
+        for col, key in ((2, "final_mean_distance_error_m"), (3, "final_mean_heading_error_deg"),
+                         (5, "command_step_mean")):
+            value = e[key]["mean"]
+            if value is None:
+                assert cells[col] == "n/a"
+            else:
+                assert float(cells[col].split()[0]) == pytest.approx(value, abs=0.006)
