@@ -316,3 +316,33 @@ def test_detector_calibrated_in_the_operating_weather_raises_no_alarm_in_a_gale(
     assert out["operating"]["mean_distance_error_m"] < 2.5
     with pytest.raises(ScenarioError, match="calibration.weather"):
         DetectorCalibration(weather="storm")
+
+
+def test_reset_gives_a_fresh_detector_equal_to_a_newly_primed_one(nominal):
+    """``reset`` reuses the detector primed with the nominal data once (no priming per run):
+    every run starts from its own copy, which behaves exactly as a newly primed detector, and
+    what one run's detector learned does not leak into the next run's."""
+    from c3d_asv.detection import CompositeDetector
+
+    model, data, _ = nominal
+    ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=replace(FAST_SUP, detector=DetectorParams()))
+    first = ctl.detector
+    _run(ctl, Simulator(changes=(MotorEfficiency(time_s=0.0, side="starboard", factor=0.5),)),
+         goal=(8.0, 4.0, 0.5), steps=150)
+    ctl.reset(goal=(8.0, 4.0, 0.5))
+    second = ctl.detector
+    assert second is not first
+    fresh = CompositeDetector(ctl.detector.params)
+    from c3d_asv.control.supervisor import _streams
+
+    fresh.prime(list(_streams(data)))
+    rng = np.random.default_rng(3)
+    nu = rng.normal(0.0, 0.3, size=(201, 3))
+    a = rng.uniform(-1.0, 1.0, size=(200, 2))
+    for k in range(200):
+        for det in (second, fresh):
+            det.update(nu[k], a[k], nu[k + 1], 0.01)
+        got = [second.residual_statistic, second.tracking_statistic, second.drift_detected]
+        want = [fresh.residual_statistic, fresh.tracking_statistic, fresh.drift_detected]
+        np.testing.assert_array_equal(np.array(got, dtype=float), np.array(want, dtype=float))
+    assert np.isfinite(second.residual_statistic)

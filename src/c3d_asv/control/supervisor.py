@@ -1162,6 +1162,11 @@ class C3DSupervisor:
 
     def _new_detector(self, datasets, *, relearned: bool = False) -> None:
         params = self._relearned_params() if relearned else self._detector_params
+        nominal_only = not relearned and len(datasets) == 1 and datasets[0] is self._nominal_data
+        cached = getattr(self, "_nominal_detector", None)
+        if nominal_only and cached is not None and cached[0] is params and cached[1] is self._detector_class:
+            self.detector = cached[2].copy()   # primed once: priming takes tens of ms
+            return
         self.detector = self._detector_class(params)
         streams = []
         for data in datasets:
@@ -1178,6 +1183,8 @@ class C3DSupervisor:
                 self.detector.prime(streams)
             except (C3DInputError, ArithmeticError):
                 pass  # too little data: the detector learns its reference online instead
+        if nominal_only:
+            self._nominal_detector = (params, self._detector_class, self.detector.copy())
 
     def _take_cascade_events(self) -> None:
         if self.cascade.events:
