@@ -159,11 +159,20 @@ class KoopmanLQRParams:
     r_rate : sequence of 2 floats or 2x2
         :math:`R_\\Delta`, weight of the change of the commands from one period to the next,
         positive semi-definite (zero: the paper's cost; module notes).
+    a_min, a_max : float
+        Command saturation (the thruster range is [-1, 1]).
+    anti_windup : {"conditional", "none"}
+        Integrator handling while saturated (see the module notes).
+    integrator_limit : float
+        Clamp on each integrator state (units of the integrated error, m/s and rad/s summed
+        per control period); ``inf`` disables it.
+    stability_margin : float
+        The closed loop must have spectral radius below ``1 - stability_margin``.
 
     Notes
     -----
-    Defaults. ``q_i``, ``r`` and the paper's form of the cost come from
-    ``benchmarks/tune_lqr.py`` (tuning seeds only). The command-rate weight ``r_rate = (2, 2)``
+    Defaults. ``q_i`` and ``r`` come from ``benchmarks/tune_lqr.py`` (tuning seeds only, with
+    the paper's cost). The command-rate weight ``r_rate = (2, 2)``
     with the yaw-rate weight raised from 100 to 400 was chosen with C3D nominal on tuning
     problems (:mod:`c3d_asv.control.tuning`, nominal and changed vessels; objective mean
     distance m + mean heading rad over the paper's window; "last 60 s" the same over the end
@@ -174,15 +183,6 @@ class KoopmanLQRParams:
     1.815, last 60 s 1.861 -> 1.897, command change 0.28 -> 0.15. The same accuracy within the
     noise with half the thruster chatter: the LQR inverts the thrusters' soft dead band, and
     without the rate weight the sensor noise makes the commands jump across it.
-    a_min, a_max : float
-        Command saturation (the thruster range is [-1, 1]).
-    anti_windup : {"conditional", "none"}
-        Integrator handling while saturated (see the module notes).
-    integrator_limit : float
-        Clamp on each integrator state (units of the integrated error, m/s and rad/s summed
-        per control period); ``inf`` disables it.
-    stability_margin : float
-        The closed loop must have spectral radius below ``1 - stability_margin``.
     """
 
     q_i: tuple = (1.0, 8.0)
