@@ -6,9 +6,14 @@ The weights are tuned for ``c3d-nominal``: the cascade with the nominal deep Koo
 headings and winds with the nominal WAM-V 16 (:mod:`c3d_asv.control.tuning`). The nominal
 model is the default one (monotone input map, input-delay shift register); the weights act on
 its virtual inputs.
-The defaults of :class:`c3d_asv.control.lqr.KoopmanLQRParams` are the result of
+The defaults ``q_i`` and ``r`` of :class:`c3d_asv.control.lqr.KoopmanLQRParams` are the result of
 
     PYTHONPATH=src .venv/bin/python benchmarks/tune_lqr.py --seeds 12 --passes 2
+
+(searched with the paper's cost, no command-rate weight); the command-rate weight ``r_rate``
+and the yaw-rate weight of ``q`` were chosen afterwards on other tuning seeds (the class's
+notes give the measurements). The search starts from the current defaults, so it now keeps
+that weight while it varies the others.
 """
 
 from __future__ import annotations
