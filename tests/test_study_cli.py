@@ -144,3 +144,22 @@ def test_quick_study_report_tables_are_filled(quick):
                 assert cells[col] == "n/a"
             else:
                 assert float(cells[col].split()[0]) == pytest.approx(value, abs=0.006)
+
+
+def test_a_scenario_file_goes_into_the_study_as_another_test(tmp_path):
+    """``--tests`` takes scenario files beside the built-in names; a test outside the paper's
+    groups is scored and reported under "Other tests"."""
+    own = tmp_path / "harbour.toml"
+    own.write_text('name = "harbour"\nduration_s = 80.0\n[goal]\nx_m = -6.0\ny_m = 8.0\nheading_deg = 150.0\n'
+                   '[environment.wind]\nspeed_mps = 1.5\ndirection_deg = 30.0\n')
+    out = tmp_path / "study"
+    assert main(["reproduce", "--quick", "--tests", f"{own},nominal", "--controllers", "pid,c3d-nominal",
+                 "--jobs", "1", "--no-progress", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["summary"]) == {"harbour", "nominal"}
+    harbour = [r for r in res["runs"] if r["scenario"] == "harbour"]
+    assert {r["controller"] for r in harbour} == {"pid", "c3d-nominal"}
+    assert all(r["reached_at_s"] is not None and r["duration_s"] == 80.0 for r in harbour)
+    report = (out / "report.md").read_text()
+    other = report.split("## Other tests")[1].split("## Figures")[0]
+    assert "| harbour | pid |" in other and "| harbour | c3d-nominal |" in other
