@@ -46,8 +46,12 @@ class ControllerSettings:
     oracle_lqr : KoopmanLQRParams
         The oracle's LQR weights. Its model holds the delay and lag states, so it takes the
         faster weights the outer loop was tuned with (``benchmarks/tune_outer.py``); ``lqr``
-        (tuned for the learned model, which has no delay states) would slow it down. Without
-        the command-rate weight of ``lqr``: the weights are the ones it was tuned with.
+        (tuned for the learned model, which has no delay states) would slow it down. With the
+        command-rate weight of ``lqr`` (r_rate 2) its yaw-rate weight is 80 (was 20 without):
+        on tuning problems (nominal and changed, objective mean distance m + mean heading rad
+        over the paper's window / over the last 60 s) seeds 1048-1079 1.510 / 1.581 -> 1.458 /
+        1.432 (rate weight alone 1.507 / 1.575), held out 1096-1127 1.698 / 1.727 -> 1.658 /
+        1.646, command change per period 0.27-0.36 -> 0.15-0.21.
     supervisor : SupervisorParams
         Algorithm 1 state machine.
     nominal : NominalTraining
@@ -61,8 +65,8 @@ class ControllerSettings:
     cascade: CascadeParams = CascadeParams()
     pid: PIDParams = PIDParams()
     oracle: OracleParams = OracleParams()
-    oracle_lqr: KoopmanLQRParams = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.0, 20.0), r=(1.0, 1.0),
-                                                    r_rate=(0.0, 0.0))
+    oracle_lqr: KoopmanLQRParams = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.0, 80.0), r=(1.0, 1.0),
+                                                    r_rate=(2.0, 2.0))
     supervisor: SupervisorParams = SupervisorParams()
     nominal: NominalTraining = NominalTraining()
     calibration: DetectorCalibration = DetectorCalibration()
