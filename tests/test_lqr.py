@@ -64,6 +64,23 @@ class _StateModel:
         return self.plant.x.copy()
 
 
+def _riccati_iteration(A, B, Q, R, *, S=None, iterations):
+    """Independent solution: iterate P <- A'PA - (A'PB + S)(R + B'PB)^-1 (B'PA + S') + Q from
+    P = Q to convergence (cost x'Qx + u'Ru + 2x'Su); returns (P, K)."""
+    S = np.zeros((A.shape[0], B.shape[1])) if S is None else S
+    Pk = Q.copy()
+    for _ in range(iterations):
+        G = np.linalg.solve(R + B.T @ Pk @ B, B.T @ Pk @ A + S.T)
+        Pn = A.T @ Pk @ A - (A.T @ Pk @ B + S) @ G + Q
+        if np.max(np.abs(Pn - Pk)) < 1e-12 * np.max(np.abs(Pn)):
+            Pk = Pn
+            break
+        Pk = Pn
+    else:
+        pytest.fail("Riccati iteration did not converge")
+    return Pk, np.linalg.solve(R + B.T @ Pk @ B, B.T @ Pk @ A + S.T)
+
+
 def test_augmented_matrices_have_the_paper_structure():
     A, B, C = _vessel_like()
     At, Bt, Bref = augment(A=A, B=B, C=C)
@@ -81,22 +98,12 @@ def test_gain_matches_riccati_difference_iteration():
     A, B, C = _vessel_like()
     params = KoopmanLQRParams(q_i=(0.5, 2.0), q=(2.0, 0.5, 20.0), r=(1.0, 1.5), r_rate=(0.0, 0.0))  # the paper's
     K, P = solve_gain(A=A, B=B, C=C, params=params)
-    # independent: iterate P <- A'PA - A'PB (R + B'PB)^-1 B'PA + Q from P = Q to convergence
+    # independent: Riccati iteration from P = Q to convergence
     At, Bt, _ = augment(A=A, B=B, C=C)
     Qi, Q, R = params.matrices()
     Qt = np.zeros((7, 7))
     Qt[:2, :2], Qt[2:, 2:] = Qi, C.T @ Q @ C
-    Pk = Qt.copy()
-    for _ in range(20000):
-        G = np.linalg.solve(R + Bt.T @ Pk @ Bt, Bt.T @ Pk @ At)
-        Pn = At.T @ Pk @ At - At.T @ Pk @ Bt @ G + Qt
-        if np.max(np.abs(Pn - Pk)) < 1e-12 * np.max(np.abs(Pn)):
-            Pk = Pn
-            break
-        Pk = Pn
-    else:
-        pytest.fail("Riccati iteration did not converge")
-    Kk = np.linalg.solve(R + Bt.T @ Pk @ Bt, Bt.T @ Pk @ At)
+    Pk, Kk = _riccati_iteration(At, Bt, Qt, R, iterations=20000)
     np.testing.assert_allclose(P, Pk, rtol=1e-6, atol=1e-8 * np.max(np.abs(Pk)))
     np.testing.assert_allclose(K, Kk, rtol=1e-6, atol=1e-9)
     assert np.max(np.abs(np.linalg.eigvals(At - Bt @ K))) < 1.0
@@ -121,17 +128,7 @@ def test_command_rate_gain_matches_the_input_increment_formulation():
     Qx[:7, :7], Qx[7:, 7:] = Qt, R
     Sx = np.vstack([np.zeros((7, 2)), R])          # 2 w_prev' R dw
     Rx = R + Rd
-    Pk = Qx.copy()
-    for _ in range(50000):
-        G = np.linalg.solve(Rx + Bx.T @ Pk @ Bx, Bx.T @ Pk @ Ax + Sx.T)
-        Pn = Ax.T @ Pk @ Ax - (Ax.T @ Pk @ Bx + Sx) @ G + Qx
-        if np.max(np.abs(Pn - Pk)) < 1e-12 * np.max(np.abs(Pn)):
-            Pk = Pn
-            break
-        Pk = Pn
-    else:
-        pytest.fail("Riccati iteration did not converge")
-    Kx = np.linalg.solve(Rx + Bx.T @ Pk @ Bx, Bx.T @ Pk @ Ax + Sx.T)
+    _, Kx = _riccati_iteration(Ax, Bx, Qx, Rx, S=Sx, iterations=50000)
     # dw = -Kx x  <=>  w = w_prev - Kx x = -(Kx - [0 I]) x
     expected = Kx - np.hstack([np.zeros((2, 7)), np.eye(2)])
     np.testing.assert_allclose(K, expected, rtol=1e-6, atol=1e-8)

@@ -759,7 +759,10 @@ class C3DSupervisor:
                                          name=name)
         self._detector_params = supervisor.detector if supervisor.detector is not None else DetectorParams()
         self._detector_class = CompositeDetector
-        self._prior_detector = self._primed_prior_detector()
+        # primed with the nominal data once here (tens of ms each); runs and retrains copy them
+        self._nominal_detector = self._primed_detector(self._detector_params)
+        self._prior_detector = (self._primed_detector(self._relearned_params())
+                                if self.params.detector_prior_weight > 0.0 else None)
         self.events: list[Event] = []
         self._job: _Job | None = None
         self.reset(goal=(0.0, 0.0, 0.0))
@@ -776,7 +779,8 @@ class C3DSupervisor:
         self._version = 0
         self.events = []
         self.state = STATION_KEEPING
-        self._new_detector([self._nominal_data])
+        self.detector = (self._nominal_detector.copy() if self._nominal_detector is not None
+                         else self._detector_class(self._detector_params))
         self._prev: tuple[np.ndarray, np.ndarray, float] | None = None
         self._vel_stamp = -math.inf
         self._last_nu: np.ndarray | None = None
@@ -1127,7 +1131,7 @@ class C3DSupervisor:
         recorded = self._recorded_data()
         if len(recorded):
             streams.append(recorded)
-        self._new_detector(streams, relearned=True)
+        self._new_relearned_detector(streams)
         self._relearning = False
         self._clear_recording()
         self._prev = None
@@ -1146,33 +1150,28 @@ class C3DSupervisor:
             params = replace(params, residual_h=params.residual_h_relearned)
         return params
 
-    def _primed_prior_detector(self):
-        """A relearned-settings detector primed with the nominal data, built once here so that
-        the control loop only copies it after a retrain (priming takes tens of ms); None
-        without a prior."""
+    def _primed_detector(self, params):
+        """A detector with ``params`` primed with the nominal data (None without nominal data,
+        or if they are too few to prime it)."""
         nominal = self._nominal_data
-        if not (self.params.detector_prior_weight > 0.0 and nominal is not None and len(nominal)):
+        if nominal is None or not len(nominal):
             return None
-        det = self._detector_class(self._relearned_params())
+        det = self._detector_class(params)
         try:
             det.prime(_streams(nominal))
         except (C3DInputError, ArithmeticError):
             return None
         return det
 
-    def _new_detector(self, datasets, *, relearned: bool = False) -> None:
-        params = self._relearned_params() if relearned else self._detector_params
-        nominal_only = not relearned and len(datasets) == 1 and datasets[0] is self._nominal_data
-        cached = getattr(self, "_nominal_detector", None)
-        if nominal_only and cached is not None and cached[0] is params and cached[1] is self._detector_class:
-            self.detector = cached[2].copy()   # primed once: priming takes tens of ms
-            return
-        self.detector = self._detector_class(params)
+    def _new_relearned_detector(self, datasets) -> None:
+        """The detector after a retrain: its reference from ``datasets`` (the excitation and the
+        relearning minute), with the nominal data as a down-weighted prior when configured."""
+        self.detector = self._detector_class(self._relearned_params())
         streams = []
         for data in datasets:
             if data is not None and len(data):
                 streams.extend(_streams(data))
-        if relearned and self._prior_detector is not None and streams:
+        if self._prior_detector is not None and streams:
             # the nominal data as a down-weighted prior of the relearned reference
             n_new = sum(len(a) for _, a in streams)
             self.detector = self._prior_detector.copy()
@@ -1183,8 +1182,6 @@ class C3DSupervisor:
                 self.detector.prime(streams)
             except (C3DInputError, ArithmeticError):
                 pass  # too little data: the detector learns its reference online instead
-        if nominal_only:
-            self._nominal_detector = (params, self._detector_class, self.detector.copy())
 
     def _take_cascade_events(self) -> None:
         if self.cascade.events:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -550,6 +550,13 @@ def _esc(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _group_rows(group: dict, cfg: dict, summary: dict, cells: Callable[[dict], list[str]]) -> list[str]:
+    """One table row per test of ``group`` and controller: the test, the controller, then
+    ``cells(summary[test][controller])``."""
+    return ["| " + " | ".join([t, c, *cells(summary[t][c])]) + " |"
+            for t in group["tests"] for c in cfg["controllers"]]
+
+
 def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figure_problems: Sequence[str] = (),
                   out_dir: Path | None = None) -> str:
     """The Markdown report of a study (``results.json`` content in, text out)."""
@@ -588,14 +595,10 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
                   "| test | controller | mean distance error (m) | std distance (m) | mean heading error (deg) "
                   "| std heading (deg) | detection delay (s) | false alarms | scored / runs |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        for t in g["tests"]:
-            for c in cfg["controllers"]:
-                e = summary[t][c]
-                lines.append(
-                    f"| {t} | {c} | {_pm(e['mean_distance_error_m'])} | {_pm(e['std_distance_error_m'])} | "
-                    f"{_pm(e['mean_heading_error_deg'])} | {_pm(e['std_heading_error_deg'])} | "
-                    f"{_pm(e['detection_delay_s'])} | {e['false_alarms']} | {e['scored']} / {e['runs']} |"
-                )
+        lines += _group_rows(g, cfg, summary, lambda e: [
+            _pm(e["mean_distance_error_m"]), _pm(e["std_distance_error_m"]), _pm(e["mean_heading_error_deg"]),
+            _pm(e["std_heading_error_deg"]), _pm(e["detection_delay_s"]), str(e["false_alarms"]),
+            f"{e['scored']} / {e['runs']}"])
         lines += ["", f"Late in the run ({g['title'].lower()}): the errors over the last scoring window of "
                   "every run (60 s unless the scenario sets another), one interval for every controller; "
                   "VRX's score over the whole run; and how much the thruster commands change from one "
@@ -605,12 +608,9 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
                   "| test | controller | last window: mean distance error (m) | last window: mean heading error (deg) "
                   "| VRX pose error | command change per step | mean command magnitude |",
                   "|---|---|---|---|---|---|---|"]
-        for t in g["tests"]:
-            for c in cfg["controllers"]:
-                e = summary[t][c]
-                lines.append(f"| {t} | {c} | {_pm(e['final_mean_distance_error_m'])} | "
-                             f"{_pm(e['final_mean_heading_error_deg'])} | {_pm(e['vrx_pose_error'])} | "
-                             f"{_pm(e['command_step_mean'])} | {_pm(e['command_abs_mean'])} |")
+        lines += _group_rows(g, cfg, summary, lambda e: [
+            _pm(e[k]) for k in ("final_mean_distance_error_m", "final_mean_heading_error_deg", "vrx_pose_error",
+                                "command_step_mean", "command_abs_mean")])
     lines += ["", "## Figures", ""]
     for p in figures:
         rel = Path(p).relative_to(out_dir) if out_dir is not None and Path(p).is_relative_to(out_dir) else Path(p)
