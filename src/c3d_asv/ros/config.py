@@ -172,7 +172,8 @@ class FrontseatConfig:
         Simulated time to run, s (default: the scenario's duration).
     wait_for_backseat_s : float
         Before the first step, wait up to this long (wall s) for ``min_state_subscribers``
-        connections on the state topic and a publisher on each thrust topic; 0 does not wait.
+        connections on the state topic (and as many on ``/clock`` under ``sim_time``) and a
+        publisher on each thrust topic; 0 does not wait.
     min_state_subscribers : int
         Connections to wait for on the state topic (2 with a backseat and a recorder); with
         ``publish_gps_imu``, plus the fewest connections of the three GPS / IMU topics.

@@ -224,7 +224,10 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
             state_subs = odom_pub.get_num_connections()
             if gps_pubs is not None:  # a gps_imu backseat counts once, when connected to all three
                 state_subs += min(p.get_num_connections() for p in gps_pubs)
-            if state_subs >= config.min_state_subscribers and left_sub.get_num_connections() >= 1 \
+            # under simulated time every subscriber also needs /clock before the first state: a
+            # node that gets states without it reads time 0 and sees them stamped in the future
+            clock_subs = clock_pub.get_num_connections() if clock_pub is not None else state_subs
+            if min(state_subs, clock_subs) >= config.min_state_subscribers and left_sub.get_num_connections() >= 1 \
                     and right_sub.get_num_connections() >= 1:
                 break
             time.sleep(0.02)
