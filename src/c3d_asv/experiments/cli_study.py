@@ -17,56 +17,9 @@ import json
 import sys
 from pathlib import Path
 
+from c3d_asv.cli_types import names, nonnegative_float, positive_float, positive_int, seed, seed_list
+
 __all__ = ["register"]
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if not 0 <= v < 2**32:
-        raise argparse.ArgumentTypeError(f"must be in [0, 2^32), got {v}")
-    return v
-
-
-def _parse_seconds(text: str, *, positive: bool) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not ((0.0 < v if positive else 0.0 <= v) and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number {'>' if positive else '>='} 0, got {text!r}")
-    return v
-
-
-def _duration(text: str) -> float:
-    return _parse_seconds(text, positive=True)
-
-
-def _seconds(text: str) -> float:
-    return _parse_seconds(text, positive=False)
-
-
-def _seed_list(text: str) -> tuple[int, ...]:
-    return tuple(_seed(x.strip()) for x in text.split(",") if x.strip())
-
-
-def _names(text: str) -> tuple[str, ...]:
-    out = tuple(x.strip() for x in text.split(",") if x.strip())
-    if not out:
-        raise argparse.ArgumentTypeError("must name at least one")
-    return out
 
 
 _SHOWN = ("mean_distance_error_m", "std_distance_error_m", "mean_heading_error_deg", "std_heading_error_deg",
@@ -131,30 +84,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="one station-keeping run: metrics.json, log.csv, trajectory.png")
     p.add_argument("scenario", help="built-in scenario name or scenario file (.toml)")
     p.add_argument("--controller", required=True, help="pid, c3d-nominal, c3d or oracle")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of the plant noise (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the plant noise (default 0)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--duration", type=_duration, default=None, help="override the scenario's duration, s")
+    p.add_argument("--duration", type=positive_float, default=None, help="override the scenario's duration, s")
     p.add_argument("--detector-weather", choices=("tuning", "operating"), default="tuning",
                    help="c3d: calibrate the change detector in the tuning problems' breezes (default) or in "
                         "the scenario's own wind, gusts, waves and current")
-    p.add_argument("--velocity-lowpass", type=_seconds, default=0.0, metavar="S",
+    p.add_argument("--velocity-lowpass", type=nonnegative_float, default=0.0, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
                         "back, s (default 0: off; about 0.14 halves how much the thruster commands change "
                         "per period, at some cost in accuracy)")
     p.set_defaults(func=_run)
 
     q = sub.add_parser("reproduce", help="the paper's study: tests x controllers x seeds, report and figures")
-    q.add_argument("--seeds", type=_positive_int, default=None,
+    q.add_argument("--seeds", type=positive_int, default=None,
                    help="number of evaluation seeds, 0..N-1 (default 10; 1 with --quick)")
-    q.add_argument("--jobs", type=_positive_int, default=None, help="local worker processes (default: all cores)")
+    q.add_argument("--jobs", type=positive_int, default=None, help="local worker processes (default: all cores)")
     q.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
     q.add_argument("--quick", action="store_true", help="CI mode: one seed, runs of 80 s")
     q.add_argument("--executor", choices=("local", "dask"), default="local", help="where runs execute")
     q.add_argument("--scheduler", default=None, help="Dask scheduler address (with --executor dask)")
-    q.add_argument("--tests", type=_names, default=None, help="comma-separated subset of tests (default: all 8)")
-    q.add_argument("--controllers", type=_names, default=None, help="comma-separated subset of controllers")
-    q.add_argument("--duration", type=_duration, default=None, help="override every run's duration, s")
-    q.add_argument("--artefact-seeds", type=_seed_list, default=(0,),
+    q.add_argument("--tests", type=names, default=None, help="comma-separated subset of tests (default: all 8)")
+    q.add_argument("--controllers", type=names, default=None, help="comma-separated subset of controllers")
+    q.add_argument("--duration", type=positive_float, default=None, help="override every run's duration, s")
+    q.add_argument("--artefact-seeds", type=seed_list, default=(0,),
                    help="comma-separated seeds whose runs also write log.csv and trajectory.png (default 0)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     q.set_defaults(func=_reproduce)

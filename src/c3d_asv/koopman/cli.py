@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
+from c3d_asv.cli_types import nonnegative_int, positive_float, positive_int_list, seed
 from c3d_asv.errors import C3DInputError, DataError
 
 __all__ = ["register", "BAG_READER"]
@@ -27,36 +27,6 @@ __all__ = ["register", "BAG_READER"]
 #: Where ``c3d train --from-bag`` finds its bag reader: ``"module:function"`` taking the bag
 #: path (and ``control_dt=``) and returning a TransitionSet.
 BAG_READER = "c3d_asv.ros.bags:transitions_from_bag"
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return v
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return v
-
-
-def _horizons(text: str) -> tuple[int, ...]:
-    try:
-        hs = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"horizons must be comma-separated integers, got {text!r}") from None
-    if not hs or any(h < 1 for h in hs):
-        raise argparse.ArgumentTypeError(f"horizons must be positive, got {text!r}")
-    return hs
 
 
 def _check_out(path: str, suffixes: tuple[str, ...], what: str) -> Path:
@@ -194,30 +164,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add ``collect``, ``train``, ``evaluate`` and ``identify`` to the ``c3d`` command."""
     p = sub.add_parser("collect", help="record random-walk transitions on a scenario's plant")
     p.add_argument("scenario", nargs="?", default=None, help="built-in scenario name or TOML file")
-    p.add_argument("--duration", type=_positive, default=None, help="length of the recording, s")
+    p.add_argument("--duration", type=positive_float, default=None, help="length of the recording, s")
     p.add_argument("--from-bag", default=None, metavar="BAG",
                    help="turn a recorded ROS bag (state and thrust topics) into transitions instead")
-    p.add_argument("--control-dt", type=_positive, default=0.1, help="control period for --from-bag, s")
+    p.add_argument("--control-dt", type=positive_float, default=0.1, help="control period for --from-bag, s")
     p.add_argument("--out", required=True, help="output file (.npz or .csv)")
-    p.add_argument("--seed", type=_nonneg_int, default=None, help="seed (default: the scenario's)")
-    p.add_argument("--corner-hz", type=_positive, default=0.2, help="random-walk corner frequency, Hz")
-    p.add_argument("--std", type=_positive, default=0.55, help="random-walk standard deviation")
+    p.add_argument("--seed", type=seed, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--corner-hz", type=positive_float, default=0.2, help="random-walk corner frequency, Hz")
+    p.add_argument("--std", type=positive_float, default=0.55, help="random-walk standard deviation")
     p.add_argument("--nominal", action="store_true", help="leave out the scenario's changes and faults")
     p.set_defaults(func=_collect)
 
     p = sub.add_parser("train", help="fit a Koopman model (DKR, DMDc, EDMDc) to transitions")
     p.add_argument("data", nargs="?", default=None, help="transition file (.npz or .csv)")
     p.add_argument("--from-bag", default=None, metavar="BAG", help="read transitions from a ROS bag instead")
-    p.add_argument("--control-dt", type=_positive, default=0.1, help="control period for --from-bag, s")
+    p.add_argument("--control-dt", type=positive_float, default=0.1, help="control period for --from-bag, s")
     p.add_argument("--out", required=True, help="model file to write")
     p.add_argument("--model", choices=("dkr", "dmdc", "edmdc"), default="dkr")
-    p.add_argument("--epochs", type=_nonneg_int, default=None, help="DKR: maximum epochs")
-    p.add_argument("--max-wall-s", type=_positive, default=None, help="DKR: wall-clock limit, s")
-    p.add_argument("--seed", type=_nonneg_int, default=0, help="DKR: initialisation seed")
+    p.add_argument("--epochs", type=nonnegative_int, default=None, help="DKR: maximum epochs")
+    p.add_argument("--max-wall-s", type=positive_float, default=None, help="DKR: wall-clock limit, s")
+    p.add_argument("--seed", type=seed, default=0, help="DKR: initialisation seed")
     p.add_argument("--degree", type=int, choices=(2, 3, 4), default=2, help="EDMDc: polynomial degree")
     p.add_argument("--input-map", choices=("linear", "monotone"), default="linear",
                    help="DKR: B a (eq. (3)) or B h(a) with a learned monotone h per thruster")
-    p.add_argument("--input-delay-steps", type=_nonneg_int, default=0,
+    p.add_argument("--input-delay-steps", type=nonnegative_int, default=0,
                    help="past commands in the lifted state (round(input delay / control period))")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.set_defaults(func=_train)
@@ -225,7 +195,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="multi-step prediction errors of a model on transitions")
     p.add_argument("model", help="model file written by c3d train")
     p.add_argument("data", help="transition file (.npz or .csv)")
-    p.add_argument("--horizons", type=_horizons, default=(1, 10, 50, 100), help="steps, comma separated")
+    p.add_argument("--horizons", type=positive_int_list, default=(1, 10, 50, 100), help="steps, comma separated")
     p.add_argument("--plot", default=None, help="figure of predicted against measured velocities")
     p.add_argument("--json", action="store_true", help="compact JSON on one line")
     p.set_defaults(func=_evaluate)
@@ -233,6 +203,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("identify", help="step-response identification (two poles and a delay)")
     p.add_argument("scenario", help="built-in scenario name or TOML file")
     p.add_argument("--command", type=float, default=1.0, help="step command in (0, 1]")
-    p.add_argument("--duration", type=_positive, default=40.0, help="recording after the step, s")
+    p.add_argument("--duration", type=positive_float, default=40.0, help="recording after the step, s")
     p.add_argument("--plot", default=None, help="figure: step response and Bode plot")
     p.set_defaults(func=_identify)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 
+from c3d_asv.cli_types import nonnegative_float, positive_float
 from c3d_asv.errors import C3DInputError
 
 __all__ = ["register", "main", "add_nodes"]
@@ -115,24 +116,6 @@ def _frontseat(args: argparse.Namespace) -> int:
     return run_frontseat(scenario, config, seed=seed, log_path=args.log, master_timeout_s=args.master_timeout)
 
 
-def _finite_float(text: str, *, allow_zero: bool) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        raise argparse.ArgumentTypeError(f"must be {'>=' if allow_zero else '>'} 0, got {text}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    return _finite_float(text, allow_zero=False)
-
-
-def _nonnegative_float(text: str) -> float:
-    return _finite_float(text, allow_zero=True)
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``c3d ros backseat|frontseat`` to the ``c3d`` command."""
     p = sub.add_parser("ros", help="ROS 1 nodes: the C3D backseat and a simulator frontseat")
@@ -168,23 +151,23 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     b.add_argument("--detector-weather", choices=("tuning", "operating"), default="tuning",
                    help="c3d: calibrate the change detector in the tuning problems' breezes (default) or in "
                         "--scenario's own wind, gusts, waves and current")
-    b.add_argument("--velocity-lowpass", type=_nonnegative_float, default=0.0, metavar="S",
+    b.add_argument("--velocity-lowpass", type=nonnegative_float, default=0.0, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
                         "back, s (default 0: off)")
     b.add_argument("--mode", choices=("timer", "event"), default="timer",
                    help="timer: command on each control tick (default); event: on each state message")
-    b.add_argument("--rate", type=_positive_float, default=None,
+    b.add_argument("--rate", type=positive_float, default=None,
                    help="control rate, Hz (default: the scenario's, else 10)")
-    b.add_argument("--timeout", type=_positive_float, default=0.5,
+    b.add_argument("--timeout", type=positive_float, default=0.5,
                    help="no valid state for this long -> zero thrust, s on the node's clock (default 0.5; "
                         "under simulated time running k times faster than the wall clock, 0.5 k keeps the "
                         "same wall-clock margin)")
-    b.add_argument("--max-future", type=_positive_float, default=0.5,
+    b.add_argument("--max-future", type=positive_float, default=0.5,
                    help="largest accepted lead of a state stamp over the clock, s on the node's clock "
                         "(default 0.5; scale it as --timeout under accelerated simulated time: the /clock "
                         "and the state topics arrive on separate threads)")
-    b.add_argument("--watchdog-hz", type=_positive_float, default=20.0, help="fail-safe check rate, Hz")
-    b.add_argument("--status-hz", type=_positive_float, default=2.0, help="status rate, Hz")
+    b.add_argument("--watchdog-hz", type=positive_float, default=20.0, help="fail-safe check rate, Hz")
+    b.add_argument("--status-hz", type=positive_float, default=2.0, help="status rate, Hz")
     b.add_argument("--twist-frame", choices=("world", "body"), default="world",
                    help="frame of the Odometry linear twist (VRX p3d: world; REP 103: body)")
     b.add_argument("--state-source", choices=("odometry", "gps_imu"), default="odometry",
@@ -193,18 +176,18 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="gps_imu: origin of the local east/north frame (default: the first fix)")
     b.add_argument("--sim-time", action="store_true", help="use /clock (sets /use_sim_time)")
     b.add_argument("--node-name", default="c3d_backseat")
-    b.add_argument("--master-timeout", type=_positive_float, default=10.0, help="wait for the master, s")
+    b.add_argument("--master-timeout", type=positive_float, default=10.0, help="wait for the master, s")
     _topic_args(b, which=("odom", "left_cmd", "right_cmd", "goal", "retrain", "status", "gps_fix", "gps_vel", "imu"))
     b.set_defaults(func=_backseat)
 
     f = nodes.add_parser("frontseat", help="run the simulator behind VRX's topics")
     f.add_argument("scenario", metavar="SCENARIO", help="built-in scenario name or TOML file")
     f.add_argument("--seed", type=int, default=None, help="simulator seed (default: the scenario's)")
-    f.add_argument("--speed", type=_positive_float, default=1.0,
+    f.add_argument("--speed", type=positive_float, default=1.0,
                    help="simulated seconds per wall second (needs --sim-time unless 1)")
     f.add_argument("--sim-time", action="store_true", help="publish /clock and stamp with simulated time")
-    f.add_argument("--duration", type=_positive_float, default=None, help="simulated s (default: scenario's)")
-    f.add_argument("--cmd-timeout", type=_positive_float, default=1.0,
+    f.add_argument("--duration", type=positive_float, default=None, help="simulated s (default: scenario's)")
+    f.add_argument("--cmd-timeout", type=positive_float, default=1.0,
                    help="a command older than this is taken as 0, simulated s (VRX: 1.0)")
     f.add_argument("--twist-frame", choices=("world", "body"), default="world",
                    help="frame of the published linear twist (VRX p3d: world)")
@@ -213,7 +196,7 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="wait up to S wall seconds for the backseat to connect before starting")
     f.add_argument("--min-subscribers", type=int, default=1, metavar="N",
                    help="with --wait-for-backseat: state-topic connections to wait for (default 1)")
-    f.add_argument("--epoch", type=_positive_float, default=None,
+    f.add_argument("--epoch", type=positive_float, default=None,
                    help="ROS time of simulated t=0 under --sim-time, s (default: now)")
     f.add_argument("--publish-gps-imu", action="store_true",
                    help="also publish the measured state as GPS fix, GPS velocity and IMU messages")
@@ -221,6 +204,6 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    default=(-33.7227, 150.6740), help="latitude, longitude of the simulator's origin, deg")
     f.add_argument("--log", default=None, help="write the run (truth, measurements, commands) to this .npz")
     f.add_argument("--node-name", default="c3d_frontseat")
-    f.add_argument("--master-timeout", type=_positive_float, default=10.0, help="wait for the master, s")
+    f.add_argument("--master-timeout", type=positive_float, default=10.0, help="wait for the master, s")
     _topic_args(f, which=("odom", "left_cmd", "right_cmd", "goal", "truth", "gps_fix", "gps_vel", "imu"))
     f.set_defaults(func=_frontseat)
