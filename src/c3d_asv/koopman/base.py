@@ -184,15 +184,31 @@ def as_nu(nu: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 class PredictorMixin:
-    """``step``, ``predict`` and batched rollouts from ``A``, ``B``, ``C`` and ``lift``."""
-
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
+    """The matrices of eqs. (3)-(4) (``A``, ``B``, ``C``, ``d`` from ``_A``, ``_B``, ``_C``,
+    ``_d``; :class:`NotFittedError` before a fit) and ``step``, ``predict`` and batched
+    rollouts from them and ``lift``."""
 
     def _require_fitted(self) -> None:
         if getattr(self, "_A", None) is None:
             raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(data) first")
+
+    @property
+    def A(self) -> np.ndarray:  # noqa: N802
+        """Lifted state matrix (r, r), eq. (3)."""
+        self._require_fitted()
+        return self._A
+
+    @property
+    def B(self) -> np.ndarray:  # noqa: N802
+        """Lifted input matrix (r, 2), eq. (3)."""
+        self._require_fitted()
+        return self._B
+
+    @property
+    def C(self) -> np.ndarray:  # noqa: N802
+        """Output matrix (3, r), eq. (4): ``nu = C z``."""
+        self._require_fitted()
+        return self._C
 
     @property
     def d(self) -> np.ndarray:

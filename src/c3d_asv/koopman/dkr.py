@@ -504,31 +504,7 @@ class DeepKoopman(PredictorMixin):
         self.history: TrainingHistory | None = None
         self.meta: dict[str, Any] = {}
 
-    # ------------------------------------------------------------------ matrices
-    @property
-    def A(self) -> np.ndarray:  # noqa: N802
-        """Lifted state matrix (r, r), eq. (3)."""
-        self._require_fitted()
-        return self._A
-
-    @property
-    def B(self) -> np.ndarray:  # noqa: N802
-        """Lifted input matrix (r, 2), eq. (3)."""
-        self._require_fitted()
-        return self._B
-
-    @property
-    def C(self) -> np.ndarray:  # noqa: N802
-        """Output matrix (3, r), eq. (4)."""
-        self._require_fitted()
-        return self._C
-
-    @property
-    def d(self) -> np.ndarray:
-        """Affine term (r,) of eq. (3) (zeros unless ``params.affine``)."""
-        self._require_fitted()
-        return self._d
-
+    # ------------------------------------------------------------------ matrices (A, B, C, d: PredictorMixin)
     @property
     def r(self) -> int:
         """Lifted dimension."""

@@ -127,23 +127,6 @@ class FastKoopman(PredictorMixin):
                    input_delay_steps=input_delay_steps)
 
     @property
-    def A(self) -> np.ndarray:  # noqa: N802
-        return self._A
-
-    @property
-    def B(self) -> np.ndarray:  # noqa: N802
-        return self._B
-
-    @property
-    def C(self) -> np.ndarray:  # noqa: N802
-        return self._C
-
-    @property
-    def d(self) -> np.ndarray:
-        """Affine term (r,) of eq. (3)."""
-        return self._d
-
-    @property
     def r(self) -> int:
         """Lifted dimension."""
         return self._r

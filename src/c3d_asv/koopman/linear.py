@@ -93,21 +93,6 @@ class DMDc(PredictorMixin):
         self._scale = None
 
     @property
-    def A(self) -> np.ndarray:  # noqa: N802
-        self._require_fitted()
-        return self._A
-
-    @property
-    def B(self) -> np.ndarray:  # noqa: N802
-        self._require_fitted()
-        return self._B
-
-    @property
-    def C(self) -> np.ndarray:  # noqa: N802
-        self._require_fitted()
-        return self._C
-
-    @property
     def r(self) -> int:
         """Lifted dimension (3, plus 2 per past command)."""
         return 3 + 2 * self.input_delay_steps
