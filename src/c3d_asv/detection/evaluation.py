@@ -122,6 +122,17 @@ def scenario_changes(*, kind: str, time_s: float, scenario="motor_rudder_load") 
     return found
 
 
+def _stream_plant(scenario, *, kind: str, change_time_s: float | None, change_scenario):
+    """The scenario and its plant with the change ``kind`` at ``change_time_s`` (none for "nominal")."""
+    sc = _load(scenario)
+    changes = ()
+    if kind != "nominal":
+        if change_time_s is None:
+            raise C3DInputError("change_time_s: required for a change stream")
+        changes = scenario_changes(kind=kind, time_s=change_time_s, scenario=change_scenario)
+    return sc, _plant(sc, changes)
+
+
 def _plant(sc, changes):
     from c3d_asv.vessel import Simulator
 
@@ -153,13 +164,7 @@ def excited_stream(*, seed: int, duration_s: float, kind: str = "nominal",
     """
     from c3d_asv.excitation import RandomWalk
 
-    sc = _load(scenario)
-    changes = ()
-    if kind != "nominal":
-        if change_time_s is None:
-            raise C3DInputError("change_time_s: required for a change stream")
-        changes = scenario_changes(kind=kind, time_s=change_time_s, scenario=change_scenario)
-    plant = _plant(sc, changes)
+    sc, plant = _stream_plant(scenario, kind=kind, change_time_s=change_time_s, change_scenario=change_scenario)
     n = int(round(duration_s / plant.control_dt))
     ex = excitation if excitation is not None else RandomWalk()
     a = ex.generate(n_steps=n, control_dt=plant.control_dt, seed=int(seed) + 1_000_003)
@@ -218,13 +223,7 @@ def station_keeping_stream(*, seed: int, duration_s: float, kind: str = "nominal
         Seconds simulated before the stream starts recording (the approach to the goal);
         ``change_time_s`` counts from the start of the simulation.
     """
-    sc = _load(scenario)
-    changes = ()
-    if kind != "nominal":
-        if change_time_s is None:
-            raise C3DInputError("change_time_s: required for a change stream")
-        changes = scenario_changes(kind=kind, time_s=change_time_s, scenario=change_scenario)
-    plant = _plant(sc, changes)
+    sc, plant = _stream_plant(scenario, kind=kind, change_time_s=change_time_s, change_scenario=change_scenario)
     ctrl = (controller_factory or nominal_model_controller)(plant)
     ctrl.reset(goal=sc.goal)
     obs = plant.reset(seed=int(seed), initial_pose=sc.initial_pose)

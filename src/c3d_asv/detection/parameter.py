@@ -26,12 +26,7 @@ _RULE_CODE = {"cusum": 0, "ratio": 1}
 
 def check_vector(name: str, value: object, size: int) -> np.ndarray:
     """``value`` as a finite float64 array of shape ``(size,)``; DetectorInputError otherwise."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DetectorInputError(f"{name}: expected {size} numbers, got {value!r}") from None
-    if arr.shape != (size,):
-        raise DetectorInputError(f"{name}: expected shape ({size},), got {arr.shape}")
+    arr = _as_vector(name, value, size)
     if not math.isfinite(float(arr.sum())) or not np.all(np.isfinite(arr)):
         raise DetectorInputError(f"{name}: must be finite, got {arr.tolist()}")
     return arr
