@@ -25,8 +25,14 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   (:func:`validate_in_simulation`: Algorithm 1's "validate the cascade controller in
   simulation"; no other simulator of the changed vessel exists on board); the best of those
   on held-out new data (the last ``holdout_fraction`` of the excitation, not used for
-  training) is accepted only if it predicts them better than the old model. Accepted: the
-  model is swapped atomically and the integrator is reset. Accepted or rejected, the
+  training) is accepted only if it predicts them better than the old model. The inner and
+  outer loop restart when the excitation ends (their state was built on the vessel before the
+  change); accepted: the model is swapped atomically and the integrator is reset again.
+  Measured alternatives (changed tuning problems 1000-1047, objective m + rad 2.151): keeping
+  the controller state until the decision and resetting only at a swap gave 2.041 (held out,
+  1128-1159: 2.404 -> 2.241) and helps when the refit is rejected (the motor test), but lost on
+  18 of 20 unseen seeds of the lake sandbag test (0.49 -> 0.59 m) and in the bent-thruster
+  test (1.22 -> 1.31 m); putting the kept integrator back after a rejection: 2.154. Not adopted. Accepted or rejected, the
   detector then relearns: it is off for ``relearn_s`` while closed-loop transitions are
   recorded, then a fresh detector is primed with the excitation data and those transitions
   (they describe the vessel as it is now; the old reference would keep alarming on the same
