@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from c3d_asv.cli_types import nonnegative_float, positive_float
+from c3d_asv.cli_types import nonnegative_float, positive_float, positive_int, seed
 from c3d_asv.errors import C3DInputError
 
 __all__ = ["register", "main", "add_nodes"]
@@ -112,8 +112,8 @@ def _frontseat(args: argparse.Namespace) -> int:
         min_state_subscribers=args.min_subscribers, epoch_s=args.epoch, node_name=args.node_name,
         publish_gps_imu=args.publish_gps_imu, gps_datum=tuple(args.gps_datum),
     )
-    seed = scenario.seed if args.seed is None else args.seed
-    return run_frontseat(scenario, config, seed=seed, log_path=args.log, master_timeout_s=args.master_timeout)
+    plant_seed = scenario.seed if args.seed is None else args.seed
+    return run_frontseat(scenario, config, seed=plant_seed, log_path=args.log, master_timeout_s=args.master_timeout)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -182,7 +182,7 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
 
     f = nodes.add_parser("frontseat", help="run the simulator behind VRX's topics")
     f.add_argument("scenario", metavar="SCENARIO", help="built-in scenario name or TOML file")
-    f.add_argument("--seed", type=int, default=None, help="simulator seed (default: the scenario's)")
+    f.add_argument("--seed", type=seed, default=None, help="simulator seed (default: the scenario's)")
     f.add_argument("--speed", type=positive_float, default=1.0,
                    help="simulated seconds per wall second (needs --sim-time unless 1)")
     f.add_argument("--sim-time", action="store_true", help="publish /clock and stamp with simulated time")
@@ -192,9 +192,9 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     f.add_argument("--twist-frame", choices=("world", "body"), default="world",
                    help="frame of the published linear twist (VRX p3d: world)")
     f.add_argument("--no-goal", action="store_true", help="do not publish the scenario's goal")
-    f.add_argument("--wait-for-backseat", type=float, default=0.0, metavar="S",
+    f.add_argument("--wait-for-backseat", type=nonnegative_float, default=0.0, metavar="S",
                    help="wait up to S wall seconds for the backseat to connect before starting")
-    f.add_argument("--min-subscribers", type=int, default=1, metavar="N",
+    f.add_argument("--min-subscribers", type=positive_int, default=1, metavar="N",
                    help="with --wait-for-backseat: state-topic connections to wait for (default 1)")
     f.add_argument("--epoch", type=positive_float, default=None,
                    help="ROS time of simulated t=0 under --sim-time, s (default: now)")
