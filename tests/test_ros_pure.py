@@ -219,6 +219,46 @@ def test_core_fail_safe_zeroes_thrust_and_resumes_by_itself():
     assert st["supervisor_state"] == "control" and st["detector_statistic"] == 1.5 and st["model_version"] == 0
 
 
+def test_without_a_clock_no_state_is_valid_and_thrust_is_zero():
+    """Under simulated time the node's clock reads NaN until the first /clock: states are then
+    rejected as ``no_clock`` (not mistaken for stamps in the future), the thrust is zero, the
+    status still serialises; once the clock runs, the next state is accepted."""
+    import json
+
+    ctl = _Recorder()
+    core = BackseatCore(controller=ctl, config=BackseatConfig(goal=(0.0, 0.0, 0.0)))
+    nan = math.nan
+    assert core.on_state(stamp=100.0, eta=Z, nu=Z, now=nan) == "no_clock"
+    assert np.all(core.tick(now=nan) == 0.0) and core.failsafe_reason == "no_clock"
+    assert core.check(now=nan) == "no_clock" and not ctl.observations
+    st = json.loads(json.dumps(core.status(now=nan), allow_nan=False))
+    assert st["failsafe_reason"] == "no_clock" and st["t"] is None and st["states_rejected"]["no_clock"] == 1
+    assert core.on_state(stamp=100.1, eta=Z, nu=Z, now=100.1) is None
+    assert np.allclose(core.tick(now=100.15), (0.3, -0.2)) and core.failsafe_reason is None
+
+
+def test_backseat_clock_reads_nan_until_simulated_time_runs():
+    from c3d_asv.ros.backseat import _Clock
+
+    class _Time:
+        def __init__(self, secs, nsecs):
+            self.secs, self.nsecs = secs, nsecs
+
+    class _FakeRospy:
+        now = _Time(0, 0)
+
+        def get_rostime(self):
+            return self.now
+
+    fake = _FakeRospy()
+    clock = _Clock(fake)
+    assert math.isnan(clock.now())
+    assert clock.seconds(_Time(1_800_000_000, 500_000_000)) == 0.5  # the first stamp sets the origin
+    assert math.isnan(clock.now())  # still no clock: not 1.8e9 s in the past
+    fake.now = _Time(1_800_000_000, 600_000_000)
+    assert math.isclose(clock.now(), 0.6)
+
+
 def test_core_without_goal_waits_and_goal_changes_use_set_goal():
     ctl = _Recorder()
     core = BackseatCore(controller=ctl, config=BackseatConfig())

@@ -382,7 +382,11 @@ class _Clock:
         return float(stamp.secs - (self.ref or 0)) + 1e-9 * float(stamp.nsecs)
 
     def now(self) -> float:
-        return self.seconds(self._rospy.get_rostime())
+        """The node's clock, s; NaN while it does not run (simulated time before the first /clock)."""
+        t = self._rospy.get_rostime()
+        if t.secs == 0 and t.nsecs == 0:
+            return math.nan
+        return self.seconds(t)
 
 
 def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeout_s: float = 10.0) -> int:

@@ -1,8 +1,9 @@
 """The state fail-safe of the backseat (pure, no ROS needed).
 
-A state message is *valid* when all of its pose and velocity values are finite, its stamp is
-strictly newer than the last valid one, it is not older than ``timeout_s`` when it arrives,
-and it is not more than ``max_future_s`` ahead of the node's clock. The node is in *fail-safe*
+A state message is *valid* when the node has a clock, all of its pose and velocity values are
+finite, its stamp is strictly newer than the last valid one, it is not older than
+``timeout_s`` when it arrives, and it is not more than ``max_future_s`` ahead of the node's
+clock. The node is in *fail-safe*
 (zero thrust) while no valid state is younger than ``timeout_s``; it leaves fail-safe by
 itself with the next valid state.
 
@@ -12,6 +13,9 @@ Reasons (``StateGate.reason``), in the status topic:
     nothing valid received yet;
 ``stale``
     the last valid state is older than the timeout and nothing else arrived;
+``no_clock``
+    the node's clock does not run yet (``now`` is NaN: under simulated time, before the first
+    ``/clock`` message), so no age can be judged; states are rejected until it runs;
 ``non_finite``, ``out_of_order``, ``delayed``, ``future_stamp``
     the last message received was rejected for this reason (NaN/inf values; a stamp not newer
     than the last valid one; a stamp already older than the timeout on arrival; a stamp ahead
@@ -32,7 +36,7 @@ from c3d_asv.errors import C3DInputError
 
 __all__ = ["GateSettings", "StateGate", "REJECT_REASONS"]
 
-REJECT_REASONS = ("non_finite", "out_of_order", "delayed", "future_stamp")
+REJECT_REASONS = ("no_clock", "non_finite", "out_of_order", "delayed", "future_stamp")
 _EPS = 1e-6  # s: comparisons of stamps carried as float seconds
 
 
@@ -90,10 +94,12 @@ class StateGate:
         eta, nu : numpy.ndarray
             Pose ``(x, y, psi)`` and body velocity ``(u, v, r)``.
         now : float
-            The node's clock when the state arrived, s.
+            The node's clock when the state arrived, s (NaN: no clock yet).
         """
         s = self.settings
-        if not (math.isfinite(stamp) and np.all(np.isfinite(eta)) and np.all(np.isfinite(nu))):
+        if not math.isfinite(now):
+            reason = "no_clock"
+        elif not (math.isfinite(stamp) and np.all(np.isfinite(eta)) and np.all(np.isfinite(nu))):
             reason = "non_finite"
         elif stamp <= self.last_valid_stamp + 1e-9:
             reason = "out_of_order"
@@ -115,7 +121,10 @@ class StateGate:
         return now - self.last_valid_stamp
 
     def check(self, *, now: float) -> str | None:
-        """``None`` while a valid state is younger than the timeout, else the fail-safe reason."""
+        """``None`` while a valid state is younger than the timeout, else the fail-safe reason
+        (``"no_clock"`` whenever ``now`` is NaN)."""
+        if not math.isfinite(now):
+            return "no_clock"
         if self.last_valid_stamp == -math.inf:
             return self.last_reject or "no_state"
         if self.age(now=now) > self.settings.timeout_s + _EPS:
