@@ -65,3 +65,63 @@ def test_calibration_cases_take_the_operating_weather_and_keep_the_tuning_proble
     assert max(speeds) > 8.0 and min(speeds) < 4.0
     with pytest.raises(ScenarioError, match="environment"):
         calibration_case(1000, environment="gale")
+
+
+def test_launch_changed_cases_change_the_vessel_on_shore_and_retrain_by_hand():
+    from c3d_asv.control.tuning import launch_changed_tuning_case
+    from c3d_asv.vessel import EngineTrim
+
+    kinds = set()
+    for seed in range(1100, 1140):
+        case = launch_changed_tuning_case(seed)
+        assert case == launch_changed_tuning_case(seed) and case.manual_retrain_s == (1.0,)
+        base = tuning_case(seed)
+        assert (case.goal, case.initial_pose, case.environment) == (base.goal, base.initial_pose, base.environment)
+        trims = [c for c in case.changes if isinstance(c, EngineTrim)]
+        assert len(trims) == 1 and trims[0].time_s == 0.0 and 10.0 <= trims[0].trim_deg <= 35.0
+        for c in case.changes:
+            kinds.add(type(c))
+            if isinstance(c, AddedLoad):
+                assert c.time_s == 0.0 and 10.0 <= c.mass_kg <= 60.0 and 0.3 <= abs(c.y_m) <= 1.0
+            elif isinstance(c, MotorEfficiency):
+                assert c.time_s == 2.0 and 0.7 <= c.factor <= 0.95
+    assert kinds == {EngineTrim, AddedLoad, MotorEfficiency}
+    with pytest.raises(ScenarioError):
+        launch_changed_tuning_case(FIRST_TUNING_SEED - 1)
+
+
+def test_evaluate_case_presses_the_manual_retrain_at_its_times():
+    """The case's manual retrains reach the controller once each, at the first step at or after
+    their time; a controller without ``trigger_retrain`` runs as usual."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from c3d_asv.control.tuning import evaluate_case
+
+    class Hold:
+        def __init__(self):
+            self.events, self.pressed, self.t = [], [], 0.0
+
+        def reset(self, *, goal):
+            pass
+
+        def command(self, obs):
+            self.t = float(obs.t)
+            return np.zeros(2)
+
+        def trigger_retrain(self, *, reason):
+            self.pressed.append((self.t, reason))
+
+    case = replace(tuning_case(1000), manual_retrain_s=(2.05, 1.0))
+    made = []
+    evaluate_case(lambda sim: made.append(Hold()) or made[-1], case, duration_s=5.0)
+    # pressed before the command of the step: the controller last saw the step before
+    assert [p for _, p in made[0].pressed] == ["manual", "manual"]
+    assert [round(t, 1) for t, _ in made[0].pressed] == [0.9, 2.0]
+
+    class NoRetrain(Hold):
+        trigger_retrain = None
+
+    m = evaluate_case(lambda sim: NoRetrain(), case, duration_s=5.0)
+    assert "mean_distance_error_m" in m

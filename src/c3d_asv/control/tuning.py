@@ -11,7 +11,10 @@ change the study uses, with other, random magnitudes and sides): a motor efficie
 0.6-1.0 on a random side, a thruster turned by 8-25 deg either way on a random side, and
 with probability 1/2 a load of 30-150 kg at a random point near the centre, all from
 t = 2 s. It is what the outer loop's near-field additions were tuned on (``benchmarks/
-tune_outer.py --changed``).
+tune_outer.py --changed``). :func:`launch_changed_tuning_case` draws the lake tests' kind of
+problem: a vessel changed on shore (an engine trimmed 10-35 deg, with probability 1/2 a load of
+10-60 kg off the centreline), with probability 1/2 a motor efficiency of 0.7-0.95 from t = 2 s,
+and a manual retrain 1 s after the launch.
 
 The objective of a case is the paper's score window (from the first time within 2 m, over the
 next 60 s): ``mean distance error (m) + mean heading error (rad)``, or a penalty of
@@ -29,9 +32,10 @@ import numpy as np
 
 from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.metrics import compute_metrics
-from c3d_asv.vessel import AddedLoad, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
+from c3d_asv.vessel import AddedLoad, EngineTrim, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
 
-__all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "calibration_case", "evaluate_case", "objective",
+__all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "launch_changed_tuning_case", "calibration_case",
+           "evaluate_case", "objective",
            "coordinate_search", "FIRST_TUNING_SEED", "UNREACHED_PENALTY", "TUNING_WIND_MAX_MPS"]
 
 #: Tuning seeds start here; evaluation seeds are below.
@@ -56,6 +60,8 @@ class TuningCase:
     environment : Environment
     changes : tuple of TimedChange
         Changes of the vessel (empty: the nominal vessel).
+    manual_retrain_s : tuple of float
+        Times of manual retrains (``trigger_retrain``), s; controllers without one ignore them.
     """
 
     seed: int
@@ -63,6 +69,7 @@ class TuningCase:
     initial_pose: tuple[float, float, float]
     environment: Environment
     changes: tuple = ()
+    manual_retrain_s: tuple[float, ...] = ()
 
 
 def tuning_case(seed: int) -> TuningCase:
@@ -125,6 +132,29 @@ def changed_tuning_case(seed: int) -> TuningCase:
     return replace(base, changes=tuple(changes))
 
 
+def launch_changed_tuning_case(seed: int) -> TuningCase:
+    """The random problem of a tuning seed on a vessel changed on shore, retrained by hand.
+
+    As the lake tests: changes present from the start, which no detector sees happening, and a
+    manual retrain 1 s after the launch. An engine trimmed by 10-35 deg on a random side, with
+    probability 1/2 a load of 10-60 kg at a random point off the centreline, and with
+    probability 1/2 a motor efficiency of 0.7-0.95 on a random side from t = 2 s (module notes).
+    """
+    base = tuning_case(seed)
+    rng = np.random.default_rng([seed, 2])
+    sides = ("port", "starboard")
+    changes: list = [EngineTrim(time_s=0.0, side=sides[int(rng.integers(2))],
+                                trim_deg=float(rng.uniform(10.0, 35.0)))]
+    if rng.uniform() < 0.5:
+        changes.append(AddedLoad(time_s=0.0, mass_kg=float(rng.uniform(10.0, 60.0)),
+                                 x_m=float(rng.uniform(-1.0, 1.0)),
+                                 y_m=float(rng.choice((-1.0, 1.0)) * rng.uniform(0.3, 1.0))))
+    if rng.uniform() < 0.5:
+        changes.append(MotorEfficiency(time_s=2.0, side=sides[int(rng.integers(2))],
+                                       factor=float(rng.uniform(0.7, 0.95))))
+    return replace(base, changes=tuple(changes), manual_retrain_s=(1.0,))
+
+
 def evaluate_case(make_controller: Callable[[Simulator], Any], case: TuningCase, *,
                   duration_s: float = 150.0) -> dict:
     """Run one case on the simulator (with the case's changes) and return the paper's metrics."""
@@ -136,9 +166,15 @@ def evaluate_case(make_controller: Callable[[Simulator], Any], case: TuningCase,
     t = np.empty(n + 1)
     eta = np.empty((n + 1, 3))
     cmds = np.empty((n + 1, 2))
+    manual = sorted(case.manual_retrain_s)
+    trigger = getattr(ctl, "trigger_retrain", None)
     for k in range(n + 1):
         t[k] = obs.t
         eta[k] = sim.truth.eta
+        while manual and manual[0] <= obs.t + 1e-9:
+            manual.pop(0)
+            if trigger is not None:
+                trigger(reason="manual")
         a = ctl.command(obs)
         cmds[k] = a
         if k < n:
