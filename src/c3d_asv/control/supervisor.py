@@ -31,8 +31,11 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   Measured alternatives (changed tuning problems 1000-1047, objective m + rad 2.151): keeping
   the controller state until the decision and resetting only at a swap gave 2.041 (held out,
   1128-1159: 2.404 -> 2.241) and helps when the refit is rejected (the motor test), but lost on
-  18 of 20 unseen seeds of the lake sandbag test (0.49 -> 0.59 m) and in the bent-thruster
-  test (1.22 -> 1.31 m); putting the kept integrator back after a rejection: 2.154. Not adopted. Accepted or rejected, the
+  18 of 20 unseen seeds of the lake sandbag test (0.49 -> 0.59 m), in the bent-thruster
+  test (1.22 -> 1.31 m) and on the launch-changed tuning problems
+  (:func:`~c3d_asv.control.tuning.launch_changed_tuning_case`, 1000-1047: 1.279 -> 1.321;
+  C3D nominal 1.296); putting the kept integrator back after a rejection: 2.154. Pooled over
+  both tuning families 1.715 -> 1.681, within the noise and for one family only: not adopted. Accepted or rejected, the
   detector then relearns: it is off for ``relearn_s`` while closed-loop transitions are
   recorded, then a fresh detector is primed with the excitation data and those transitions
   (they describe the vessel as it is now; the old reference would keep alarming on the same
