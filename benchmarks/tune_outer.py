@@ -9,7 +9,9 @@ and winds with the nominal WAM-V 16; prints the best parameters as JSON. The def
     PYTHONPATH=src .venv/bin/python benchmarks/tune_outer.py --seeds 12 --passes 2
 
 ``--changed N`` adds N problems on randomly changed vessels (tuning seeds from 1100, see
-:func:`c3d_asv.control.tuning.changed_tuning_case`); the near-field options (``near_line``,
+:func:`c3d_asv.control.tuning.changed_tuning_case`), ``--launch N`` N problems on vessels
+changed on shore and retrained by hand after the launch (seeds from 1200,
+:func:`c3d_asv.control.tuning.launch_changed_tuning_case`); the near-field options (``near_line``,
 the lateral line of sight, the zig-zag) were compared with ``--seeds 8 --changed 12``.
 """
 
@@ -43,6 +45,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=12, help="number of tuning seeds from 1000")
     ap.add_argument("--passes", type=int, default=2)
     ap.add_argument("--changed", type=int, default=0, help="number of changed-vessel tuning seeds from 1100")
+    ap.add_argument("--launch", type=int, default=0,
+                    help="number of tuning seeds from 1200 on a vessel changed on shore, retrained by hand")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     seeds = range(FIRST_TUNING_SEED, FIRST_TUNING_SEED + args.seeds)
@@ -54,7 +58,8 @@ def main(argv=None) -> int:
 
     best, cost = coordinate_search(make_controller=make, start=OuterLoopParams(), grid=GRID, seeds=seeds,
                                    passes=args.passes, log=log,
-                                   changed_seeds=range(1100, 1100 + args.changed))
+                                   changed_seeds=range(1100, 1100 + args.changed),
+                                   launch_seeds=range(1200, 1200 + args.launch))
     best = dataclasses.replace(best, r_min=-best.r_max)
     print(json.dumps({"objective": cost, "seeds": [seeds.start, seeds.stop - 1],
                       "params": dataclasses.asdict(best)}, indent=2))

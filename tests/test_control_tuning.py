@@ -125,3 +125,22 @@ def test_evaluate_case_presses_the_manual_retrain_at_its_times():
 
     m = evaluate_case(lambda sim: NoRetrain(), case, duration_s=5.0)
     assert "mean_distance_error_m" in m
+
+
+def test_coordinate_search_scores_every_family_of_problems():
+    """The search's cost is the mean objective over the nominal, changed and launch-changed
+    problems it is given (checked against evaluating them one by one, with the PID baseline)."""
+    import numpy as np
+
+    from c3d_asv.control.pid import PIDController, PIDParams
+    from c3d_asv.control.tuning import coordinate_search, evaluate_case, launch_changed_tuning_case, objective
+
+    def make(params):
+        return lambda sim: PIDController(params=params)
+
+    one = [objective(evaluate_case(make(PIDParams()), case)) for case in
+           (tuning_case(1000), changed_tuning_case(1100), launch_changed_tuning_case(1200))]
+    assert len(set(one)) == 3  # three different problems
+    _, cost = coordinate_search(make_controller=make, start=PIDParams(), grid={}, seeds=[1000],
+                                changed_seeds=[1100], launch_seeds=[1200], passes=0)
+    assert cost == np.mean(one)

@@ -201,6 +201,7 @@ def coordinate_search(
     passes: int = 2,
     log: Callable[[str], None] | None = None,
     changed_seeds: Sequence[int] = (),
+    launch_seeds: Sequence[int] = (),
 ) -> tuple[Any, float]:
     """Coordinate search over frozen-dataclass parameters.
 
@@ -220,12 +221,16 @@ def coordinate_search(
         Receives one line per evaluation.
     changed_seeds : sequence of int
         Further tuning seeds whose problems are on a changed vessel (:func:`changed_tuning_case`).
+    launch_seeds : sequence of int
+        Further tuning seeds whose problems are on a vessel changed on shore and retrained by
+        hand (:func:`launch_changed_tuning_case`).
 
     Returns
     -------
     (best_params, best_objective)
     """
-    cases = [tuning_case(int(s)) for s in seeds] + [changed_tuning_case(int(s)) for s in changed_seeds]
+    cases = [tuning_case(int(s)) for s in seeds] + [changed_tuning_case(int(s)) for s in changed_seeds] \
+        + [launch_changed_tuning_case(int(s)) for s in launch_seeds]
 
     def cost(params) -> float:
         make = make_controller(params)
