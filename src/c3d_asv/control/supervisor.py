@@ -489,7 +489,9 @@ class SupervisorParams:
     Parameters
     ----------
     excitation_s : float
-        Duration of the random-walk excitation after an alarm, s.
+        Duration of the random-walk excitation after an alarm, s. Measured (C3D, seeds
+        1000-1047, objective m + rad over the paper's window, changed / launch-changed tuning
+        problems): 8 s 2.319 / 1.310, 15 s 2.151 / 1.279, 25 s 2.459 / 1.263.
     excitation : RandomWalkParams or None
         Random-walk parameters (``None``: the defaults of ``RandomWalkParams``, with
         ``std = dither_std`` in the dither mode).
