@@ -57,6 +57,13 @@ def test_good_file_loads_in_radians(tmp_path):
         ("[vessel.thrust]\nforward_n = 0.0\nreverse_n = 10.0\n", "vessel.thrust.forward_n"),
         ("[vessel.thrust]\nforward_n = 40.0\n", "vessel.thrust.reverse_n"),
         ("[vessel.thrust]\nforward_n = 40.0\nreverse_n = -5.0\n", "vessel.thrust.reverse_n"),
+        ("[controller.outer]\nnope = 1.0\n", "controller.outer.nope"),
+        ("[controller.outr]\nk_x = 1.0\n", "controller.outr"),
+        ("[controller.outer]\nk_x = -1.0\n", "outer.k_x"),
+        ("[controller.outer]\nk_x = \"fast\"\n", "controller.outer.k_x"),
+        ("[controller.lqr]\nq = [1.0, 2.0]\n", "controller.lqr.q"),
+        ("[controller.supervisor]\ndetector = 1\n", "controller.supervisor.detector"),
+        ("[controller]\nouter = 3\n", "controller.outer"),
     ],
 )
 def test_bad_files_give_one_line_naming_the_field(tmp_path, capsys, extra, field):
@@ -118,3 +125,32 @@ def test_external_plant_by_import_path(tmp_path, monkeypatch):
 def test_unknown_builtin_lists_known_ones():
     with pytest.raises(ScenarioError, match="nominal"):
         load_scenario("does_not_exist")
+
+
+def test_controller_tables_set_the_controllers_of_a_run(tmp_path, capsys):
+    """``[controller.<part>]`` replaces plain fields of the controller settings for every run of
+    the file (``c3d run``, the study, the ROS backseat); here a lower surge limit for the outer
+    loop, which the closed loop on the simulator then keeps."""
+    import json
+
+    from c3d_asv.experiments.run import run_scenario
+    from c3d_asv.experiments.study import build_controller
+
+    slow = tmp_path / "slow.toml"
+    slow.write_text(GOOD.replace("duration_s = 30.0", "duration_s = 40.0").replace("x_m = 5.0", "x_m = 20.0")
+                    + "[controller.outer]\nu_max = 0.25\n[controller.oracle_lqr]\nq = [2.0, 0.0, 40.0]\n")
+    fast = tmp_path / "fast.toml"
+    fast.write_text(GOOD.replace("duration_s = 30.0", "duration_s = 40.0").replace("x_m = 5.0", "x_m = 20.0"))
+    speeds = {}
+    for f in (slow, fast):
+        scn = load_scenario(f)
+        plant = scn.make_plant()
+        ctl = build_controller("oracle", scenario=scn, plant=plant, seed=0)
+        res = run_scenario(scn, ctl, seed=0, plant=plant)
+        speeds[f.stem] = float(np.max(res.true_nu[:, 0]))
+        assert (ctl.outer.params.u_max, ctl.inner.params.q) == (
+            (0.25, (2.0, 0.0, 40.0)) if f is slow else (0.6, (2.0, 0.0, 80.0)))
+    assert speeds["slow"] < 0.33 < 0.45 < speeds["fast"], speeds
+    assert main(["run", str(slow), "--controller", "oracle", "--seed", "0", "--out", str(tmp_path / "r")]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["reached_at_s"] is None or shown["reached_at_s"] > 0

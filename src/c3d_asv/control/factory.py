@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from typing import Any
 
 from c3d_asv.control.cascade import CascadeController, CascadeParams
 from c3d_asv.control.lqr import KoopmanLQRParams
@@ -21,7 +25,7 @@ from c3d_asv.control.supervisor import (
 )
 from c3d_asv.errors import ScenarioError
 
-__all__ = ["ControllerSettings", "CONTROLLER_NAMES", "make_controller"]
+__all__ = ["ControllerSettings", "CONTROLLER_NAMES", "OVERRIDABLE_PARTS", "make_controller"]
 
 #: The controllers :func:`make_controller` builds.
 CONTROLLER_NAMES = ("pid", "c3d-nominal", "c3d", "oracle")
@@ -70,6 +74,84 @@ class ControllerSettings:
     supervisor: SupervisorParams = SupervisorParams()
     nominal: NominalTraining = NominalTraining()
     calibration: DetectorCalibration = DetectorCalibration()
+
+    def with_overrides(self, overrides: Mapping[str, Mapping[str, Any]]) -> ControllerSettings:
+        """These settings with some plain fields replaced (a scenario file's ``[controller.*]``).
+
+        Parameters
+        ----------
+        overrides : mapping
+            ``{part: {field: value}}`` with ``part`` one of :data:`OVERRIDABLE_PARTS` and
+            numbers, booleans, strings or lists of numbers as values (a list becomes a tuple).
+            Fields that hold a nested object (e.g. ``supervisor.detector``) are not settable
+            this way.
+
+        Raises
+        ------
+        ScenarioError
+            One line naming ``controller.<part>.<field>`` and what is allowed.
+        """
+        if not isinstance(overrides, Mapping):
+            raise ScenarioError(f"controller: must be a table of {', '.join(OVERRIDABLE_PARTS)}")
+        out = self
+        for part, values in overrides.items():
+            if part not in OVERRIDABLE_PARTS:
+                raise ScenarioError(f"controller.{part}: unknown part; allowed: {', '.join(OVERRIDABLE_PARTS)}")
+            if not isinstance(values, Mapping):
+                raise ScenarioError(f"controller.{part}: must be a table of field = value")
+            current = getattr(out, part)
+            known = {f.name: getattr(current, f.name) for f in dataclasses.fields(current)}
+            changes = {}
+            for name, value in values.items():
+                if name not in known:
+                    raise ScenarioError(f"controller.{part}.{name}: unknown field; known: "
+                                        f"{', '.join(n for n, v in known.items() if _plain(v))}")
+                changes[name] = _override_value(f"controller.{part}.{name}", known[name], value)
+            try:
+                out = replace(out, **{part: replace(current, **changes)})
+            except ScenarioError as exc:
+                raise ScenarioError(f"controller.{part}: {exc}") from None
+            except (TypeError, ValueError) as exc:
+                raise ScenarioError(f"controller.{part}: {exc}") from None
+        return out
+
+
+#: The parts of :class:`ControllerSettings` a scenario file may override.
+OVERRIDABLE_PARTS = ("outer", "lqr", "cascade", "pid", "oracle_lqr", "supervisor")
+
+
+def _plain(value: Any) -> bool:
+    """A number, boolean, string or tuple of numbers: settable from a file (an optional
+    object that defaults to None is not)."""
+    if isinstance(value, (bool, int, float, str)):
+        return True
+    return isinstance(value, tuple) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+
+
+def _override_value(where: str, default: Any, value: Any) -> Any:
+    """``value`` converted to the kind of ``default`` (a list to a tuple, an int to a float)."""
+    if not _plain(default):
+        raise ScenarioError(f"{where}: not settable from a file (an object: set it with ControllerSettings in Python)")
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: must be true or false, got {value!r}")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: must be a string, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or len(value) != len(default) \
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ScenarioError(f"{where}: must be a list of {len(default)} numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where}: must be a number, got {value!r}")
+    if isinstance(default, int) and isinstance(value, int):
+        return int(value)
+    if not math.isfinite(float(value)) and not (isinstance(default, float) and math.isinf(default)):
+        raise ScenarioError(f"{where}: must be finite, got {value!r}")
+    return float(value)
 
 
 def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettings = ControllerSettings(),

@@ -29,6 +29,12 @@ Example file::
     time_s = 2.0
     side = "starboard"
     factor = 0.8
+    [supervisor]
+    manual_retrain_s = [1.0]     # manual retrains (the paper's lake tests)
+    [controller.outer]           # controller settings for this vessel: plain fields of the parts
+    u_max = 0.4                  # outer, lqr, cascade, pid, oracle_lqr, supervisor of
+    [controller.oracle_lqr]      # ControllerSettings (lists for tuples), checked on load
+    q = [2.0, 0.0, 400.0]
 """
 
 from __future__ import annotations
@@ -198,6 +204,7 @@ class _ScenarioFile(_Strict):
     faults: list[_Fault] = []
     metrics: _Metrics = _Metrics()
     supervisor: _Supervisor = _Supervisor()
+    controller: dict[str, dict[str, Any]] = {}
 
 
 @dataclass(frozen=True)
@@ -237,6 +244,9 @@ class Scenario:
         Timed changes and sensor faults.
     manual_retrain_s : tuple[float, ...]
         Times at which the supervisor is told to retrain (the paper's lake tests).
+    controller : tuple
+        Controller settings of the file's ``[controller.<part>]`` tables, as
+        ``((part, ((field, value), ...)), ...)``; :meth:`controller_settings` applies them.
     """
 
     name: str
@@ -257,6 +267,18 @@ class Scenario:
     plant_path: str | None = None
     plant_kwargs: dict[str, Any] = field(default_factory=dict)
     source: str = "<dict>"
+    controller: tuple = ()
+
+    def controller_settings(self, base=None):
+        """``base`` (default: :class:`~c3d_asv.control.factory.ControllerSettings`) with the
+        file's ``[controller.<part>]`` values (e.g. ``[controller.outer] u_max = 0.4`` for a
+        slower vessel, ``[controller.oracle_lqr] q = [2, 0, 40]``)."""
+        from c3d_asv.control.factory import ControllerSettings
+
+        settings = ControllerSettings() if base is None else base
+        if not self.controller:
+            return settings
+        return settings.with_overrides({part: dict(values) for part, values in self.controller})
 
     def make_plant(self, *, changes: bool = True, faults: bool = True):
         """Build the plant (the simulator, or the external class named by ``vessel.plant``).
@@ -361,6 +383,12 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         sensors = SensorConfig(**f.sensors.model_dump())
         if f.vessel.plant is not None:
             _plant_class(f.vessel.plant)
+        controller = tuple((part, tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in values.items()))
+                           for part, values in f.controller.items())
+        if controller:
+            from c3d_asv.control.factory import ControllerSettings
+
+            ControllerSettings().with_overrides({part: dict(values) for part, values in controller})
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     return Scenario(
@@ -382,6 +410,7 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         plant_path=f.vessel.plant,
         plant_kwargs=dict(f.vessel.plant_kwargs),
         source=source,
+        controller=controller,
     )
 
 

@@ -366,7 +366,7 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     del quick
     from c3d_asv.control.factory import ControllerSettings, make_controller
 
-    settings = ControllerSettings()
+    settings = scenario.controller_settings(ControllerSettings())
     if velocity_lowpass_s:
         settings = replace(settings, cascade=replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
     if name == "c3d":
@@ -603,7 +603,7 @@ def prepare(controllers: Sequence[str], *, scenarios: Sequence[Scenario], quick:
     for sc in scenarios:
         if sc.plant_path is not None:
             continue
-        key = (repr(sc.params), sc.control_dt, sc.physics_dt)
+        key = (repr(sc.params), sc.control_dt, sc.physics_dt, repr(sc.controller))  # the settings key the calibration
         if key in seen:
             continue
         seen.add(key)

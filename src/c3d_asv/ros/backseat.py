@@ -291,7 +291,7 @@ class BackseatCore:
 
 # ---------------------------------------------------------------------------------- controllers
 def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector_weather: str = "tuning",
-                       velocity_lowpass_s: float = 0.0) -> Controller:
+                       velocity_lowpass_s: float = 0.0, settings=None) -> Controller:
     """Build a controller from a name or from ``"package.module:callable"``.
 
     Parameters
@@ -313,6 +313,9 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
         environment of ``plant``).
     velocity_lowpass_s : float
         ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off).
+    settings : ControllerSettings, optional
+        Settings to start from (default: the defaults; the backseat passes those of its
+        scenario file's ``[controller.*]`` tables).
 
     Raises
     ------
@@ -338,7 +341,7 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
             from c3d_asv.vessel import Simulator
 
             plant = Simulator()
-        settings = ControllerSettings()
+        settings = ControllerSettings() if settings is None else settings
         if realtime and dataclasses.is_dataclass(getattr(settings, "supervisor", None)):
             settings = dataclasses.replace(settings,
                                            supervisor=dataclasses.replace(settings.supervisor, deterministic=False))

@@ -64,12 +64,14 @@ def _backseat(args: argparse.Namespace) -> int:
     require_ros()  # fail fast with the hint, before building a controller
     goal = None
     plant = None
+    settings = None
     if args.scenario is not None:
         from c3d_asv.experiments.scenario import load_scenario
 
         scenario = load_scenario(args.scenario)
         goal = scenario.goal
         plant = scenario.make_plant(changes=False, faults=False)
+        settings = scenario.controller_settings() if scenario.controller else None
     if args.goal is not None:
         x, y, heading_deg = args.goal
         goal = (x, y, math.radians(heading_deg))
@@ -91,7 +93,7 @@ def _backseat(args: argparse.Namespace) -> int:
     )
     controller = resolve_controller(args.controller, plant=plant, realtime=True,
                                     detector_weather=args.detector_weather,
-                                    velocity_lowpass_s=args.velocity_lowpass)
+                                    velocity_lowpass_s=args.velocity_lowpass, settings=settings)
     return run_backseat(controller, config, master_timeout_s=args.master_timeout)
 
 
