@@ -603,7 +603,7 @@ def prepare(controllers: Sequence[str], *, scenarios: Sequence[Scenario], quick:
     for sc in scenarios:
         if sc.plant_path is not None:
             continue
-        key = (repr(sc.params), sc.control_dt, sc.physics_dt, repr(sc.controller))  # the settings key the calibration
+        key = (repr(sc.params), sc.control_dt, sc.physics_dt, repr(sc.controller))  # calibration depends on them
         if key in seen:
             continue
         seen.add(key)
