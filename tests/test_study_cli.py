@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import struct
+from pathlib import Path
 
 import pytest
 
@@ -163,3 +164,35 @@ def test_a_scenario_file_goes_into_the_study_as_another_test(tmp_path):
     report = (out / "report.md").read_text()
     other = report.split("## Other tests")[1].split("## Figures")[0]
     assert "| harbour | pid |" in other and "| harbour | c3d-nominal |" in other
+
+
+def test_tune_command_tunes_a_part_for_the_files_vessel(tmp_path, capsys):
+    """``c3d tune FILE --part pid`` searches on random tuning problems with the file's vessel and
+    writes a [controller.pid] table that the scenario file then takes; the result is no worse
+    than the start, and what it scores is the file's vessel, not the WAM-V."""
+    import tomllib
+
+    from c3d_asv.experiments.scenario import load_scenario
+    from c3d_asv.experiments.tune import GRIDS
+
+    example = Path(__file__).resolve().parents[1] / "docs" / "examples" / "small_catamaran.toml"
+    out = tmp_path / "pid.toml"
+    assert main(["tune", str(example), "--part", "pid", "--seeds", "2", "--passes", "1",
+                 "--fields", "surge_max,kp_h", "--out", str(out), "--quiet"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["problems"] == 2 and shown["objective"] <= shown["start_objective"]
+    table = tomllib.loads(out.read_text())["controller"]["pid"]
+    assert set(table) == set(shown["changed"]) and all(table[k] in GRIDS["pid"][k] for k in table)
+    tuned = tmp_path / "tuned.toml"
+    tuned.write_text(example.read_text() + "\n" + out.read_text())
+    assert load_scenario(tuned).controller_settings().pid.surge_max == table.get("surge_max", 0.4)
+    # the same search on the WAM-V scores other numbers
+    assert main(["tune", "nominal", "--part", "pid", "--seeds", "2", "--passes", "1", "--fields", "surge_max",
+                 "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out)["start_objective"] != shown["start_objective"]
+
+
+def test_tune_command_refuses_an_unknown_field_in_one_line(capsys):
+    assert main(["tune", "nominal", "--part", "outer", "--fields", "k_x,warp", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "warp" in err[0] and "k_x" in err[0]

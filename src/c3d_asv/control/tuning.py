@@ -156,9 +156,15 @@ def launch_changed_tuning_case(seed: int) -> TuningCase:
 
 
 def evaluate_case(make_controller: Callable[[Simulator], Any], case: TuningCase, *,
-                  duration_s: float = 150.0) -> dict:
-    """Run one case on the simulator (with the case's changes) and return the paper's metrics."""
-    sim = Simulator(environment=case.environment, changes=case.changes)
+                  duration_s: float = 150.0, plant_factory: Callable[[TuningCase], Any] | None = None) -> dict:
+    """Run one case on the simulator (with the case's changes) and return the paper's metrics.
+
+    ``plant_factory(case)`` builds the plant (default: the built-in WAM-V 16 simulator in the
+    case's environment with its changes); :func:`c3d_asv.experiments.tune.tune_part` passes
+    one for the vessel of a scenario file.
+    """
+    sim = plant_factory(case) if plant_factory is not None else \
+        Simulator(environment=case.environment, changes=case.changes)
     ctl = make_controller(sim)
     obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)
     ctl.reset(goal=case.goal)
@@ -202,6 +208,7 @@ def coordinate_search(
     log: Callable[[str], None] | None = None,
     changed_seeds: Sequence[int] = (),
     launch_seeds: Sequence[int] = (),
+    plant_factory: Callable[[TuningCase], Any] | None = None,
 ) -> tuple[Any, float]:
     """Coordinate search over frozen-dataclass parameters.
 
@@ -224,6 +231,8 @@ def coordinate_search(
     launch_seeds : sequence of int
         Further tuning seeds whose problems are on a vessel changed on shore and retrained by
         hand (:func:`launch_changed_tuning_case`).
+    plant_factory : callable, optional
+        ``case -> plant`` (see :func:`evaluate_case`).
 
     Returns
     -------
@@ -234,7 +243,7 @@ def coordinate_search(
 
     def cost(params) -> float:
         make = make_controller(params)
-        return float(np.mean([objective(evaluate_case(make, c)) for c in cases]))
+        return float(np.mean([objective(evaluate_case(make, c, plant_factory=plant_factory)) for c in cases]))
 
     best, best_cost = start, cost(start)
     if log:

@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from c3d_asv.cli_types import names, nonnegative_float, positive_float, positive_int, seed, seed_list
+from c3d_asv.cli_types import names, nonnegative_float, nonnegative_int, positive_float, positive_int, seed, seed_list
 
 __all__ = ["register"]
 
@@ -80,7 +80,7 @@ def _goals(outcome) -> list[dict]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add ``run`` and ``reproduce`` to the ``c3d`` command."""
+    """Add ``run``, ``reproduce`` and ``tune`` to the ``c3d`` command."""
     p = sub.add_parser("run", help="one station-keeping run: metrics.json, log.csv, trajectory.png")
     p.add_argument("scenario", help="built-in scenario name or scenario file (.toml)")
     p.add_argument("--controller", required=True, help="pid, c3d-nominal, c3d or oracle")
@@ -111,3 +111,43 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated seeds whose runs also write log.csv and trajectory.png (default 0)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     q.set_defaults(func=_reproduce)
+
+    t = sub.add_parser("tune", help="tune a part of the controller settings for a scenario file's vessel")
+    t.add_argument("scenario", help="built-in scenario name or scenario file (.toml): its vessel is used")
+    t.add_argument("--part", required=True, choices=("outer", "lqr", "oracle_lqr", "pid"),
+                   help="outer and lqr are scored with c3d-nominal, oracle_lqr with the oracle, pid with the PID")
+    t.add_argument("--seeds", type=nonnegative_int, default=12,
+                   help="random tuning problems on the nominal vessel, seeds from 1000 (default 12)")
+    t.add_argument("--changed", type=nonnegative_int, default=0,
+                   help="problems on randomly changed vessels, seeds from 1100 (default 0)")
+    t.add_argument("--launch", type=nonnegative_int, default=0,
+                   help="problems on vessels changed on shore and retrained by hand, seeds from 1200 (default 0)")
+    t.add_argument("--passes", type=positive_int, default=2, help="sweeps over the fields (default 2)")
+    t.add_argument("--fields", type=names, default=None, help="comma-separated subset of the part's searched fields")
+    t.add_argument("--out", type=Path, default=None,
+                   help="write the [controller.PART] table there (TOML, to paste into the scenario file)")
+    t.add_argument("--quiet", action="store_true", help="no line per evaluation on stderr")
+    t.set_defaults(func=_tune)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from c3d_asv.experiments.scenario import load_scenario
+    from c3d_asv.experiments.tune import toml_table, tune_part
+    from c3d_asv.io import atomic_write
+
+    scenario = load_scenario(args.scenario)
+    log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    result = tune_part(scenario, part=args.part, seeds=range(1000, 1000 + args.seeds),
+                       changed_seeds=range(1100, 1100 + args.changed), launch_seeds=range(1200, 1200 + args.launch),
+                       passes=args.passes, fields=args.fields, log=log)
+    command = (f"c3d tune {args.scenario} --part {args.part} --seeds {args.seeds} --changed {args.changed} "
+               f"--launch {args.launch} --passes {args.passes}" + (f" --fields {','.join(args.fields)}"
+                                                                   if args.fields else ""))
+    table = toml_table(result, command=command)
+    if args.out is not None:
+        atomic_write(args.out, lambda f: f.write(table.encode("utf-8")))
+    print(json.dumps({"part": result.part, "controller": result.controller, "problems": result.problems,
+                      "start_objective": result.start_objective, "objective": result.objective,
+                      "changed": {k: list(v) if isinstance(v, tuple) else v for k, v in result.changed.items()},
+                      "out": str(args.out) if args.out is not None else None}))
+    return 0

@@ -1,0 +1,200 @@
+"""Tune a part of the controller settings for the vessel of a scenario file (``c3d tune``).
+
+The defaults of the project's controllers were tuned for the WAM-V 16. For another vessel
+(``[vessel]`` overrides, another motor), :func:`tune_part` runs the coordinate search of
+:mod:`c3d_asv.control.tuning` on random tuning problems (seeds >= 1000: random goals 8-25 m
+away, headings and winds of 0-4 m/s; optionally on changed vessels) with *that* vessel, and
+returns the best values of one part of the settings, which :func:`toml_table` writes as the
+scenario file's ``[controller.<part>]`` table. Only the vessel, its simulation periods and its
+sensors come from the scenario; its goal, wind and changes do not enter the tuning.
+
+Which controller scores a part: ``outer`` and ``lqr`` the cascade on the nominal deep Koopman
+model (``c3d-nominal``: the C3D controller without relearning; its model is trained for the
+vessel on the first use and cached), ``oracle_lqr`` the oracle, ``pid`` the PID baseline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from c3d_asv.errors import C3DInputError, RiccatiError, ScenarioError
+
+__all__ = ["GRIDS", "TUNED_BY", "TuneResult", "tune_part", "toml_table"]
+
+#: Candidate values per field of each part that ``c3d tune`` searches (the same grids the
+#: project's own defaults were searched on, ``benchmarks/tune_*.py``).
+GRIDS: dict[str, dict[str, tuple]] = {
+    "outer": {
+        "d_bar": (1.5, 2.0, 2.5, 3.0, 4.0),
+        "hysteresis": (0.25, 0.5, 1.0, 1.5),
+        "k_x": (0.1, 0.15, 0.25, 0.4, 0.6),
+        "k_psi": (0.3, 0.45, 0.6, 0.8, 1.0),
+        "u_max": (0.4, 0.6, 0.8, 1.0),
+        "lateral_accel_max": (0.05, 0.075, 0.1, 0.15, 0.25),
+    },
+    "lqr": {
+        "r": ((0.3, 0.3), (1.0, 1.0), (3.0, 3.0), (10.0, 10.0)),
+        "q_i": ((0.5, 2.0), (1.0, 1.0), (1.0, 8.0), (2.0, 32.0)),
+        "q": ((2.0, 0.0, 20.0), (2.0, 0.0, 100.0), (2.0, 0.0, 400.0), (10.0, 0.0, 100.0)),
+    },
+    "pid": {
+        "surge_max": (0.2, 0.3, 0.4, 0.6, 0.8),
+        "turn_power": (1.0, 4.0, 16.0),
+        "kp_d": (0.1, 0.3, 0.5, 0.8),
+        "kd_d": (0.0, 1.0, 3.0),
+        "kp_h": (0.5, 0.8, 1.2, 2.0),
+        "kd_h": (0.5, 1.0, 2.5),
+    },
+}
+GRIDS["oracle_lqr"] = GRIDS["lqr"]
+
+#: The controller whose score tunes each part.
+TUNED_BY = {"outer": "c3d-nominal", "lqr": "c3d-nominal", "oracle_lqr": "oracle", "pid": "pid"}
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """What :func:`tune_part` found.
+
+    Attributes
+    ----------
+    part : str
+        The tuned part of :class:`~c3d_asv.control.factory.ControllerSettings`.
+    controller : str
+        The controller that scored it.
+    start_objective, objective : float
+        Mean objective (mean distance error m + mean heading error rad over the paper's
+        window; ``10 + pi`` for a problem never reached) of the starting and the best values.
+    changed : dict
+        The fields whose best value differs from the start (what the table sets).
+    problems : int
+        Number of tuning problems.
+    """
+
+    part: str
+    controller: str
+    start_objective: float
+    objective: float
+    changed: dict[str, Any]
+    problems: int
+
+
+class _ZeroThrust:
+    """Stands in for a candidate the factory cannot build (no stabilising LQR): it never
+    reaches the goal, so the candidate scores the unreached penalty."""
+
+    name = "none"
+
+    def __init__(self) -> None:
+        self.events: list = []
+
+    def reset(self, *, goal) -> None:
+        pass
+
+    def command(self, obs) -> np.ndarray:
+        return np.zeros(2)
+
+    def status(self) -> dict:
+        return {}
+
+
+def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Sequence[int] = (),
+              launch_seeds: Sequence[int] = (), passes: int = 2, fields: Sequence[str] | None = None,
+              log: Callable[[str], None] | None = None, cache_dir=None) -> TuneResult:
+    """Coordinate search over one part of the controller settings, on ``scenario``'s vessel.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its vessel (built-in simulator), periods and sensors are used; its own
+        ``[controller.*]`` values are the starting point.
+    part : {"outer", "lqr", "oracle_lqr", "pid"}
+    seeds, changed_seeds, launch_seeds : sequence of int
+        Tuning seeds (>= 1000) of nominal, changed and launch-changed problems
+        (:mod:`c3d_asv.control.tuning`).
+    passes : int
+        Sweeps over the fields.
+    fields : sequence of str, optional
+        Search only these fields of :data:`GRIDS` ``[part]``.
+    log : callable, optional
+        One line per evaluation.
+    cache_dir : path, optional
+        Where the nominal model is cached.
+
+    Raises
+    ------
+    C3DInputError
+        Unknown part or field, an external plant, or no problem at all.
+    """
+    from c3d_asv.control.factory import make_controller
+    from c3d_asv.control.tuning import coordinate_search
+    from c3d_asv.vessel import Simulator
+
+    if part not in GRIDS:
+        raise C3DInputError(f"--part: must be one of {', '.join(GRIDS)}, got {part!r}")
+    grid = GRIDS[part]
+    if fields:
+        unknown = [f for f in fields if f not in grid]
+        if unknown:
+            raise C3DInputError(f"--fields: {', '.join(unknown)} not searched for {part}; known: {', '.join(grid)}")
+        grid = {f: grid[f] for f in fields}
+    if scenario.plant_path is not None:
+        raise C3DInputError(f"{scenario.source}: vessel.plant: tuning needs the built-in simulator "
+                            "(an external plant cannot be put in random weather)")
+    n_problems = len(seeds) + len(changed_seeds) + len(launch_seeds)
+    if n_problems == 0:
+        raise C3DInputError("tune: no tuning problem (give --seeds, --changed or --launch)")
+    base = scenario.controller_settings()
+    controller = TUNED_BY[part]
+
+    def plant_factory(case):
+        return Simulator(params=scenario.params, physics_dt=scenario.physics_dt, control_dt=scenario.control_dt,
+                         environment=case.environment, sensors=scenario.sensors, changes=case.changes)
+
+    def make(params):
+        settings = dataclasses.replace(base, **{part: params})
+
+        def build(sim):
+            try:
+                return make_controller(controller, plant=sim, vessel=scenario.params, settings=settings,
+                                       cache_dir=cache_dir)
+            except (RiccatiError, ScenarioError):
+                return _ZeroThrust()
+        return build
+
+    start = getattr(base, part)
+    problems = dict(seeds=seeds, changed_seeds=changed_seeds, launch_seeds=launch_seeds, plant_factory=plant_factory)
+    _, start_cost = coordinate_search(make_controller=make, start=start, grid={}, passes=0, **problems)
+    best, cost = coordinate_search(make_controller=make, start=start, grid=grid, passes=passes, log=log, **problems)
+    changed = {f.name: getattr(best, f.name) for f in dataclasses.fields(best)
+               if getattr(best, f.name) != getattr(start, f.name)}
+    return TuneResult(part=part, controller=controller, start_objective=float(start_cost), objective=float(cost),
+                      changed=changed, problems=n_problems)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return repr(float(value)) if isinstance(value, float) else str(int(value))
+
+
+def toml_table(result: TuneResult, *, command: str) -> str:
+    """The scenario-file table of a result, with a comment saying how it was found."""
+    lines = [f"# {command}",
+             f"# {result.controller} on {result.problems} tuning problems: objective "
+             f"{result.start_objective:.4f} -> {result.objective:.4f}",
+             f"[controller.{result.part}]"]
+    lines += [f"{name} = {_toml_value(value)}" for name, value in result.changed.items()]
+    return "\n".join(lines) + "\n"
