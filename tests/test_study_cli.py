@@ -178,9 +178,12 @@ def test_tune_command_tunes_a_part_for_the_files_vessel(tmp_path, capsys):
     example = Path(__file__).resolve().parents[1] / "docs" / "examples" / "small_catamaran.toml"
     out = tmp_path / "pid.toml"
     assert main(["tune", str(example), "--part", "pid", "--seeds", "2", "--passes", "1",
-                 "--fields", "surge_max,kp_h", "--out", str(out), "--quiet"]) == 0
+                 "--fields", "surge_max,kp_h", "--holdout", "2", "--out", str(out), "--quiet"]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["problems"] == 2 and shown["objective"] <= shown["start_objective"]
+    # scored again on two problems it did not search on
+    assert shown["holdout_start_objective"] > 0 and shown["holdout_objective"] > 0
+    assert f"# held out: {shown['holdout_start_objective']:.4f} -> {shown['holdout_objective']:.4f}" in out.read_text()
     table = tomllib.loads(out.read_text())["controller"]["pid"]
     assert set(table) == set(shown["changed"]) and all(table[k] in GRIDS["pid"][k] for k in table)
     tuned = tmp_path / "tuned.toml"
@@ -188,8 +191,9 @@ def test_tune_command_tunes_a_part_for_the_files_vessel(tmp_path, capsys):
     assert load_scenario(tuned).controller_settings().pid.surge_max == table.get("surge_max", 0.4)
     # the same search on the WAM-V scores other numbers
     assert main(["tune", "nominal", "--part", "pid", "--seeds", "2", "--passes", "1", "--fields", "surge_max",
-                 "--quiet"]) == 0
-    assert json.loads(capsys.readouterr().out)["start_objective"] != shown["start_objective"]
+                 "--holdout", "0", "--quiet"]) == 0
+    wamv = json.loads(capsys.readouterr().out)
+    assert wamv["start_objective"] != shown["start_objective"] and wamv["holdout_objective"] is None
 
 
 def test_tune_command_refuses_an_unknown_field_in_one_line(capsys):

@@ -123,6 +123,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--launch", type=nonnegative_int, default=0,
                    help="problems on vessels changed on shore and retrained by hand, seeds from 1200 (default 0)")
     t.add_argument("--passes", type=positive_int, default=2, help="sweeps over the fields (default 2)")
+    t.add_argument("--holdout", type=nonnegative_int, default=12,
+                   help="nominal problems not searched on (seeds from 1500) that score the start and the result "
+                        "afterwards (default 12; 0: none)")
     t.add_argument("--fields", type=names, default=None, help="comma-separated subset of the part's searched fields")
     t.add_argument("--out", type=Path, default=None,
                    help="write the [controller.PART] table there (TOML, to paste into the scenario file)")
@@ -139,15 +142,17 @@ def _tune(args: argparse.Namespace) -> int:
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     result = tune_part(scenario, part=args.part, seeds=range(1000, 1000 + args.seeds),
                        changed_seeds=range(1100, 1100 + args.changed), launch_seeds=range(1200, 1200 + args.launch),
-                       passes=args.passes, fields=args.fields, log=log)
+                       passes=args.passes, fields=args.fields, holdout_seeds=range(1500, 1500 + args.holdout),
+                       log=log)
     command = (f"c3d tune {args.scenario} --part {args.part} --seeds {args.seeds} --changed {args.changed} "
-               f"--launch {args.launch} --passes {args.passes}" + (f" --fields {','.join(args.fields)}"
-                                                                   if args.fields else ""))
+               f"--launch {args.launch} --passes {args.passes} --holdout {args.holdout}"
+               + (f" --fields {','.join(args.fields)}" if args.fields else ""))
     table = toml_table(result, command=command)
     if args.out is not None:
         atomic_write(args.out, lambda f: f.write(table.encode("utf-8")))
     print(json.dumps({"part": result.part, "controller": result.controller, "problems": result.problems,
                       "start_objective": result.start_objective, "objective": result.objective,
+                      "holdout_start_objective": result.holdout_start, "holdout_objective": result.holdout,
                       "changed": {k: list(v) if isinstance(v, tuple) else v for k, v in result.changed.items()},
                       "out": str(args.out) if args.out is not None else None}))
     return 0

@@ -75,6 +75,10 @@ class TuneResult:
         The fields whose best value differs from the start (what the table sets).
     problems : int
         Number of tuning problems.
+    holdout_start, holdout : float or None
+        The same objective of the start and of the best values on the held-out problems
+        (None without them): a search on few problems can fit their noise, and only these
+        say whether the gain carries over.
     """
 
     part: str
@@ -83,6 +87,8 @@ class TuneResult:
     objective: float
     changed: dict[str, Any]
     problems: int
+    holdout_start: float | None = None
+    holdout: float | None = None
 
 
 class _ZeroThrust:
@@ -106,7 +112,8 @@ class _ZeroThrust:
 
 def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Sequence[int] = (),
               launch_seeds: Sequence[int] = (), passes: int = 2, fields: Sequence[str] | None = None,
-              log: Callable[[str], None] | None = None, cache_dir=None) -> TuneResult:
+              holdout_seeds: Sequence[int] = (), log: Callable[[str], None] | None = None,
+              cache_dir=None) -> TuneResult:
     """Coordinate search over one part of the controller settings, on ``scenario``'s vessel.
 
     Parameters
@@ -122,6 +129,9 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
         Sweeps over the fields.
     fields : sequence of str, optional
         Search only these fields of :data:`GRIDS` ``[part]``.
+    holdout_seeds : sequence of int
+        Tuning seeds of nominal problems not searched on, to score the start and the best
+        values on afterwards (:attr:`TuneResult.holdout`).
     log : callable, optional
         One line per evaluation.
     cache_dir : path, optional
@@ -174,8 +184,16 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
     best, cost = coordinate_search(make_controller=make, start=start, grid=grid, passes=passes, log=log, **problems)
     changed = {f.name: getattr(best, f.name) for f in dataclasses.fields(best)
                if getattr(best, f.name) != getattr(start, f.name)}
+    held_start = held = None
+    if holdout_seeds:
+        if set(holdout_seeds) & set(seeds):
+            raise C3DInputError("tune: the held-out seeds must not be tuning seeds")
+        _, held_start = coordinate_search(make_controller=make, start=start, grid={}, passes=0, seeds=holdout_seeds,
+                                          plant_factory=plant_factory)
+        held = held_start if not changed else coordinate_search(
+            make_controller=make, start=best, grid={}, passes=0, seeds=holdout_seeds, plant_factory=plant_factory)[1]
     return TuneResult(part=part, controller=controller, start_objective=float(start_cost), objective=float(cost),
-                      changed=changed, problems=n_problems)
+                      changed=changed, problems=n_problems, holdout_start=held_start, holdout=held)
 
 
 def _toml_value(value: Any) -> str:
@@ -194,7 +212,9 @@ def toml_table(result: TuneResult, *, command: str) -> str:
     """The scenario-file table of a result, with a comment saying how it was found."""
     lines = [f"# {command}",
              f"# {result.controller} on {result.problems} tuning problems: objective "
-             f"{result.start_objective:.4f} -> {result.objective:.4f}",
-             f"[controller.{result.part}]"]
+             f"{result.start_objective:.4f} -> {result.objective:.4f}"]
+    if result.holdout is not None:
+        lines.append(f"# held out: {result.holdout_start:.4f} -> {result.holdout:.4f}")
+    lines.append(f"[controller.{result.part}]")
     lines += [f"{name} = {_toml_value(value)}" for name, value in result.changed.items()]
     return "\n".join(lines) + "\n"
