@@ -644,3 +644,17 @@ def test_backseat_controllers_take_the_velocity_lowpass_and_reject_bad_values(ca
         main(["ros", "backseat", "--controller", "oracle", "--velocity-lowpass", "-1"])
     assert exc.value.code == 2
     assert "--velocity-lowpass" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_backseat_controllers_take_the_scenario_files_controller_tables():
+    """``c3d ros backseat --scenario FILE`` builds its controller from the file's
+    ``[controller.*]`` settings (here the outer loop's surge limit and the oracle's weights),
+    and the real-time supervisor setting still applies on top."""
+    from c3d_asv.experiments.scenario import scenario_from_dict
+    from c3d_asv.ros.backseat import resolve_controller
+
+    scn = scenario_from_dict({"name": "t", "duration_s": 10.0, "goal": {"x_m": 5.0, "y_m": 0.0, "heading_deg": 0.0},
+                              "controller": {"outer": {"u_max": 0.3}, "oracle_lqr": {"q": [2.0, 0.0, 40.0]}}})
+    oracle = resolve_controller("oracle", plant=scn.make_plant(), settings=scn.controller_settings())
+    assert oracle.outer.params.u_max == 0.3 and oracle.inner.params.q == (2.0, 0.0, 40.0)
+    assert resolve_controller("oracle", plant=scn.make_plant()).outer.params.u_max == 0.6
