@@ -141,9 +141,9 @@ def _override_value(where: str, default: Any, value: Any) -> Any:
             raise ScenarioError(f"{where}: must be a string, got {value!r}")
         return value
     if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)) or len(value) != len(default) \
+        if not isinstance(value, (list, tuple)) or not value \
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise ScenarioError(f"{where}: must be a list of {len(default)} numbers, got {value!r}")
+            raise ScenarioError(f"{where}: must be a list of numbers (like {list(default)}), got {value!r}")
         return tuple(float(v) for v in value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(f"{where}: must be a number, got {value!r}")
