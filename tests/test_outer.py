@@ -443,8 +443,9 @@ def _kinematic_arrival(params: OuterLoopParams, start, goal) -> float:
     within d_bar of the goal."""
     loop = LyapunovOuterLoop(params=params)
     x, y, psi = start
+    u = 0.0  # starts at rest; then the surge it was told to hold
     for _ in range(3000):
-        u, r = loop.reference(eta=(x, y, psi), nu=(u if _ else 0.0, 0.0, 0.0), goal=goal)
+        u, r = loop.reference(eta=(x, y, psi), nu=(u, 0.0, 0.0), goal=goal)
         x, y, psi = x + 0.1 * u * math.cos(psi), y + 0.1 * u * math.sin(psi), psi + 0.1 * r
         if math.hypot(x - goal[0], y - goal[1]) < params.d_bar:
             return abs(wrap_angle(psi - goal[2]))
