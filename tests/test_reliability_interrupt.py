@@ -214,3 +214,17 @@ def test_a_crash_while_writing_the_study_results_keeps_the_old_results(tmp_path,
     done = run_study(_config(seeds=(0, 1)), out_dir=tmp_path, executor=SerialExecutor(), progress=False)
     assert done.computed == 0 and done.reused == 4  # the runs themselves were stored before the crash
     assert len(json.loads(results.read_text())["runs"]) == 4
+
+
+def test_atomic_writes_get_ordinary_file_permissions(tmp_path):
+    """An atomically written result is readable as any file the user creates (0o666 less the
+    umask), not private to the owner like the temporary file it was written through."""
+    import os
+    import stat
+
+    path = tmp_path / "r.json"
+    atomic_write_json(path, {"a": 1})
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

@@ -35,12 +35,15 @@ def atomic_write(path: str | Path, writer: Callable[[Any], None], *, mode: str =
     """Write ``path`` through ``writer(fileobj)`` into a temporary file, fsync, then rename.
 
     The temporary file lives in the same folder (so the rename is atomic on POSIX) and is
-    removed if ``writer`` fails.
+    removed if ``writer`` fails. The file gets the permissions of an ordinarily created one
+    (``0o666`` less the process umask; the temporary file alone would be private, ``0o600``).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        if hasattr(os, "fchmod"):
+            os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, mode) as fh:
             writer(fh)
             fh.flush()
@@ -53,6 +56,14 @@ def atomic_write(path: str | Path, writer: Callable[[Any], None], *, mode: str =
             pass
         raise
     return path
+
+
+@functools.lru_cache(maxsize=1)
+def _umask() -> int:
+    """The process umask (read once, by setting it and setting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
