@@ -31,7 +31,7 @@ The lifted state is ``z = (u, v, r, T_port/T_max, T_stbd/T_max, w_{k-1}, ..., w_
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
@@ -290,10 +290,8 @@ class OracleController(CascadeController):
         self._inverse = ThrustInverse(curve=base.curve)
         t_max = self._inverse.t_max
         self._t_max = t_max
-        lqr = KoopmanLQRParams(q_i=lqr.q_i, q=lqr.q, r=lqr.r, r_rate=lqr.r_rate, a_min=self._inverse.t_min / t_max,
-                               a_max=1.0, anti_windup=lqr.anti_windup,
-                               integrator_limit=lqr.integrator_limit,
-                               stability_margin=lqr.stability_margin)
+        # the weights as given; the command range is that of the normalised thrust
+        lqr = replace(lqr, a_min=self._inverse.t_min / t_max, a_max=1.0)
         model = self._build(plant.configuration)
         super().__init__(model=model, outer=outer, lqr=lqr, cascade=cascade, name=name)
 

@@ -35,8 +35,8 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   test (1.22 -> 1.31 m) and on the launch-changed tuning problems
   (:func:`~c3d_asv.control.tuning.launch_changed_tuning_case`, 1000-1047: 1.279 -> 1.321;
   C3D nominal 1.296); putting the kept integrator back after a rejection: 2.154. Pooled over
-  both tuning families 1.715 -> 1.681, within the noise and for one family only: not adopted. Accepted or rejected, the
-  detector then relearns: it is off for ``relearn_s`` while closed-loop transitions are
+  both tuning families 1.715 -> 1.681, within the noise and for one family only: not adopted.
+  Accepted or rejected, the detector then relearns: it is off for ``relearn_s`` while closed-loop transitions are
   recorded, then a fresh detector is primed with the excitation data and those transitions
   (they describe the vessel as it is now; the old reference would keep alarming on the same
   change), with the nominal data as a prior of total weight ``detector_prior_weight``

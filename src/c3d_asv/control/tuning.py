@@ -35,7 +35,7 @@ from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.vessel import AddedLoad, EngineTrim, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
 
 __all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "launch_changed_tuning_case", "calibration_case",
-           "evaluate_case", "objective",
+           "tuning_cases", "evaluate_case", "objective", "mean_objective",
            "coordinate_search", "FIRST_TUNING_SEED", "UNREACHED_PENALTY", "TUNING_WIND_MAX_MPS"]
 
 #: Tuning seeds start here; evaluation seeds are below.
@@ -198,6 +198,19 @@ def objective(metrics: dict) -> float:
     return float(d) + math.radians(float(h))
 
 
+def tuning_cases(seeds: Sequence[int] = (), changed_seeds: Sequence[int] = (),
+                 launch_seeds: Sequence[int] = ()) -> list[TuningCase]:
+    """The nominal, changed and launch-changed problems of these tuning seeds, in that order."""
+    return [tuning_case(int(s)) for s in seeds] + [changed_tuning_case(int(s)) for s in changed_seeds] \
+        + [launch_changed_tuning_case(int(s)) for s in launch_seeds]
+
+
+def mean_objective(make: Callable[[Simulator], Any], cases: Sequence[TuningCase], *,
+                   plant_factory: Callable[[TuningCase], Any] | None = None) -> float:
+    """Mean :func:`objective` of one controller factory over ``cases``."""
+    return float(np.mean([objective(evaluate_case(make, c, plant_factory=plant_factory)) for c in cases]))
+
+
 def coordinate_search(
     *,
     make_controller: Callable[[Any], Callable[[Simulator], Any]],
@@ -209,6 +222,7 @@ def coordinate_search(
     changed_seeds: Sequence[int] = (),
     launch_seeds: Sequence[int] = (),
     plant_factory: Callable[[TuningCase], Any] | None = None,
+    start_cost: float | None = None,
 ) -> tuple[Any, float]:
     """Coordinate search over frozen-dataclass parameters.
 
@@ -233,19 +247,19 @@ def coordinate_search(
         hand (:func:`launch_changed_tuning_case`).
     plant_factory : callable, optional
         ``case -> plant`` (see :func:`evaluate_case`).
+    start_cost : float, optional
+        The objective of ``start`` on these problems if the caller has it already.
 
     Returns
     -------
     (best_params, best_objective)
     """
-    cases = [tuning_case(int(s)) for s in seeds] + [changed_tuning_case(int(s)) for s in changed_seeds] \
-        + [launch_changed_tuning_case(int(s)) for s in launch_seeds]
+    cases = tuning_cases(seeds, changed_seeds, launch_seeds)
 
     def cost(params) -> float:
-        make = make_controller(params)
-        return float(np.mean([objective(evaluate_case(make, c, plant_factory=plant_factory)) for c in cases]))
+        return mean_objective(make_controller(params), cases, plant_factory=plant_factory)
 
-    best, best_cost = start, cost(start)
+    best, best_cost = start, (cost(start) if start_cost is None else float(start_cost))
     if log:
         log(f"start {best_cost:.4f}")
     for _ in range(passes):

@@ -383,12 +383,12 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         sensors = SensorConfig(**f.sensors.model_dump())
         if f.vessel.plant is not None:
             _plant_class(f.vessel.plant)
-        controller = tuple((part, tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in values.items()))
-                           for part, values in f.controller.items())
-        if controller:
+        if f.controller:  # checked here, applied by Scenario.controller_settings
             from c3d_asv.control.factory import ControllerSettings
 
-            ControllerSettings().with_overrides({part: dict(values) for part, values in controller})
+            ControllerSettings().with_overrides(f.controller)
+        controller = tuple((part, tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in values.items()))
+                           for part, values in f.controller.items())
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     return Scenario(

@@ -364,9 +364,9 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     before a study fans out, so every worker loads them.
     """
     del quick
-    from c3d_asv.control.factory import ControllerSettings, make_controller
+    from c3d_asv.control.factory import make_controller
 
-    settings = scenario.controller_settings(ControllerSettings())
+    settings = scenario.controller_settings()
     if velocity_lowpass_s:
         settings = replace(settings, cascade=replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
     if name == "c3d":

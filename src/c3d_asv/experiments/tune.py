@@ -143,7 +143,7 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
         Unknown part or field, an external plant, or no problem at all.
     """
     from c3d_asv.control.factory import make_controller
-    from c3d_asv.control.tuning import coordinate_search
+    from c3d_asv.control.tuning import coordinate_search, mean_objective, tuning_cases
     from c3d_asv.vessel import Simulator
 
     if part not in GRIDS:
@@ -178,20 +178,21 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
                 return _ZeroThrust()
         return build
 
+    if set(holdout_seeds) & set(seeds):
+        raise C3DInputError("tune: the held-out seeds must not be tuning seeds")
     start = getattr(base, part)
-    problems = dict(seeds=seeds, changed_seeds=changed_seeds, launch_seeds=launch_seeds, plant_factory=plant_factory)
-    _, start_cost = coordinate_search(make_controller=make, start=start, grid={}, passes=0, **problems)
-    best, cost = coordinate_search(make_controller=make, start=start, grid=grid, passes=passes, log=log, **problems)
+    start_cost = mean_objective(make(start), tuning_cases(seeds, changed_seeds, launch_seeds),
+                                plant_factory=plant_factory)
+    best, cost = coordinate_search(make_controller=make, start=start, grid=grid, seeds=seeds,
+                                   changed_seeds=changed_seeds, launch_seeds=launch_seeds, passes=passes,
+                                   log=log, plant_factory=plant_factory, start_cost=start_cost)
     changed = {f.name: getattr(best, f.name) for f in dataclasses.fields(best)
                if getattr(best, f.name) != getattr(start, f.name)}
     held_start = held = None
     if holdout_seeds:
-        if set(holdout_seeds) & set(seeds):
-            raise C3DInputError("tune: the held-out seeds must not be tuning seeds")
-        _, held_start = coordinate_search(make_controller=make, start=start, grid={}, passes=0, seeds=holdout_seeds,
-                                          plant_factory=plant_factory)
-        held = held_start if not changed else coordinate_search(
-            make_controller=make, start=best, grid={}, passes=0, seeds=holdout_seeds, plant_factory=plant_factory)[1]
+        held_cases = tuning_cases(holdout_seeds)
+        held_start = mean_objective(make(start), held_cases, plant_factory=plant_factory)
+        held = held_start if not changed else mean_objective(make(best), held_cases, plant_factory=plant_factory)
     return TuneResult(part=part, controller=controller, start_objective=float(start_cost), objective=float(cost),
                       changed=changed, problems=n_problems, holdout_start=held_start, holdout=held)
 

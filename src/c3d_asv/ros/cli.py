@@ -71,7 +71,7 @@ def _backseat(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario)
         goal = scenario.goal
         plant = scenario.make_plant(changes=False, faults=False)
-        settings = scenario.controller_settings() if scenario.controller else None
+        settings = scenario.controller_settings()
     if args.goal is not None:
         x, y, heading_deg = args.goal
         goal = (x, y, math.radians(heading_deg))
