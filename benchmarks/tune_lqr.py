@@ -28,6 +28,7 @@ from c3d_asv.control.lqr import KoopmanLQRParams
 from c3d_asv.control.supervisor import NominalTraining, nominal_model
 from c3d_asv.control.tuning import FIRST_TUNING_SEED, coordinate_search
 from c3d_asv.errors import RiccatiError
+from c3d_asv.experiments.tune import ZeroThrust
 from c3d_asv.vessel import wamv16
 
 GRID = {
@@ -36,25 +37,6 @@ GRID = {
     "q": ((2.0, 0.0, 20.0), (0.0, 0.0, 0.0), (2.0, 0.0, 100.0), (2.0, 0.0, 400.0), (10.0, 0.0, 100.0),
           (0.5, 0.0, 100.0), (2.0, 5.0, 100.0)),
 }
-
-
-class _Stop:
-    """A controller that gives zero thrust (stands in for a weight set with no LQR)."""
-
-    name = "none"
-
-    def __init__(self):
-        self.events = []
-
-    def reset(self, *, goal):
-        pass
-
-    def command(self, obs):
-        import numpy as np
-        return np.zeros(2)
-
-    def status(self):
-        return {}
 
 
 def main(argv=None) -> int:
@@ -74,7 +56,7 @@ def main(argv=None) -> int:
             try:
                 return CascadeController(model=fast, lqr=p)
             except RiccatiError:
-                return _Stop()
+                return ZeroThrust()
         return build
 
     best, cost = coordinate_search(make_controller=make, start=KoopmanLQRParams(), grid=GRID, seeds=seeds,

@@ -25,7 +25,7 @@ import numpy as np
 
 from c3d_asv.errors import C3DInputError, RiccatiError, ScenarioError
 
-__all__ = ["GRIDS", "TUNED_BY", "TuneResult", "tune_part", "toml_table"]
+__all__ = ["GRIDS", "TUNED_BY", "TuneResult", "ZeroThrust", "tune_part", "toml_table"]
 
 #: Candidate values per field of each part that ``c3d tune`` searches (the same grids the
 #: project's own defaults were searched on, ``benchmarks/tune_*.py``).
@@ -91,9 +91,9 @@ class TuneResult:
     holdout: float | None = None
 
 
-class _ZeroThrust:
-    """Stands in for a candidate the factory cannot build (no stabilising LQR): it never
-    reaches the goal, so the candidate scores the unreached penalty."""
+class ZeroThrust:
+    """A controller that gives zero thrust: stands in for a candidate the factory cannot build
+    (no stabilising LQR), which then never reaches the goal and scores the unreached penalty."""
 
     name = "none"
 
@@ -175,7 +175,7 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
                 return make_controller(controller, plant=sim, vessel=scenario.params, settings=settings,
                                        cache_dir=cache_dir)
             except (RiccatiError, ScenarioError):
-                return _ZeroThrust()
+                return ZeroThrust()
         return build
 
     if set(holdout_seeds) & set(seeds):
