@@ -42,6 +42,24 @@ def test_c3d_counts_after_the_last_swap_and_classifies_alarms():
     assert m["window_start_s"] == pytest.approx(50.0)
     assert m["false_alarms"] == 2  # 1.0 s (before the change) and 60 s (no new change)
     assert m["detection_delay_s"] == pytest.approx(3.0)
+    assert m["repeat_detections"] == 0
+
+
+def test_a_detection_after_a_rejected_refit_is_a_repeat_not_a_false_alarm():
+    """The refit after the first alarm was rejected: no swap, so the model in use still
+    predates the change and a second alarm is right; after a swap it would be false."""
+    t, eta = straight_line()
+    rejected = [Event(5.0, "detection"), Event(22.0, "retrain_done", {"accepted": False}),
+                Event(40.0, "detection"), Event(90.0, "detection")]
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=rejected, change_times_s=[2.0])
+    assert (m["false_alarms"], m["repeat_detections"]) == (0, 2)
+    assert m["detection_delay_s"] == pytest.approx(3.0)
+    swapped = rejected[:2] + [Event(30.0, "model_swap")] + rejected[2:]
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=swapped, change_times_s=[2.0])
+    assert (m["false_alarms"], m["repeat_detections"]) == (2, 0)
+    # a second change after the swap is new: its first alarm gives a delay, the next repeats
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=swapped, change_times_s=[2.0, 35.0])
+    assert (m["false_alarms"], m["repeat_detections"]) == (0, 1)
 
 
 def test_final_window_is_the_last_sixty_seconds_for_every_controller():

@@ -19,7 +19,11 @@
   mean change of the thruster commands from one control period to the next, :math:`|a_k -
   a_{k-1}|`, and their mean magnitude, both thrusters, from the first time within 2 m to the
   end of the run (command units, full thrust = 1): how hard the controller works its motors
-  while it holds station.
+  while it holds station;
+- ``false_alarms``: detections with no change of the vessel since the last model swap (or
+  since the start); ``repeat_detections``: detections of a change already detected, with no
+  model swap in between (the refit was rejected or never ran, so the model in use still
+  predates the change): true alarms, not counted as false ones.
 """
 
 from __future__ import annotations
@@ -100,17 +104,23 @@ def compute_metrics(
         if e.kind == "retrain_done"
     ]
     changes = sorted(float(c) for c in change_times_s)
-    # A detection is true if a change happened after the last model swap before it and was
-    # not already claimed by an earlier detection; otherwise it is a false alarm.
+    # A detection is true if a change happened after the last model swap before it: the
+    # model in use was fitted before that change. The first detection of a change gives its
+    # delay; a later one with no swap in between (the refit was rejected, or never ran) is a
+    # repeat of a true alarm. A detection with no change since the last swap is a false alarm.
     false_alarms = 0
+    repeats = 0
     delays = []
     claimed: set[float] = set()
     for td in detections:
         anchor = max((s for s in swaps if s < td), default=-math.inf)
-        real = [c for c in changes if anchor < c <= td + 1e-9 and c not in claimed]
-        if real:
-            delays.append(td - max(real))
-            claimed.update(real)
+        since = [c for c in changes if anchor < c <= td + 1e-9]
+        new = [c for c in since if c not in claimed]
+        if new:
+            delays.append(td - max(new))
+            claimed.update(new)
+        elif since:
+            repeats += 1
         else:
             false_alarms += 1
     out = {
@@ -135,6 +145,7 @@ def compute_metrics(
         "retrains": retrains,
         "model_swaps_s": swaps,
         "false_alarms": false_alarms,
+        "repeat_detections": repeats,
     }
     if len(d):
         last = t >= t[-1] - window_s - 1e-9
