@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from c3d_asv.cli import main
 from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.scenario import builtin_names, load_scenario
+from c3d_asv.experiments.study import load_tests
 
 PAPER = {"nominal", "motor", "motor_rudder", "motor_rudder_load", "real_nominal", "real_motor",
          "real_motor_trim", "real_motor_trim_sandbag"}
@@ -156,3 +158,14 @@ def test_controller_tables_set_the_controllers_of_a_run(tmp_path, capsys):
     assert main(["run", str(slow), "--controller", "oracle", "--seed", "0", "--out", str(tmp_path / "r")]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["reached_at_s"] is None or shown["reached_at_s"] > 0
+
+
+def test_held_out_benchmark_files_load_with_distinct_names():
+    """The held-out scenario files of ``benchmarks/held_out`` (README) stay valid scenario
+    files, each changes the vessel or its environment, and they can share one study."""
+    folder = Path(__file__).resolve().parents[1] / "benchmarks" / "held_out"
+    files = sorted(str(p) for p in folder.glob("*.toml"))
+    assert len(files) >= 9
+    scenarios = load_tests(files)
+    assert all(sc.changes for sc in scenarios)
+    assert not {sc.name for sc in scenarios} & set(builtin_names())
