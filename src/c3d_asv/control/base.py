@@ -9,7 +9,7 @@ import numpy as np
 
 from c3d_asv.vessel.observation import Observation
 
-__all__ = ["Controller", "Event"]
+__all__ = ["Controller", "Event", "press_manual_retrains"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,3 +60,16 @@ class Controller(Protocol):
     def command(self, obs: Observation) -> np.ndarray: ...
 
     def status(self) -> dict[str, Any]: ...
+
+
+def press_manual_retrains(controller, pending: list[float], *, t: float) -> None:
+    """Press the manual retrains of ``pending`` (sorted times, s) that are due at time ``t``.
+
+    Due ones are removed from ``pending``; a controller without ``trigger_retrain`` (no
+    relearning) ignores them.
+    """
+    while pending and pending[0] <= t + 1e-9:
+        pending.pop(0)
+        trigger = getattr(controller, "trigger_retrain", None)
+        if trigger is not None:
+            trigger(reason="manual")

@@ -109,9 +109,7 @@ class ControllerSettings:
                 changes[name] = _override_value(f"controller.{part}.{name}", known[name], value)
             try:
                 out = replace(out, **{part: replace(current, **changes)})
-            except ScenarioError as exc:
-                raise ScenarioError(f"controller.{part}: {exc}") from None
-            except (TypeError, ValueError) as exc:
+            except (ScenarioError, TypeError, ValueError) as exc:
                 raise ScenarioError(f"controller.{part}: {exc}") from None
         return out
 
@@ -125,7 +123,12 @@ def _plain(value: Any) -> bool:
     object that defaults to None is not)."""
     if isinstance(value, (bool, int, float, str)):
         return True
-    return isinstance(value, tuple) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    return isinstance(value, tuple) and _numbers(value)
+
+
+def _numbers(values) -> bool:
+    """Every item a number (booleans are not)."""
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
 def _override_value(where: str, default: Any, value: Any) -> Any:
@@ -141,8 +144,7 @@ def _override_value(where: str, default: Any, value: Any) -> Any:
             raise ScenarioError(f"{where}: must be a string, got {value!r}")
         return value
     if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)) or not value \
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        if not isinstance(value, (list, tuple)) or not value or not _numbers(value):
             raise ScenarioError(f"{where}: must be a list of numbers (like {list(default)}), got {value!r}")
         return tuple(float(v) for v in value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):

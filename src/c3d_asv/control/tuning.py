@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from c3d_asv.control.base import press_manual_retrains
 from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.vessel import AddedLoad, EngineTrim, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
@@ -173,14 +174,10 @@ def evaluate_case(make_controller: Callable[[Simulator], Any], case: TuningCase,
     eta = np.empty((n + 1, 3))
     cmds = np.empty((n + 1, 2))
     manual = sorted(case.manual_retrain_s)
-    trigger = getattr(ctl, "trigger_retrain", None)
     for k in range(n + 1):
         t[k] = obs.t
         eta[k] = sim.truth.eta
-        while manual and manual[0] <= obs.t + 1e-9:
-            manual.pop(0)
-            if trigger is not None:
-                trigger(reason="manual")
+        press_manual_retrains(ctl, manual, t=obs.t)
         a = ctl.command(obs)
         cmds[k] = a
         if k < n:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from c3d_asv.control.base import Controller, Event
+from c3d_asv.control.base import Controller, Event, press_manual_retrains
 from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.experiments.scenario import Scenario
 from c3d_asv.io import atomic_savefig, atomic_write_json, atomic_write_text
@@ -98,11 +98,7 @@ def run_scenario(
     for k in range(n + 1):
         truth = plant.truth
         t[k], te[k], tn[k], me[k], mn[k] = obs.t, truth.eta, truth.nu, obs.eta, obs.nu
-        while manual and manual[0] <= obs.t + 1e-9:
-            manual.pop(0)
-            trigger = getattr(controller, "trigger_retrain", None)
-            if trigger is not None:
-                trigger(reason="manual")
+        press_manual_retrains(controller, manual, t=obs.t)
         a = np.asarray(controller.command(obs), dtype=float)
         if a.shape != (2,) or not np.all(np.isfinite(a)):
             invalid += 1
