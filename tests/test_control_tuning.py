@@ -58,11 +58,21 @@ def test_calibration_cases_take_the_operating_weather_and_keep_the_tuning_proble
         assert w.speed_mps == pytest.approx(base.environment.wind.speed_mps * 2.5)  # [0, 4] -> [0, 10] m/s
         assert (w.gust_std_mps, w.gust_tau_s) == (0.7, 3.0)
         # waves and current keep their directions relative to the wind
-        assert case.environment.waves.direction_deg - w.direction_deg == pytest.approx(20.0)
-        assert case.environment.current.direction_deg - w.direction_deg == pytest.approx(-90.0)
+        def relative(direction):
+            return (direction - w.direction_deg + 180.0) % 360.0 - 180.0
+        assert relative(case.environment.waves.direction_deg) == pytest.approx(20.0)
+        assert relative(case.environment.current.direction_deg) == pytest.approx(-90.0)
         assert replace(case.environment.waves, direction_deg=50.0) == gale.waves
         speeds.append(w.speed_mps)
     assert max(speeds) > 8.0 and min(speeds) < 4.0
+    # directions near the ends of the allowed range stay in it once turned with the wind
+    edge = Environment(wind=Wind(speed_mps=3.0, direction_deg=-170.0, gust_std_mps=0.5),
+                       waves=WaveDrift(enabled=True, amplitude_m=0.1, direction_deg=355.0),
+                       current=Current(speed_mps=0.2, direction_deg=-355.0))
+    for seed in range(1000, 1040):
+        env = calibration_case(seed, environment=edge).environment
+        assert -180.0 <= env.waves.direction_deg < 180.0 and -180.0 <= env.current.direction_deg < 180.0
+        assert (env.waves.direction_deg - env.wind.direction_deg) % 360.0 == pytest.approx((355.0 + 170.0) % 360.0)
     with pytest.raises(ScenarioError, match="environment"):
         calibration_case(1000, environment="gale")
 

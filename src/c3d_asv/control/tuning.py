@@ -86,6 +86,11 @@ def tuning_case(seed: int) -> TuningCase:
     return TuningCase(seed, goal, initial, Environment(wind=wind))
 
 
+def _wrap_deg(angle: float) -> float:
+    """An angle wrapped to [-180, 180), deg."""
+    return (angle + 180.0) % 360.0 - 180.0
+
+
 def calibration_case(seed: int, *, environment: Environment | None = None) -> TuningCase:
     """The problem of a tuning seed in a vessel's operating ``environment`` (detector calibration).
 
@@ -112,8 +117,8 @@ def calibration_case(seed: int, *, environment: Environment | None = None) -> Tu
     turn = w0.direction_deg - float(wind.direction_deg)
     env = Environment(
         wind=replace(wind, speed_mps=w0.speed_mps * scale, direction_deg=w0.direction_deg),
-        waves=replace(waves, direction_deg=float(waves.direction_deg) + turn),
-        current=replace(current, direction_deg=float(current.direction_deg) + turn))
+        waves=replace(waves, direction_deg=_wrap_deg(float(waves.direction_deg) + turn)),
+        current=replace(current, direction_deg=_wrap_deg(float(current.direction_deg) + turn)))
     return replace(base, environment=env)
 
 
