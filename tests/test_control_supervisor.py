@@ -346,3 +346,24 @@ def test_reset_gives_a_fresh_detector_equal_to_a_newly_primed_one(nominal):
         want = [fresh.residual_statistic, fresh.tracking_statistic, fresh.drift_detected]
         np.testing.assert_array_equal(np.array(got, dtype=float), np.array(want, dtype=float))
     assert np.isfinite(second.residual_statistic)
+
+
+def test_retrain_window_refills_the_retrain_budget(nominal):
+    model, data, _ = nominal
+    # a detector that alarms whenever it runs: only the retrain budget holds the retrains back
+    twitchy = DetectorParams(tests=("residual",), residual_h=0.01)
+    sup = replace(FAST_SUP, detector=twitchy, max_retrains=1, excitation_s=5.0, relearn_s=5.0,
+                  excitation_mode="dither")
+
+    def retrain_starts(**extra):
+        ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=replace(sup, **extra))
+        _run(ctl, Simulator(), goal=(6.0, 3.0, 0.3), steps=1500)
+        assert [e.kind for e in ctl.events].count("detection") >= 2
+        return [e.t for e in ctl.events if e.kind == "retrain_start"]
+
+    assert len(retrain_starts()) == 1                      # the whole run's budget, as in the paper
+    starts = retrain_starts(retrain_window_s=40.0)
+    assert len(starts) >= 3
+    assert min(np.diff(starts)) >= 40.0 - 1e-9             # never two within one window
+    with pytest.raises(ScenarioError, match="retrain_window_s"):
+        SupervisorParams(retrain_window_s=0.0)

@@ -518,6 +518,16 @@ class SupervisorParams:
     max_retrains : int
         Alarms after this many retrains are logged but ignored (1, as in each of the paper's
         tests: one change, one retrain; raise it for long missions with several changes).
+    retrain_window_s : float
+        Only the retrains started within the last ``retrain_window_s`` seconds count toward
+        ``max_retrains``, s (``inf``, default: every retrain of the run). A finite window
+        refills the budget: a false alarm early in a long mission does not leave a later
+        change without a retrain, while alarms that follow each other still cannot make the
+        vessel excite and retrain more than ``max_retrains`` times per window. Measured with
+        120 s (seeds 0-9): the study's goal rows went from 4 to 3 passing, and on the held-out
+        ``long_transit`` (a false alarm in the first turn, the motor change at 40 s absorbed by
+        the detector relearned meanwhile) C3D's mean distance error rose from 1.14 to 1.38 m:
+        the second retrains came on arrival and moved the scoring window later. Hence off.
     relearn_s : float
         After a retrain ends, the detector is off for this long while the supervisor records
         closed-loop transitions; then a fresh detector is primed with the excitation data and
@@ -593,6 +603,7 @@ class SupervisorParams:
     accept_horizon: int = 20
     accept_margin: float = 0.05
     max_retrains: int = 1
+    retrain_window_s: float = math.inf
     relearn_s: float = 60.0
     rehearsal_s: tuple[float, ...] = (150.0, 300.0, 0.0)
     adaptation: str = "refit"
@@ -607,6 +618,9 @@ class SupervisorParams:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ScenarioError(f"supervisor.{name}: must be a finite number >= 0, got {v!r}")
+        w = self.retrain_window_s
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not w > 0:
+            raise ScenarioError(f"supervisor.retrain_window_s: must be a number > 0 (inf: the whole run), got {w!r}")
         if self.excitation_s <= 0 or self.retrain_budget_s <= 0:
             raise ScenarioError("supervisor.excitation_s and supervisor.retrain_budget_s: must be > 0")
         if not (0.0 < self.holdout_fraction <= 0.5):
@@ -797,6 +811,7 @@ class C3DSupervisor:
         self._last_nu: np.ndarray | None = None
         self._pending_trigger: str | None = None
         self._retrains = 0
+        self._retrain_starts: list[float] = []
         self._relearn_until = -math.inf
         self._relearning = False
         self._exc_source = None
@@ -918,7 +933,9 @@ class C3DSupervisor:
         det = self.detector
         detail = {"test": det.alarm_source, "statistic": float(det.decision_statistic),
                   "tracking_statistic": float(det.tracking_statistic)}
-        if self._retrains >= self.params.max_retrains:
+        window = self.params.retrain_window_s
+        recent = sum(1 for start in self._retrain_starts if t - start < window)
+        if recent >= self.params.max_retrains:
             if t - self._last_ignored_t > 10.0:
                 detail["ignored"] = "max_retrains reached"
                 self._event(t, "detection", detail)
@@ -1018,6 +1035,7 @@ class C3DSupervisor:
 
         self.state = RETRAINING
         self._retrains += 1
+        self._retrain_starts.append(float(t))
         job = _Job(start_t=t, version=self._version + 1)
         self._event(t, "retrain_start", {"samples": len(data), "version": job.version})
         old = self._dkr
