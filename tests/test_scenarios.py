@@ -68,6 +68,7 @@ def test_good_file_loads_in_radians(tmp_path):
         ("[controller.supervisor]\nprior_weights = []\n", "controller.supervisor.prior_weights"),
         ("[controller.supervisor]\ndetector = 1\n", "controller.supervisor.detector"),
         ("[controller]\nouter = 3\n", "controller.outer"),
+        ("[controller.calibration]\nweather = \"stormy\"\n", "calibration.weather"),
     ],
 )
 def test_bad_files_give_one_line_naming_the_field(tmp_path, capsys, extra, field):
@@ -158,6 +159,31 @@ def test_controller_tables_set_the_controllers_of_a_run(tmp_path, capsys):
     assert main(["run", str(slow), "--controller", "oracle", "--seed", "0", "--out", str(tmp_path / "r")]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["reached_at_s"] is None or shown["reached_at_s"] > 0
+
+
+def test_calibration_table_sets_where_the_detector_is_calibrated(tmp_path, monkeypatch):
+    """``[controller.calibration]`` reaches the ``c3d`` controller of a study run and of the ROS
+    backseat unless the command line names the weather; ``c3d run`` and the backseat default to
+    the file's setting."""
+    import c3d_asv.control.factory as factory
+    from c3d_asv.control.pid import PIDController
+    from c3d_asv.experiments.study import build_controller
+    from c3d_asv.ros.backseat import resolve_controller
+
+    seen = []   # the settings the factory is asked to build c3d with (no training here)
+    monkeypatch.setattr(factory, "make_controller",
+                        lambda name, *, settings, **_: seen.append(settings) or PIDController())
+    plain, operating = tmp_path / "plain.toml", tmp_path / "operating.toml"
+    plain.write_text(GOOD)
+    operating.write_text(GOOD + "[controller.calibration]\nweather = \"operating\"\nn_runs = 4\n")
+    scn = load_scenario(operating)
+    plant = scn.make_plant()
+    build_controller("c3d", scenario=scn, plant=plant, seed=0)
+    build_controller("c3d", scenario=scn, plant=plant, seed=0, detector_weather="tuning")
+    build_controller("c3d", scenario=load_scenario(plain), plant=plant, seed=0)
+    resolve_controller("c3d", plant=plant, settings=scn.controller_settings())
+    assert [(s.calibration.weather, s.calibration.n_runs) for s in seen] == [
+        ("operating", 4), ("tuning", 4), ("tuning", 10), ("operating", 4)]
 
 
 def test_held_out_benchmark_files_load_with_distinct_names():

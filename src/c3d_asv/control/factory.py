@@ -115,7 +115,7 @@ class ControllerSettings:
 
 
 #: The parts of :class:`ControllerSettings` a scenario file may override.
-OVERRIDABLE_PARTS = ("outer", "lqr", "cascade", "pid", "oracle_lqr", "supervisor")
+OVERRIDABLE_PARTS = ("outer", "lqr", "cascade", "pid", "oracle_lqr", "supervisor", "calibration")
 
 
 def _plain(value: Any) -> bool:

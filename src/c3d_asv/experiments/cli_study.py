@@ -87,9 +87,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=seed, default=0, help="seed of the plant noise (default 0)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--duration", type=positive_float, default=None, help="override the scenario's duration, s")
-    p.add_argument("--detector-weather", choices=("tuning", "operating"), default="tuning",
-                   help="c3d: calibrate the change detector in the tuning problems' breezes (default) or in "
-                        "the scenario's own wind, gusts, waves and current")
+    p.add_argument("--detector-weather", choices=("tuning", "operating"), default=None,
+                   help="c3d: calibrate the change detector in the tuning problems' breezes or in the "
+                        "scenario's own wind, gusts, waves and current (default: the scenario file's "
+                        "[controller.calibration] weather, else tuning)")
     p.add_argument("--velocity-lowpass", type=nonnegative_float, default=0.0, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
                         "back, s (default 0: off; about 0.14 halves how much the thruster commands change "

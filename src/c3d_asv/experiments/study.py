@@ -337,7 +337,7 @@ def _factory(path: str) -> Callable[..., Any]:
 
 
 def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: bool = False,
-                     detector_weather: str = "tuning", velocity_lowpass_s: float = 0.0):
+                     detector_weather: str | None = None, velocity_lowpass_s: float = 0.0):
     """The project's controllers by name, for a study run.
 
     Parameters
@@ -352,8 +352,9 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
         seeds are independent repetitions of the whole closed loop.
     quick : bool
         Unused: quick studies shorten the runs, not the controllers' settings.
-    detector_weather : {"tuning", "operating"}
-        ``DetectorCalibration.weather`` of ``c3d`` (where its detector is calibrated).
+    detector_weather : {"tuning", "operating"}, optional
+        ``DetectorCalibration.weather`` of ``c3d`` (where its detector is calibrated); None:
+        the scenario file's ``[controller.calibration] weather``, else ``"tuning"``.
     velocity_lowpass_s : float
         ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off).
 
@@ -370,8 +371,9 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     if velocity_lowpass_s:
         settings = replace(settings, cascade=replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
     if name == "c3d":
-        settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed)),
-                           calibration=replace(settings.calibration, weather=detector_weather))
+        settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed)))
+        if detector_weather is not None:
+            settings = replace(settings, calibration=replace(settings.calibration, weather=detector_weather))
     return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
 
 

@@ -290,7 +290,7 @@ class BackseatCore:
 
 
 # ---------------------------------------------------------------------------------- controllers
-def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector_weather: str = "tuning",
+def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector_weather: str | None = None,
                        velocity_lowpass_s: float = 0.0, settings=None) -> Controller:
     """Build a controller from a name or from ``"package.module:callable"``.
 
@@ -308,9 +308,9 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
     realtime : bool
         For the C3D supervisor: retrain with a wall-clock budget without blocking the loop
         (``SupervisorParams.deterministic=False``), as on a boat.
-    detector_weather : {"tuning", "operating"}
+    detector_weather : {"tuning", "operating"}, optional
         ``DetectorCalibration.weather`` of ``c3d`` (``"operating"``: calibrated in the
-        environment of ``plant``).
+        environment of ``plant``; None: that of ``settings``).
     velocity_lowpass_s : float
         ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off).
     settings : ControllerSettings, optional
@@ -345,9 +345,11 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
         if realtime and dataclasses.is_dataclass(getattr(settings, "supervisor", None)):
             settings = dataclasses.replace(settings,
                                            supervisor=dataclasses.replace(settings.supervisor, deterministic=False))
+        if detector_weather is not None:
+            settings = dataclasses.replace(
+                settings, calibration=dataclasses.replace(settings.calibration, weather=detector_weather))
         settings = dataclasses.replace(
-            settings, calibration=dataclasses.replace(settings.calibration, weather=detector_weather),
-            cascade=dataclasses.replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
+            settings, cascade=dataclasses.replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
         controller = make_controller(spec, plant=plant, settings=settings)
         _warm_up(controller, control_dt=float(getattr(plant, "control_dt", 0.1)))
     if not isinstance(controller, Controller):

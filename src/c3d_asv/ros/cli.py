@@ -150,9 +150,10 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="initial goal (else --scenario's, else wait for the goal topic)")
     b.add_argument("--scenario", help="take the initial goal, the vessel and the control period from this "
                                       "scenario (name or file)")
-    b.add_argument("--detector-weather", choices=("tuning", "operating"), default="tuning",
-                   help="c3d: calibrate the change detector in the tuning problems' breezes (default) or in "
-                        "--scenario's own wind, gusts, waves and current")
+    b.add_argument("--detector-weather", choices=("tuning", "operating"), default=None,
+                   help="c3d: calibrate the change detector in the tuning problems' breezes or in "
+                        "--scenario's own wind, gusts, waves and current (default: --scenario's "
+                        "[controller.calibration] weather, else tuning)")
     b.add_argument("--velocity-lowpass", type=nonnegative_float, default=0.0, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
                         "back, s (default 0: off)")
