@@ -291,7 +291,7 @@ class BackseatCore:
 
 # ---------------------------------------------------------------------------------- controllers
 def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector_weather: str | None = None,
-                       velocity_lowpass_s: float = 0.0, settings=None) -> Controller:
+                       velocity_lowpass_s: float | None = None, settings=None) -> Controller:
     """Build a controller from a name or from ``"package.module:callable"``.
 
     Parameters
@@ -311,8 +311,9 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
     detector_weather : {"tuning", "operating"}, optional
         ``DetectorCalibration.weather`` of ``c3d`` (``"operating"``: calibrated in the
         environment of ``plant``; None: that of ``settings``).
-    velocity_lowpass_s : float
-        ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off).
+    velocity_lowpass_s : float, optional
+        ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off; None: that
+        of ``settings``).
     settings : ControllerSettings, optional
         Settings to start from (default: the defaults; the backseat passes those of its
         scenario file's ``[controller.*]`` tables).
@@ -348,8 +349,9 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
         if detector_weather is not None:
             settings = dataclasses.replace(
                 settings, calibration=dataclasses.replace(settings.calibration, weather=detector_weather))
-        settings = dataclasses.replace(
-            settings, cascade=dataclasses.replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
+        if velocity_lowpass_s is not None:
+            settings = dataclasses.replace(
+                settings, cascade=dataclasses.replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
         controller = make_controller(spec, plant=plant, settings=settings)
         _warm_up(controller, control_dt=float(getattr(plant, "control_dt", 0.1)))
     if not isinstance(controller, Controller):

@@ -154,9 +154,9 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="c3d: calibrate the change detector in the tuning problems' breezes or in "
                         "--scenario's own wind, gusts, waves and current (default: --scenario's "
                         "[controller.calibration] weather, else tuning)")
-    b.add_argument("--velocity-lowpass", type=nonnegative_float, default=0.0, metavar="S",
+    b.add_argument("--velocity-lowpass", type=nonnegative_float, default=None, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
-                        "back, s (default 0: off)")
+                        "back, s (0: off; default: --scenario's [controller.cascade] setting, else 0)")
     b.add_argument("--mode", choices=("timer", "event"), default="timer",
                    help="timer: command on each control tick (default); event: on each state message")
     b.add_argument("--rate", type=positive_float, default=None,
