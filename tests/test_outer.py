@@ -459,3 +459,43 @@ def test_lookahead_approach_arrives_closer_to_the_goal_heading():
         aligned = _kinematic_arrival(OuterLoopParams(), start, goal)
         direct = _kinematic_arrival(OuterLoopParams(approach_lookahead_m=math.inf), start, goal)
         assert aligned < 0.5 * direct and aligned < math.radians(15.0)
+
+
+def test_approach_aim_detour_goes_round_to_the_goal_line():
+    goal = (10.0, 5.0, math.radians(30.0))
+    c, s_ = math.cos(goal[2]), math.sin(goal[2])
+
+    def at(along, lateral):  # a point in the goal's frame (lateral positive to port)
+        return (goal[0] + along * c - lateral * s_, goal[1] + along * s_ + lateral * c, 0.0)
+
+    # ahead of the goal, a little to port: the point abeam of the goal 6 m to port
+    assert approach_aim(eta=at(12.0, 0.5), goal=goal, lookahead_m=3.0, direct_m=8.0, detour_m=6.0) \
+        == pytest.approx((*at(0.0, 6.0)[:2], goal[2]))
+    # within the lookahead of its abeam line, or a little behind it: 8 + 3 m behind the goal
+    # on the goal line
+    for along in (2.0, -1.0, -5.0):
+        assert approach_aim(eta=at(along, -9.0), goal=goal, lookahead_m=3.0, direct_m=8.0, detour_m=6.0) \
+            == pytest.approx((*at(-11.0, 0.0)[:2], goal[2]))
+    # further behind than the direct distance: the line of sight on the goal line, as without
+    far = at(-20.0, 4.0)
+    assert approach_aim(eta=far, goal=goal, lookahead_m=3.0, direct_m=8.0, detour_m=6.0) \
+        == pytest.approx(approach_aim(eta=far, goal=goal, lookahead_m=3.0, direct_m=8.0))
+
+
+def test_detour_brings_a_start_ahead_of_the_goal_in_along_the_goal_heading():
+    goal = (12.0, 9.0, math.radians(60.0))
+    c, s_ = math.cos(goal[2]), math.sin(goal[2])
+    # 15 m ahead of the goal (facing it, or across), and 12 m abeam of it
+    starts = [(goal[0] + 15.0 * c, goal[1] + 15.0 * s_, goal[2] + math.pi),
+              (goal[0] + 15.0 * c + 2.0 * s_, goal[1] + 15.0 * s_ - 2.0 * c, goal[2] + 0.5 * math.pi),
+              (goal[0] - 12.0 * s_, goal[1] + 12.0 * c, goal[2])]
+    detour = OuterLoopParams(approach_detour_m=6.0)
+    for start in starts:
+        with_detour = _kinematic_arrival(detour, start, goal)
+        without = _kinematic_arrival(OuterLoopParams(), start, goal)   # off by default
+        assert with_detour < math.radians(25.0) < without, (start, with_detour, without)
+    # a far mode that starts within the direct distance (a drift out of the near band) does not detour
+    loop = LyapunovOuterLoop(params=detour)
+    close = (goal[0] + 3.0 * c, goal[1] + 3.0 * s_, goal[2] + math.pi)
+    loop.reference(eta=close, nu=(0.0, 0.0, 0.0), goal=goal)
+    assert loop.mode == "far" and not loop.last["detour"]

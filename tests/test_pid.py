@@ -120,3 +120,18 @@ def test_closed_loop_on_the_simulator_reaches_and_holds():
 def test_invalid_params(field, value):
     with pytest.raises(ScenarioError, match=f"pid.{field}"):
         PIDParams(**{field: value})
+
+
+def test_pid_detour_steers_round_to_the_goal_line_from_ahead_of_the_goal():
+    # the goal faces east; the vessel starts 15 m east of it (ahead), facing west at it
+    goal = (0.0, 0.0, 0.0)
+    obs = Observation(0.0, np.array([15.0, 0.5, math.pi]), np.zeros(3), 0.0, 0.0)
+    bearings = {}
+    for detour in (0.0, 6.0):
+        pid = PIDController(params=PIDParams(approach_detour_m=detour))
+        pid.reset(goal=goal)
+        pid.command(obs)
+        bearings[detour] = pid.status()["e_h"]
+    assert bearings[0.0] == pytest.approx(math.atan2(0.5, 15.0), abs=1e-9)   # at the goal itself
+    # with the detour: at the point 6 m abeam of the goal on the vessel's (port) side
+    assert bearings[6.0] == pytest.approx(-math.atan2(6.0 - 0.5, 15.0), abs=1e-9)

@@ -154,6 +154,27 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     (:mod:`c3d_asv.control.pid`) steers to the same aim point (tuning objective 3.14 ->
     2.76 on seeds 1048-1079).
 
+11. *Detour to the goal line* (``approach_detour_m`` finite, off by default;
+    :func:`approach_aim`): a far mode that starts at least ``approach_direct_m`` from the goal
+    and not behind it goes first to the point ``approach_detour_m`` abeam of the goal on its
+    own side (if it is ahead of the goal), then to the goal line
+    ``approach_direct_m + approach_lookahead_m`` behind the goal, and on as in addition 10.
+    Without it such a vessel arrives facing away from the goal heading and turns on the spot
+    at the goal, where the hull skids and is often left 1-1.5 m abeam of the goal (traced on
+    tuning seed 1100: 1.4-1.6 m lateral offset for the last 90 s). Measured with 6 m (mean
+    distance m + mean heading rad over the paper's window, nominal and changed tuning
+    problems, 64 per seed set): C3D nominal 1.800 -> 1.610 (seeds 1100-1131), 1.891 -> 1.545
+    (1200-1231), 1.678 -> 1.500 (1000-1031), the heading error about halved on the nominal
+    problems (18 -> 9 deg); the PID baseline (``PIDParams.approach_detour_m``) 3.163 -> 2.006
+    and 2.754 -> 1.863. But C3D itself gained little on the changed problems (1100-1131:
+    1.700 m / 40.1 deg -> 1.719 / 40.5, 6 -> 15 false alarms; objective 1.840 -> 1.765 with
+    the nominal ones), the whole-run VRX score got worse everywhere (3.46 -> 4.36: the longer
+    path), and on the nine held-out scenario files (``benchmarks/held_out``, seeds 0-9;
+    summed objective) C3D went from 13.99 to 15.04 (the 900 kg catamaran 1 -> 12 false
+    alarms, ``long_transit`` 1.14 -> 1.52 m), C3D nominal 14.64 -> 14.69, the oracle 11.52 ->
+    11.42, PID 15.01 -> 13.92. The built-in tests never start ahead of their goals and do not
+    change. Hence off for every controller, so that all keep the same guidance.
+
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
 (12 nominal problems from seed 2000, 12 changed ones from 2100; the defaults were tuned on
@@ -292,6 +313,9 @@ class OuterLoopParams:
     approach_direct_m : float
         Along-track distance behind the goal within which the far mode steers to the goal
         itself, m (addition 10).
+    approach_detour_m : float
+        Lateral clearance of the detour that brings a vessel that is not behind the goal
+        round to the goal line, m (``inf``: off; :func:`approach_aim`).
     singular_eps : float
         Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
     d_eps : float
@@ -324,6 +348,7 @@ class OuterLoopParams:
     zigzag_step_m: float = 1.0
     approach_lookahead_m: float = 3.0
     approach_direct_m: float = 8.0
+    approach_detour_m: float = math.inf
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
@@ -331,7 +356,7 @@ class OuterLoopParams:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
                      "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed", "approach_decel", "skid_gain", "skid_floor",
-                     "zigzag_lateral_m", "zigzag_step_m", "approach_lookahead_m", "approach_direct_m",
+                     "zigzag_lateral_m", "zigzag_step_m", "approach_lookahead_m", "approach_direct_m", "approach_detour_m",
                      "exit_distance_max"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
@@ -352,6 +377,8 @@ class OuterLoopParams:
             raise ScenarioError(f"outer.lateral_max: must be in (0, pi/2), got {self.lateral_max!r}")
         if not (0.0 < self.lateral_speed < math.inf):
             raise ScenarioError(f"outer.lateral_speed: must be finite and > 0, got {self.lateral_speed!r}")
+        if not self.approach_detour_m > 0.0:
+            raise ScenarioError(f"outer.approach_detour_m: must be > 0, got {self.approach_detour_m!r}")
         if not self.approach_lookahead_m > 0.0:
             raise ScenarioError(f"outer.approach_lookahead_m: must be > 0, got {self.approach_lookahead_m!r}")
         if not self.zigzag_lateral_m > 0.0:
@@ -390,6 +417,12 @@ def _offsets(eta, goal) -> tuple[float, float, float, float, float, float]:
     c = math.cos(psi)
     s = math.sin(psi)
     return ex, ey, math.hypot(ex, ey), ex * c + ey * s, -ex * s + ey * c, psi
+
+
+def _along(eta, goal) -> float:
+    """Along-track coordinate of the vessel on the goal line (positive ahead of the goal), m."""
+    psi_g = float(goal[2])
+    return (float(eta[0]) - float(goal[0])) * math.cos(psi_g) + (float(eta[1]) - float(goal[1])) * math.sin(psi_g)
 
 
 def _clip(value: float, lo: float, hi: float) -> float:
@@ -519,7 +552,8 @@ def _near(eta, nu, goal, params: OuterLoopParams, line_offset: float = 0.0,
     return u_d, r_d, r_lo, r_hi
 
 
-def approach_aim(*, eta, goal, lookahead_m: float, direct_m: float = 0.0) -> tuple[float, float, float]:
+def approach_aim(*, eta, goal, lookahead_m: float, direct_m: float = 0.0,
+                 detour_m: float = math.inf) -> tuple[float, float, float]:
     """Point the far mode steers to, m, m, rad: the goal, or a lookahead point on the goal line.
 
     A vessel more than ``direct_m`` behind the goal (along-track coordinate
@@ -540,15 +574,37 @@ def approach_aim(*, eta, goal, lookahead_m: float, direct_m: float = 0.0) -> tup
         :math:`\\Delta`, m (``inf`` or 0: off).
     direct_m : float
         :math:`d_{direct}`, m.
+    detour_m : float
+        Lateral clearance :math:`w` of the detour of a vessel that is not behind the goal, m
+        (``inf``: no detour, the goal itself; the caller decides when a detour is worth it,
+        :class:`LyapunovOuterLoop` when its far mode starts at least ``direct_m`` from the
+        goal). More than :math:`\\Delta` ahead of the goal's abeam line
+        (:math:`s > \\Delta`) it steers to the point abeam of the goal at :math:`w` on its own
+        side (a waypoint: once within :math:`\\Delta` of the abeam line it goes on), then to
+        the point on the goal line :math:`d_{direct} + \\Delta` behind the goal, and from
+        :math:`s < -d_{direct}` along the goal line as above: it passes the goal well clear and
+        arrives from behind, close to the goal heading, instead of turning on the spot at the
+        goal (module notes, addition 11).
     """
     delta = lookahead_m
     if not 0.0 < delta < math.inf:
         return float(goal[0]), float(goal[1]), float(goal[2])
     psi_g = float(goal[2])
     c, s_ = math.cos(psi_g), math.sin(psi_g)
-    along = (float(eta[0]) - float(goal[0])) * c + (float(eta[1]) - float(goal[1])) * s_
+    ex, ey = float(eta[0]) - float(goal[0]), float(eta[1]) - float(goal[1])
+    along = ex * c + ey * s_
     if along >= -direct_m:
-        return float(goal[0]), float(goal[1]), psi_g
+        if not detour_m < math.inf:
+            return float(goal[0]), float(goal[1]), psi_g
+        side = 1.0 if -ex * s_ + ey * c >= 0.0 else -1.0
+        # the abeam point is a waypoint, passed once within the lookahead of the abeam line
+        if along > delta:   # the point abeam of the goal, at w on the vessel's side
+            behind, lateral = 0.0, side * detour_m
+        else:               # then the goal line, d_direct + delta behind the goal
+            behind, lateral = -(direct_m + delta), 0.0
+        # n = (-sin, cos) points to port of the goal heading
+        return (float(goal[0]) + behind * c - lateral * s_,
+                float(goal[1]) + behind * s_ + lateral * c, psi_g)
     ahead = min(along + delta, 0.0)
     return float(goal[0]) + ahead * c, float(goal[1]) + ahead * s_, psi_g
 
@@ -689,6 +745,7 @@ class LyapunovOuterLoop:
         self.params = params
         self._mode: str | None = None
         self._reverse = False
+        self._detour = False
         self._zz = 0.0
         self.last: dict[str, float | str] = {}
 
@@ -701,6 +758,7 @@ class LyapunovOuterLoop:
         """Forget the switching mode (the next call decides it from the distance)."""
         self._mode = None
         self._reverse = False
+        self._detour = False
         self._zz = 0.0
         self.last = {}
 
@@ -756,8 +814,13 @@ class LyapunovOuterLoop:
             if d < p.reverse_within_m:
                 bearing = math.atan2(float(goal[1]) - float(eta[1]), float(goal[0]) - float(eta[0]))
                 self._reverse = abs(wrap_angle(float(eta[2]) - bearing)) > 0.5 * math.pi
+            # a far start that is not behind the goal goes round to the goal line
+            self._detour = p.approach_detour_m < math.inf and d >= p.approach_direct_m \
+                and _along(eta, goal) >= -p.approach_direct_m
         if self._mode == FAR and self._reverse and d >= p.reverse_within_m + p.hysteresis:
             self._reverse = False
+        if self._detour and (self._mode != FAR or _along(eta, goal) < -p.approach_direct_m):
+            self._detour = False
         u_lo, u_hi, r_lo, r_hi = p.u_min, p.u_max, p.r_min, p.r_max
         if self._mode == NEAR:
             offset = self._zigzag_offset(eta, goal)
@@ -766,10 +829,12 @@ class LyapunovOuterLoop:
             u_d, r_d, r_lo, r_hi = _near(eta, nu, goal, p, offset, los)
         else:
             aim = goal if self._reverse else approach_aim(eta=eta, goal=goal, lookahead_m=p.approach_lookahead_m,
+                                                          detour_m=p.approach_detour_m if self._detour else math.inf,
                                                           direct_m=p.approach_direct_m)
             u_d, r_d, u_lo, u_hi = _far(eta, nu, aim, p, self._reverse)
         u_ref = _clip(u_d, u_lo, u_hi)
         r_ref = _clip(r_d, r_lo, r_hi)
-        self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode, "reverse": self._reverse}
+        self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode, "reverse": self._reverse,
+                     "detour": self._detour}
         return u_ref, r_ref
 

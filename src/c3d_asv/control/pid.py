@@ -70,6 +70,9 @@ class PIDParams:
     approach_lookahead_m, approach_direct_m : float
         The far-mode aim point of the cascade's outer loop (0: the goal itself), m; see
         :func:`c3d_asv.control.outer.approach_aim`.
+    approach_detour_m : float
+        Lateral clearance of the detour round to the goal line of a far start that is not
+        behind the goal, as ``OuterLoopParams.approach_detour_m`` (0: off), m.
     """
 
     kp_d: float = 0.5
@@ -88,6 +91,7 @@ class PIDParams:
     control_dt: float = 0.1
     approach_lookahead_m: float = 3.0
     approach_direct_m: float = 8.0
+    approach_detour_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -150,6 +154,7 @@ class PIDController:
         self.goal = (float(g[0]), float(g[1]), float(g[2]))
         self.events = []
         self._mode: str | None = None
+        self._detour = False
         self._i_d = 0.0
         self._i_h = 0.0
         self._failsafe = False
@@ -182,6 +187,7 @@ class PIDController:
         d = math.hypot(dx, dy)
         if not math.isfinite(d):
             return np.zeros(2)
+        previous = self._mode
         if self._mode is None:
             self._mode = NEAR if d < p.d_switch else FAR
         elif self._mode == FAR and d < p.d_switch:
@@ -190,12 +196,19 @@ class PIDController:
         elif self._mode == NEAR and d >= p.d_switch + p.hysteresis:
             self._mode = FAR
             self._i_d = 0.0
+        along_goal = -(dx * math.cos(gpsi) + dy * math.sin(gpsi))   # on the goal line, + ahead of it
+        if self._mode == FAR and previous != FAR:
+            self._detour = p.approach_detour_m > 0.0 and d >= p.approach_direct_m \
+                and along_goal >= -p.approach_direct_m
+        if self._detour and (self._mode != FAR or along_goal < -p.approach_direct_m):
+            self._detour = False
         c, s = math.cos(psi), math.sin(psi)
         along = dx * c + dy * s                      # signed distance to the goal along the bow
         if self._mode == FAR:
             if p.approach_lookahead_m > 0.0:         # steer to the aim point, drive on the distance
                 ax, ay, _ = approach_aim(eta=(x, y, psi), goal=self.goal, lookahead_m=p.approach_lookahead_m,
-                                         direct_m=p.approach_direct_m)
+                                         direct_m=p.approach_direct_m,
+                                         detour_m=p.approach_detour_m if self._detour else math.inf)
                 dx, dy = ax - x, ay - y
                 along = dx * c + dy * s
             d_aim = math.hypot(dx, dy)
