@@ -238,3 +238,25 @@ def test_problem_list_names_each_kind_of_trouble():
     assert any("retrain(s) rejected (worse fit)" in p for p in probs)
     assert any("failsafe" in p for p in probs) and any("riccati_failed" in p for p in probs)
     assert len(probs) == 7  # nothing listed for the pid run (it has no detector)
+
+
+def test_paper_improvement_claim_is_judged_on_the_papers_tests_only():
+    """Scenario files given with ``--tests`` are not the paper's tests: its "13.9 % below the
+    methods that ignore changes" row is computed over the changed tests of its own groups."""
+    from c3d_asv.experiments.report import compare_with_paper
+
+    def cell(value):
+        return {"mean_distance_error_m": {"mean": value, "sem": 0.0},
+                "mean_heading_error_deg": {"mean": 1.0, "sem": 0.0},
+                "detection_delay_s": {"mean": None, "sem": None}}
+
+    summary = {"motor": {"c3d": cell(0.5), "pid": cell(1.0), "c3d-nominal": cell(0.8)},
+               "my_boat": {"c3d": cell(2.0), "pid": cell(1.0), "c3d-nominal": cell(1.0)}}
+    groups = [{"key": "simulation", "tests": ["nominal", "motor"]}, {"key": "lake", "tests": ["real_motor"]}]
+    results = {"summary": summary, "config": {"groups": groups}, "tests": {}}
+    rows = {r["claim"]: r for r in compare_with_paper(results, changed_tests=["motor", "my_boat"])}
+    claim = next(r for k, r in rows.items() if "ignore changes" in k)
+    assert claim["ours"] == "min 37.5 %" and claim["holds"] is True    # motor only: 1 - 0.5 / 0.8
+    only_custom = {"summary": {"my_boat": summary["my_boat"]}, "config": {"groups": groups}, "tests": {}}
+    rows = {r["claim"]: r for r in compare_with_paper(only_custom, changed_tests=["my_boat"])}
+    assert next(r for k, r in rows.items() if "ignore changes" in k)["ours"] == "n/a"

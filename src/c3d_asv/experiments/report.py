@@ -404,13 +404,15 @@ def compare_with_paper(results: dict[str, Any], *, claims: PaperClaims = PAPER_C
             else:
                 worst = max(vals)
                 row(claim, f"< {bound:g}{unit}", f"max {worst:.2f}{unit}", worst < bound)
-    members = [t for t in tests if t in changed_tests or _has_start_change(results, t)]
+    # the paper's claim is about its own tests: those of its groups, not scenario files added
+    paper_tests = {t for key, _, _ in claims.error_bounds for t in _group_tests(groups, key, tests)}
+    members = [t for t in tests if t in paper_tests and (t in changed_tests or _has_start_change(results, t))]
     vals = []
     for t in members:
         for base in claims.baselines:
             a, b = _stat(summary, t, c, "mean_distance_error_m"), _stat(summary, t, base, "mean_distance_error_m")
             vals.append((1.0 - a / b) if (a is not None and b) else None)
-    claim = "mean distance error below the methods that ignore changes, every changed test"
+    claim = "mean distance error below the methods that ignore changes, every changed test of the paper's"
     if not vals or any(v is None for v in vals):
         row(claim, f">= {100 * claims.min_improvement:.1f} %", "n/a", None)
     else:
