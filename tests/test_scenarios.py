@@ -195,7 +195,7 @@ def test_held_out_benchmark_files_load_with_distinct_names():
     files, each changes the vessel or its environment, and they can share one study."""
     folder = Path(__file__).resolve().parents[1] / "benchmarks" / "held_out"
     files = sorted(str(p) for p in folder.glob("*.toml"))
-    assert len(files) >= 9
+    assert len(files) >= 11
     scenarios = load_tests(files)
     assert all(sc.changes for sc in scenarios)
     assert not {sc.name for sc in scenarios} & set(builtin_names())
