@@ -113,6 +113,24 @@ class ControllerSettings:
                 raise ScenarioError(f"controller.{part}: {exc}") from None
         return out
 
+    def with_options(self, *, detector_weather: str | None = None,
+                     velocity_lowpass_s: float | None = None) -> ControllerSettings:
+        """These settings with the command-line options that were given (None: keep).
+
+        Parameters
+        ----------
+        detector_weather : {"tuning", "operating"}, optional
+            ``calibration.weather`` (``--detector-weather``).
+        velocity_lowpass_s : float, optional
+            ``cascade.velocity_lowpass_s``, s (``--velocity-lowpass``).
+        """
+        out = self
+        if detector_weather is not None:
+            out = replace(out, calibration=replace(out.calibration, weather=detector_weather))
+        if velocity_lowpass_s is not None:
+            out = replace(out, cascade=replace(out.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
+        return out
+
 
 #: The parts of :class:`ControllerSettings` a scenario file may override.
 OVERRIDABLE_PARTS = ("outer", "lqr", "cascade", "pid", "oracle_lqr", "supervisor", "calibration")

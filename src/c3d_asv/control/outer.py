@@ -214,6 +214,7 @@ __all__ = [
     "near_terms",
     "near_heading_reference",
     "approach_aim",
+    "detour_active",
     "lyapunov_v1",
     "lyapunov_v2",
     "lyapunov_v1_dot",
@@ -425,6 +426,35 @@ def _along(eta, goal) -> float:
     return (float(eta[0]) - float(goal[0])) * math.cos(psi_g) + (float(eta[1]) - float(goal[1])) * math.sin(psi_g)
 
 
+def detour_active(active: bool, *, entering_far: bool, far: bool, eta, goal, detour_m: float,
+                  direct_m: float) -> bool:
+    """Whether the far mode goes round to the goal line (:func:`approach_aim`'s detour) now.
+
+    The decision is taken when the far mode starts (``entering_far``): a detour if
+    ``detour_m`` is finite, the vessel is at least ``direct_m`` from the goal and not more than
+    ``direct_m`` behind it; it ends when the far mode does or once the vessel is more than
+    ``direct_m`` behind the goal (where the line of sight of addition 10 takes over).
+    Shared by :class:`LyapunovOuterLoop` and the PID baseline.
+
+    Parameters
+    ----------
+    active : bool
+        Whether the detour was on at the previous step.
+    entering_far, far : bool
+        The far mode starts at this step; the far mode is on.
+    eta, goal : array_like (3,)
+        Pose and goal pose (m, m, rad).
+    detour_m, direct_m : float
+        ``approach_detour_m`` (``inf``: never) and ``approach_direct_m``, m.
+    """
+    if entering_far:
+        active = detour_m < math.inf and math.hypot(float(eta[0]) - float(goal[0]), float(eta[1]) - float(goal[1])) \
+            >= direct_m and _along(eta, goal) >= -direct_m
+    if active and (not far or _along(eta, goal) < -direct_m):
+        active = False
+    return active
+
+
 def _clip(value: float, lo: float, hi: float) -> float:
     return lo if value < lo else hi if value > hi else value
 
@@ -544,7 +574,7 @@ def _near(eta, nu, goal, params: OuterLoopParams, line_offset: float = 0.0,
     r_d = -params.k_psi * wrap_angle(psi - psi_ref)
     if params.near_line == "goal":
         psi_g = float(goal[2])
-        l_g = (float(eta[0]) - float(goal[0])) * math.cos(psi_g) + (float(eta[1]) - float(goal[1])) * math.sin(psi_g)
+        l_g = _along(eta, goal)
         u_d = -params.k_x * (l_g - line_offset) * math.cos(psi - psi_g)
         return u_d, r_d, r_lo, r_hi
     r_s = _clip(r_d, r_lo, r_hi)
@@ -681,7 +711,7 @@ def lyapunov_v2(*, eta, goal) -> float:
 def lyapunov_v2_goal(*, eta, goal) -> float:
     """:math:`V_{2g} = \\tfrac12(l_g^2 + \\mathrm{wrap}(\\psi - \\psi_g)^2)` of the goal line, m^2 (+ rad^2)."""
     psi_g = float(goal[2])
-    l_g = (float(eta[0]) - float(goal[0])) * math.cos(psi_g) + (float(eta[1]) - float(goal[1])) * math.sin(psi_g)
+    l_g = _along(eta, goal)
     e_g = wrap_angle(float(eta[2]) - psi_g)
     return 0.5 * (l_g * l_g + e_g * e_g)
 
@@ -693,7 +723,7 @@ def lyapunov_v2_goal_dot(*, eta, nu, goal) -> float:
               + \\mathrm{wrap}(\\psi - \\psi_g) r
     """
     psi_g = float(goal[2])
-    l_g = (float(eta[0]) - float(goal[0])) * math.cos(psi_g) + (float(eta[1]) - float(goal[1])) * math.sin(psi_g)
+    l_g = _along(eta, goal)
     e = float(eta[2]) - psi_g
     u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
     return l_g * (u * math.cos(e) - v * math.sin(e)) + wrap_angle(e) * r
@@ -814,13 +844,12 @@ class LyapunovOuterLoop:
             if d < p.reverse_within_m:
                 bearing = math.atan2(float(goal[1]) - float(eta[1]), float(goal[0]) - float(eta[0]))
                 self._reverse = abs(wrap_angle(float(eta[2]) - bearing)) > 0.5 * math.pi
-            # a far start that is not behind the goal goes round to the goal line
-            self._detour = p.approach_detour_m < math.inf and d >= p.approach_direct_m \
-                and _along(eta, goal) >= -p.approach_direct_m
         if self._mode == FAR and self._reverse and d >= p.reverse_within_m + p.hysteresis:
             self._reverse = False
-        if self._detour and (self._mode != FAR or _along(eta, goal) < -p.approach_direct_m):
-            self._detour = False
+        entering_far = self._mode == FAR and previous != FAR
+        if entering_far or self._detour:
+            self._detour = detour_active(self._detour, entering_far=entering_far, far=self._mode == FAR, eta=eta,
+                                         goal=goal, detour_m=p.approach_detour_m, direct_m=p.approach_direct_m)
         u_lo, u_hi, r_lo, r_hi = p.u_min, p.u_max, p.r_min, p.r_max
         if self._mode == NEAR:
             offset = self._zigzag_offset(eta, goal)

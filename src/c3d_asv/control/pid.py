@@ -37,7 +37,7 @@ import numpy as np
 from c3d_asv.control.base import Event
 from c3d_asv.control.cascade import CascadeParams, observation_problem
 from c3d_asv.control.navigation import PoseFilter
-from c3d_asv.control.outer import FAR, NEAR, approach_aim, wrap_angle
+from c3d_asv.control.outer import FAR, NEAR, approach_aim, detour_active, wrap_angle
 from c3d_asv.errors import ScenarioError
 
 __all__ = ["PIDParams", "PIDController"]
@@ -196,12 +196,12 @@ class PIDController:
         elif self._mode == NEAR and d >= p.d_switch + p.hysteresis:
             self._mode = FAR
             self._i_d = 0.0
-        along_goal = -(dx * math.cos(gpsi) + dy * math.sin(gpsi))   # on the goal line, + ahead of it
-        if self._mode == FAR and previous != FAR:
-            self._detour = p.approach_detour_m > 0.0 and d >= p.approach_direct_m \
-                and along_goal >= -p.approach_direct_m
-        if self._detour and (self._mode != FAR or along_goal < -p.approach_direct_m):
-            self._detour = False
+        entering_far = self._mode == FAR and previous != FAR
+        if entering_far or self._detour:
+            self._detour = detour_active(self._detour, entering_far=entering_far, far=self._mode == FAR,
+                                         eta=(x, y, psi), goal=self.goal,
+                                         detour_m=p.approach_detour_m if p.approach_detour_m > 0.0 else math.inf,
+                                         direct_m=p.approach_direct_m)
         c, s = math.cos(psi), math.sin(psi)
         along = dx * c + dy * s                      # signed distance to the goal along the bow
         if self._mode == FAR:

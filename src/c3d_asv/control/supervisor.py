@@ -810,8 +810,7 @@ class C3DSupervisor:
         self._vel_stamp = -math.inf
         self._last_nu: np.ndarray | None = None
         self._pending_trigger: str | None = None
-        self._retrains = 0
-        self._retrain_starts: list[float] = []
+        self._retrain_starts: list[float] = []   # start times of this run's retrains, s
         self._relearn_until = -math.inf
         self._relearning = False
         self._exc_source = None
@@ -951,7 +950,7 @@ class C3DSupervisor:
         if rw is None:
             rw = RandomWalkParams(std=self.params.dither_std) if self.params.excitation_mode == "dither" \
                 else RandomWalkParams()
-        self._exc_source = RandomWalkSource(rw, seed=self.params.excitation_seed + self._retrains,
+        self._exc_source = RandomWalkSource(rw, seed=self.params.excitation_seed + len(self._retrain_starts),
                                             control_dt=self.control_dt)
         self.state = EXCITING
         self._relearning = False
@@ -1034,7 +1033,6 @@ class C3DSupervisor:
         from c3d_asv.koopman import TransitionSet
 
         self.state = RETRAINING
-        self._retrains += 1
         self._retrain_starts.append(float(t))
         job = _Job(start_t=t, version=self._version + 1)
         self._event(t, "retrain_start", {"samples": len(data), "version": job.version})

@@ -367,13 +367,10 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     del quick
     from c3d_asv.control.factory import make_controller
 
-    settings = scenario.controller_settings()
-    if velocity_lowpass_s:
-        settings = replace(settings, cascade=replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
+    settings = scenario.controller_settings().with_options(velocity_lowpass_s=velocity_lowpass_s or None)
     if name == "c3d":
-        settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed)))
-        if detector_weather is not None:
-            settings = replace(settings, calibration=replace(settings.calibration, weather=detector_weather))
+        settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed))
+                           ).with_options(detector_weather=detector_weather)
     return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
 
 

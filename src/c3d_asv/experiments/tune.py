@@ -27,8 +27,8 @@ from c3d_asv.errors import C3DInputError, RiccatiError, ScenarioError
 
 __all__ = ["GRIDS", "TUNED_BY", "TuneResult", "ZeroThrust", "tune_part", "toml_table"]
 
-#: Candidate values per field of each part that ``c3d tune`` searches (the same grids the
-#: project's own defaults were searched on, ``benchmarks/tune_*.py``).
+#: Candidate values per field of each part that ``c3d tune`` searches (a subset of the fields
+#: and values the project's own defaults were searched on, ``benchmarks/tune_*.py``).
 GRIDS: dict[str, dict[str, tuple]] = {
     "outer": {
         "d_bar": (1.5, 2.0, 2.5, 3.0, 4.0),

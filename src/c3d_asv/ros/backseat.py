@@ -346,12 +346,7 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
         if realtime and dataclasses.is_dataclass(getattr(settings, "supervisor", None)):
             settings = dataclasses.replace(settings,
                                            supervisor=dataclasses.replace(settings.supervisor, deterministic=False))
-        if detector_weather is not None:
-            settings = dataclasses.replace(
-                settings, calibration=dataclasses.replace(settings.calibration, weather=detector_weather))
-        if velocity_lowpass_s is not None:
-            settings = dataclasses.replace(
-                settings, cascade=dataclasses.replace(settings.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
+        settings = settings.with_options(detector_weather=detector_weather, velocity_lowpass_s=velocity_lowpass_s)
         controller = make_controller(spec, plant=plant, settings=settings)
         _warm_up(controller, control_dt=float(getattr(plant, "control_dt", 0.1)))
     if not isinstance(controller, Controller):
