@@ -626,10 +626,9 @@ def approach_aim(*, eta, goal, lookahead_m: float, direct_m: float = 0.0,
     if along >= -direct_m:
         if not detour_m < math.inf:
             return float(goal[0]), float(goal[1]), psi_g
-        side = 1.0 if -ex * s_ + ey * c >= 0.0 else -1.0
         # the abeam point is a waypoint, passed once within the lookahead of the abeam line
         if along > delta:   # the point abeam of the goal, at w on the vessel's side
-            behind, lateral = 0.0, side * detour_m
+            behind, lateral = 0.0, (detour_m if -ex * s_ + ey * c >= 0.0 else -detour_m)
         else:               # then the goal line, d_direct + delta behind the goal
             behind, lateral = -(direct_m + delta), 0.0
         # n = (-sin, cos) points to port of the goal heading
