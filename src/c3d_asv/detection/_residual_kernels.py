@@ -10,7 +10,7 @@ import math
 import numba
 import numpy as np
 
-from c3d_asv.detection._kernels import ridge_theta
+from c3d_asv.detection._kernels import _all_finite, ridge_theta
 
 __all__ = ["residual_layout", "residual_update", "residual_refit", "n_state_features", "n_input_features",
            "I_CFG_SIZE"]
@@ -147,14 +147,6 @@ def _add_step(stepsq: np.ndarray, step: np.ndarray, ints: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
-def _finite(v: np.ndarray) -> bool:
-    for i in range(v.shape[0]):
-        if not math.isfinite(v[i]):
-            return False
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
 def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in: np.ndarray,
                     use_phi_in: bool, fs: np.ndarray, ints: np.ndarray, cfg: np.ndarray) -> None:
     """One update; ``ints[C_MODE]``: 0 online, 1 prime the reference, 2 prime the variance."""
@@ -169,7 +161,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     poly_s = ints[C_SFEAT] == 1
     o = I_OFF
     out = fs[ints[o + 16]:ints[o + 16] + 3 + n]
-    if not (_finite(x_k) and _finite(a_k) and _finite(x_next) and (not use_phi_in or _finite(phi_in))):
+    if not (_all_finite(x_k) and _all_finite(a_k) and _all_finite(x_next) and (not use_phi_in or _all_finite(phi_in))):
         out[2] = -2.0
         return
     sx = fs[ints[o + 0]:ints[o + 0] + n]
