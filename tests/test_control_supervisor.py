@@ -237,9 +237,9 @@ def test_dither_mode_stays_near_the_goal(nominal):
 
 
 def test_relearned_detector_gets_its_own_calibrated_threshold(nominal):
-    """The calibration also sets the threshold of a detector relearned from a short record with
-    the nominal prior (never below the nominal one), it is cached with the rest, and the
-    supervisor's detector after a retrain uses it."""
+    """The calibration sets per-channel weights and also the threshold of a detector relearned
+    from a short record with the nominal prior (never below the nominal one), it is cached
+    with the rest, and the supervisor's detector after a retrain uses it, without weights."""
     from c3d_asv.control.supervisor import calibrated_detector
 
     model, data, cache = nominal
@@ -250,13 +250,19 @@ def test_relearned_detector_gets_its_own_calibrated_threshold(nominal):
     assert params.residual_h_relearned >= params.residual_h
     assert calibrated_detector(relearn_prime_s=45.0, relearn_prior_weight=0.3, **kwargs) == params  # cache
     assert calibrated_detector(**kwargs).residual_h_relearned is None
+    # per channel by default: the channel with the highest threshold has weight 1, the others more
+    w = params.residual_weights
+    assert w is not None and len(w) == 3 and min(w) == 1.0 and all(x >= 1.0 for x in w)
+    single = calibrated_detector(**{**kwargs, "calibration": replace(calib, per_channel=False)})
+    assert single.residual_weights is None and single.residual_h != params.residual_h
     det = replace(QUIET, tests=("residual", "tracking"), residual_h=1e6, residual_h_relearned=2e6,
-                  state_scale=params.state_scale, input_scale=params.input_scale)
+                  residual_weights=(3.0, 1.0, 2.0), state_scale=params.state_scale, input_scale=params.input_scale)
     ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=replace(FAST_SUP, detector=det))
-    assert ctl.detector.params.residual_h == 1e6
+    assert ctl.detector.params.residual_h == 1e6 and ctl.detector.params.residual_weights == (3.0, 1.0, 2.0)
     _run(ctl, Simulator(), goal=(8.0, 4.0, 0.5), steps=400, trigger_at=20)
     assert "detector_reset" in [e.kind for e in ctl.events]
-    assert ctl.detector.params.residual_h == 2e6
+    # the relearned detector has its own threshold, one for every channel
+    assert ctl.detector.params.residual_h == 2e6 and ctl.detector.params.residual_weights is None
 
 
 def test_default_refit_learns_a_changed_vessel_in_closed_loop(nominal):

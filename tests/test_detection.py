@@ -348,7 +348,8 @@ def test_invalid_samples_raise_and_leave_state_unchanged(nu_k, a_k, nu_next, err
      ("rule", "median"), ("tests", ("theta", "oracle")), ("tests", ()), ("tests", ("theta", "theta")),
      ("observer_gain", 0.0), ("observer_gain", 1.5), ("residual_features", "cubic"),
      ("forgetting", 0.0), ("state_scale", (1.0, -1.0, 1.0)), ("state_scale", (1.0, 1.0)),
-     ("input_scale", (1.0,)), ("c2", float("nan")), ("lift", 3), ("gap", 0), ("n1", 5)],
+     ("input_scale", (1.0,)), ("c2", float("nan")), ("lift", 3), ("gap", 0), ("n1", 5),
+     ("residual_weights", (1.0, 1.0)), ("residual_weights", (1.0, 0.0, 1.0))],
 )
 def test_invalid_settings_raise_named_error(field, value):
     with pytest.raises(DetectorInputError, match=field):
@@ -420,8 +421,69 @@ def test_tracking_threshold_is_calibrated_from_recorded_errors():
 def test_settings_round_trip_through_json():
     import json
 
-    p = DetectorParams(tests=("theta", "residual"), c2=math.inf, state_scale=(0.5, 0.4, 0.2), residual_h=7.5)
+    p = DetectorParams(tests=("theta", "residual"), c2=math.inf, state_scale=(0.5, 0.4, 0.2), residual_h=7.5,
+                       residual_weights=(1.5, 1.0, 2.0))
     q = DetectorParams.from_dict(json.loads(json.dumps(p.to_dict())))
     assert q == p and q.c2 == math.inf and q.tests == ("theta", "residual")
     with pytest.raises(DetectorInputError, match="window"):
         DetectorParams.from_dict({"window": 3})
+
+
+def _gusty(*, n: int, k_switch: int | None, seed: int, amp: float = 0.02):
+    """The switched system with gusts on channel 1 only: a force ``amp`` for 30 of every 300
+    steps (a beam wind on a light hull pushes its sway, not its surge or yaw)."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-1.0, 1.0, size=(n, 2))
+    nu = np.zeros((n + 1, 3))
+    start = int(rng.integers(0, 300))
+    for k in range(n):
+        A, B = (A2, B2) if k_switch is not None and k >= k_switch else (A1, B1)
+        force = np.array([0.0, amp if (k - start) % 300 < 30 else 0.0, 0.0])
+        nu[k + 1] = A @ nu[k] + B @ a[k] + force + 0.01 * rng.normal(size=3)
+    return nu, a
+
+
+def test_channel_weights_give_each_channel_its_own_threshold():
+    """w_i scales channel i's CUSUM in the decision: the same bias alarms with weight 1 and
+    not with a small weight on its channel."""
+    train, a_train = switched(n=2000, k_switch=None, noise=0.01, seed=81)
+    nu, a = switched(n=400, k_switch=None, noise=0.01, seed=82)
+    nu = nu.copy()
+    nu[200:, 1] += np.linspace(0.0, 0.5, nu.shape[0] - 200)  # channel 1 drifts away
+    base = DetectorParams(residual_features="linear", residual_lags=1, residual_h=10.0, tests=("residual",))
+    alarms = {}
+    for w in (None, (1.0, 0.01, 1.0)):
+        det = ResidualChangeDetector(dataclasses.replace(base, residual_weights=w))
+        det.prime([(train, a_train)])
+        alarms[w] = run(det, nu, a)
+    assert alarms[None] and alarms[None][0] >= 200
+    assert not alarms[(1.0, 0.01, 1.0)]
+
+
+def test_per_channel_calibration_lets_gusts_on_one_channel_not_blunt_the_others():
+    streams = [_gusty(n=3000, k_switch=None, seed=s) for s in range(50, 58)]
+    base = DetectorParams(tests=("residual",), residual_lags=1, residual_features="linear")
+    one = calibration_report(streams, 0.5, base=base).params
+    per = calibration_report(streams, 0.5, base=base, per_channel=True).params
+    assert one.residual_weights is None
+    w = per.residual_weights
+    assert w[1] == 1.0 and w[0] > 1.3 and w[2] > 1.3  # the gusty channel sets h, the others alarm lower
+    results = {}
+    for name, p in (("one", one), ("per", per)):
+        det = ResidualChangeDetector(p)
+        det.prime(streams[:4])
+        false_alarms = 0
+        for s in range(60, 66):
+            d = det.copy()
+            d._restart_stream()
+            false_alarms += len(run(d, *_gusty(n=3000, k_switch=None, seed=s)))
+        delays = []
+        for s in range(70, 80):
+            d = det.copy()
+            d._restart_stream()
+            hits = [k for k in run(d, *_gusty(n=800, k_switch=400, seed=s)) if k >= 400]
+            delays.append(hits[0] - 400 if hits else 400)
+        results[name] = (false_alarms, float(np.median(delays)))
+    # no more false alarms on new nominal streams (0.5 h, target 0.5 per hour), faster detection
+    assert results["per"][0] <= max(1, results["one"][0])
+    assert results["per"][1] < 0.7 * results["one"][1]

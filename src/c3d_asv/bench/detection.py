@@ -137,12 +137,22 @@ def run(*, quick: bool = False) -> dict:
     prime_pairs = [s.as_pair() for s in prime]
 
     # -- ours ------------------------------------------------------------------------------
+    # per-channel thresholds, as the supervisor's calibration (DetectorCalibration.per_channel)
     rep = calibration_report([s.as_triple() for s in cal], TARGET_PER_HOUR, base=DetectorParams(),
-                             delay_candidates=range(0, 9), prime_streams=[s.as_triple() for s in prime])
+                             delay_candidates=range(0, 9), prime_streams=[s.as_triple() for s in prime],
+                             per_channel=True)
     params = rep.params
     ours = CompositeDetector(params)
     ours.prime(prime_pairs)
     res = evaluate(ours, change_streams=changes, nominal_streams=nominal)
+    # -- ours with one threshold for all channels (the calibration before per-channel) -----
+    one_params = calibration_report([s.as_triple() for s in cal], TARGET_PER_HOUR,
+                                    base=dataclasses.replace(DetectorParams(),
+                                                             input_delay_steps=params.input_delay_steps),
+                                    prime_streams=[s.as_triple() for s in prime]).params
+    ours_one = CompositeDetector(one_params)
+    ours_one.prime(prime_pairs)
+    res_one = evaluate(ours_one, change_streams=changes, nominal_streams=nominal)
     timing = _timing(ours, nominal[0])
 
     # -- ours with the vessel's known thrust curve as input features (an option) ----------
@@ -198,7 +208,7 @@ def run(*, quick: bool = False) -> dict:
               for k in CHANGE_KINDS for s in seeds["eval_changes"][:n_chg]]
     sk_base = dataclasses.replace(params, residual_h=DetectorParams().residual_h, c2=DetectorParams().c2)
     rep_sk = calibration_report([s.as_triple() for s in sk_cal], TARGET_PER_HOUR, base=sk_base,
-                                prime_streams=[s.as_triple() for s in prime], set_scales=False)
+                                prime_streams=[s.as_triple() for s in prime], set_scales=False, per_channel=True)
     ours_sk = CompositeDetector(rep_sk.params)
     ours_sk.prime(prime_pairs)
     res_sk = evaluate(ours_sk, change_streams=sk_chg, nominal_streams=sk_nom)
@@ -211,6 +221,8 @@ def run(*, quick: bool = False) -> dict:
         "baselines": baselines,
         "ours": {**_summary(res), "update_us_timing": timing,
                  "update_us_all_evaluation_streams": res.update_us},
+        "ours_one_threshold": {**_summary(res_one), "residual_h": one_params.residual_h,
+                               "settings": "one residual threshold for every channel"},
         "ours_known_thrust_curve": {**_summary(res_curve), "update_us": res_curve.update_us,
                                     "residual_h": rep_curve.params.residual_h,
                                     "settings": "input_map = thrust curve / T_max, residual_lags = 8"},

@@ -300,6 +300,17 @@ class DetectorCalibration:
         a nominal threshold of 13.0 against 8.2 and no fewer false alarms after the retrains
         (24 against 19 in 20 runs): those come from the nominal prior of the relearned
         detector describing the trimmed vessel badly, not from the weather.
+    per_channel : bool
+        Give each channel of the residual test (surge, sway, yaw rate) the threshold of its own
+        nominal behaviour (:func:`c3d_asv.detection.calibrate` with ``per_channel``; the
+        target rate is shared among the channels), instead of one threshold set by the channel
+        that wanders most (see :mod:`c3d_asv.detection.calibration`, note 4). Measured with
+        and without (seeds 0-9): the study's C3D 6.81 -> 6.69 m summed over its eight tests,
+        detection 2.36 / 2.15 / 0.88 s -> 2.25 / 2.10 / 0.81 s, the lake motor change seen in
+        1 of 10 runs (0 before), no false alarm in the unchanged tests either way; the eleven
+        held-out files 17.65 -> 17.35 m summed, 37 -> 41 false alarms in 110 runs (one before
+        a change, the others from the detector relearned after a retrain); on a 3 m boat
+        not among them a 40 % motor loss seen in 5 of 5 runs (0 before).
     """
 
     enabled: bool = True
@@ -309,10 +320,12 @@ class DetectorCalibration:
     first_seed: int = 1000
     max_delay_steps: int = 6
     weather: str = "tuning"
+    per_channel: bool = True
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ScenarioError("calibration.enabled: must be true or false")
+        for name in ("enabled", "per_channel"):
+            if not isinstance(getattr(self, name), bool):
+                raise ScenarioError(f"calibration.{name}: must be true or false")
         if self.weather not in ("tuning", "operating"):
             raise ScenarioError(f"calibration.weather: must be 'tuning' or 'operating', got {self.weather!r}")
         for name in ("false_alarms_per_hour", "run_s"):
@@ -429,7 +442,8 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     prime = [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(nominal_data)]
     params = calibrate(prime + monitored, calibration.false_alarms_per_hour, base=base,
                        prime_fraction=len(prime) / (len(prime) + len(monitored)),
-                       delay_candidates=range(0, calibration.max_delay_steps + 1))
+                       delay_candidates=range(0, calibration.max_delay_steps + 1),
+                       per_channel=calibration.per_channel)
     if relearn_prime_s is not None:
         params = replace(params, residual_h_relearned=_relearned_threshold(
             params, nominal_data, monitored, prime_s=float(relearn_prime_s), prior_weight=float(relearn_prior_weight),
@@ -448,7 +462,8 @@ def _relearned_threshold(params, nominal_data, monitored, *, prime_s: float, pri
 
     if "residual" not in params.tests or not monitored:
         return params.residual_h
-    free = ResidualChangeDetector(replace(params, residual_h=math.inf, tests=("residual",)))
+    # one threshold for every channel: the weights describe the nominal reference's channels
+    free = ResidualChangeDetector(replace(params, residual_h=math.inf, tests=("residual",), residual_weights=None))
     use_prior = prior_weight > 0.0 and nominal_data is not None and len(nominal_data) > 0
     if use_prior:
         free.prime(_streams(nominal_data))  # once; each run starts from a copy
@@ -1171,10 +1186,11 @@ class C3DSupervisor:
 
     # -- helpers --------------------------------------------------------------------------
     def _relearned_params(self):
-        """Detector settings after a retrain: the threshold calibrated for a relearned reference."""
+        """Detector settings after a retrain: the threshold calibrated for a relearned reference
+        (one for every channel, as :func:`calibrated_detector` calibrates it)."""
         params = self._detector_params
         if getattr(params, "residual_h_relearned", None) is not None:
-            params = replace(params, residual_h=params.residual_h_relearned)
+            params = replace(params, residual_h=params.residual_h_relearned, residual_weights=None)
         return params
 
     def _primed_detector(self, params):

@@ -26,8 +26,8 @@ I_CFG_SIZE = 32
 _FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
            "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev", "xlast", "stepsq")
 # cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting, 5 outlier sigma,
-#      6 outlier step (in RMS reference steps)
-# out: 0 statistic (max CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
+#      6 outlier step (in RMS reference steps), 7.. 7+n channel weights of the decision
+# out: 0 statistic (max weighted CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
 #      -1 not positive definite), 3.. 3+n standardised innovations
 
 
@@ -343,10 +343,11 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         dn = dn if dn > 0.0 else 0.0
         cus[i] = up
         cus[n + i] = dn
-        if up > stat:
-            stat = up
-        if dn > stat:
-            stat = dn
+        w = cfg[7 + i]
+        if w * up > stat:
+            stat = w * up
+        if w * dn > stat:
+            stat = w * dn
     out[0] = stat
     out[2] = 1.0
     if stat >= cfg[3]:

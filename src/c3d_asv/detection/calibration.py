@@ -19,6 +19,18 @@ from the distribution of block maxima:
    :math:`h = \\mu - \\beta \\ln(-\\ln(1 - q))`, and never below the largest observed block
    maximum times ``margin`` when fewer than one alarm is allowed on the monitored hours.
 
+4. Per channel (``per_channel=True``, what the C3D supervisor uses): the residual test's
+   channels (surge, sway, yaw rate of a vessel) wander differently under the weather, and
+   with one threshold the channel that wanders most sets it for all. Each channel i then gets
+   its own threshold :math:`h_i` by steps 2-3 at the rate ``target / n`` (the channels
+   together keep the target by the union bound), stored as :math:`h = \\max_i h_i` and the
+   weights :math:`w_i = h / h_i` of :attr:`DetectorParams.residual_weights`. Measured: on a
+   3 m, 150 kg boat (two 150 N motors) the calibration runs' sway in a breeze reached a CUSUM
+   of 127 where surge and yaw stayed below 20, and the single threshold (148) never saw a
+   40 % motor loss (0 of 5 runs); per channel (surge 17, yaw 24) it was seen in 5 of 5. On
+   the WAM-V 16 the channels are alike (thresholds 8.5 / 6.7 / 10.9 against one of 10.0) and
+   the study's delays went from 2.36 / 2.15 / 0.88 s to 2.25 / 2.10 / 0.81 s.
+
 Scales (``state_scale``, ``input_scale``) are set to the standard deviations of the
 nominal data, so statistics are unit-free; optionally the input delay is chosen as the one
 that minimises the reference model's one-step residual.
@@ -211,14 +223,18 @@ def _as_streams(streams: Sequence[object], params: DetectorParams) -> list[Nomin
 
 
 def record_statistics(params: DetectorParams, prime: Sequence[NominalStream],
-                      monitor: Sequence[NominalStream]) -> dict[str, list[np.ndarray]]:
+                      monitor: Sequence[NominalStream], *,
+                      per_channel: bool = False) -> dict[str, list[np.ndarray]]:
     """Decision statistics of each test on the monitored streams, thresholds disabled.
 
     Returns ``{test: [array per stream]}`` with NaN where the test could not alarm. For the
     ratio rule with persistence P, the statistic is the running minimum of the last P
-    ratios (the rule fires when it reaches ``c1``).
+    ratios (the rule fires when it reaches ``c1``). With ``per_channel``, the residual test's
+    entry holds arrays of shape ``(T, n)``: each channel's CUSUM :math:`\\max(S^+_i, S^-_i)`
+    without weights.
     """
-    free = dataclasses.replace(params, residual_h=math.inf, cusum_h=math.inf, c1=math.inf, c2=math.inf)
+    free = dataclasses.replace(params, residual_h=math.inf, cusum_h=math.inf, c1=math.inf, c2=math.inf,
+                               residual_weights=None if per_channel else params.residual_weights)
     out: dict[str, list[np.ndarray]] = {t: [] for t in params.tests}
     residual = None
     if "residual" in params.tests:
@@ -229,12 +245,18 @@ def record_statistics(params: DetectorParams, prime: Sequence[NominalStream],
         if residual is not None:
             det = residual.copy()
             det._restart_stream()
-            vals = np.full(T, np.nan)
+            vals = None
             for k in range(T):
                 det.update(s.nu[k], s.a[k], s.nu[k + 1])
+                if vals is None:
+                    vals = np.full((T, det._n) if per_channel else T, np.nan)
                 if det.warmed_up:
-                    vals[k] = det.statistic
-            out["residual"].append(vals)
+                    if per_channel:
+                        cus = det._views["cus"]
+                        vals[k] = np.maximum(cus[:det._n], cus[det._n:])
+                    else:
+                        vals[k] = det.statistic
+            out["residual"].append(vals if vals is not None else np.full(T, np.nan))
         if "theta" in params.tests:
             det_t = ParameterChangeDetector(free)
             vals = np.full(T, np.nan)
@@ -311,6 +333,33 @@ def threshold_for_rate(series: Sequence[np.ndarray], *, dt: float, target_per_ho
     return thr, mu, beta, int(maxima.size), hours, observed
 
 
+def _per_channel_threshold(series: Sequence[np.ndarray], *, dt: float, target_per_hour: float,
+                           block_s: float, margin: float) -> tuple:
+    """Threshold and channel weights of the residual test from per-channel CUSUM series.
+
+    Each of the n channels gets the threshold :math:`h_i` of :func:`threshold_for_rate` for a
+    rate of ``target_per_hour / n`` (so that the channels together keep the target, by the
+    union bound); the common threshold is :math:`h = \\max_i h_i` and the weights are
+    :math:`w_i = h / h_i` (:attr:`DetectorParams.residual_weights`). Returns the tuple of
+    :func:`threshold_for_rate` for the weighted statistic (the Gumbel fit of the channel that
+    sets ``h``) and the weights.
+    """
+    n = next((v.shape[1] for v in series if v.ndim == 2), 0)
+    if n == 0:
+        thr, mu, beta, n_maxima, hours, observed = threshold_for_rate(
+            series, dt=dt, target_per_hour=target_per_hour, block_s=block_s, margin=margin)
+        return thr, mu, beta, n_maxima, hours, observed, None
+    fits = [threshold_for_rate([v[:, i] for v in series if v.ndim == 2], dt=dt,
+                               target_per_hour=target_per_hour / n, block_s=block_s, margin=margin)
+            for i in range(n)]
+    thresholds = [max(f[0], 1e-9) for f in fits]
+    h = max(thresholds)
+    top = fits[int(np.argmax(thresholds))]
+    weights = tuple(h / t for t in thresholds)
+    observed = max((f[5] * w for f, w in zip(fits, weights) if math.isfinite(f[5])), default=-math.inf)
+    return h, top[1], top[2], top[3], top[4], observed, weights
+
+
 def _scales(streams: Sequence[NominalStream]) -> tuple[tuple[float, ...], tuple[float, ...]]:
     nu = np.vstack([s.nu for s in streams])
     a = np.vstack([s.a for s in streams])
@@ -341,6 +390,7 @@ def calibration_report(
     delay_candidates: Sequence[int] | None = None,
     set_scales: bool = True,
     prime_streams: Sequence[object] | None = None,
+    per_channel: bool = False,
 ) -> CalibrationReport:
     """Calibrate thresholds (and scales, optionally the input delay) on nominal streams.
 
@@ -369,6 +419,9 @@ def calibration_report(
         Streams that prime the reference (e.g. the excitation data a model was trained on);
         then every stream of ``nominal_streams`` is monitored (e.g. station keeping) and
         ``prime_fraction`` is not used. Scales and delay come from ``prime_streams``.
+    per_channel : bool
+        Calibrate the residual test per state channel (:func:`_per_channel_threshold`):
+        sets ``residual_weights`` as well as ``residual_h``.
 
     Returns
     -------
@@ -414,14 +467,19 @@ def calibration_report(
             raise DetectorInputError("delay_candidates: must not be empty")
         best = min(delay_scores, key=delay_scores.get)
         params = dataclasses.replace(params, input_delay_steps=best)
-    stats = record_statistics(params, prime, monitor)
+    stats = record_statistics(params, prime, monitor, per_channel=per_channel)
     fields_of = {"residual": "residual_h", "theta": "cusum_h" if params.rule == "cusum" else "c1",
                  "tracking": "c2"}
     results = []
     updates: dict = {}
     for test, series in stats.items():
-        thr, mu, beta, n_maxima, hours, observed = threshold_for_rate(
-            series, dt=dt, target_per_hour=rate, block_s=block_s, margin=margin)
+        if test == "residual" and per_channel:
+            thr, mu, beta, n_maxima, hours, observed, weights = _per_channel_threshold(
+                series, dt=dt, target_per_hour=rate, block_s=block_s, margin=margin)
+            updates["residual_weights"] = weights
+        else:
+            thr, mu, beta, n_maxima, hours, observed = threshold_for_rate(
+                series, dt=dt, target_per_hour=rate, block_s=block_s, margin=margin)
         if test == "tracking" and not (math.isfinite(observed) and observed > 0):
             thr = params.c2  # no tracking errors in the data: keep the given threshold
         if test != "tracking":
@@ -440,7 +498,8 @@ def calibrate(nominal_streams: Sequence[object], target_per_hour: float, *,
               block_s: float = 60.0, margin: float = 1.1,
               delay_candidates: Sequence[int] | None = None,
               set_scales: bool = True,
-              prime_streams: Sequence[object] | None = None) -> DetectorParams:
+              prime_streams: Sequence[object] | None = None,
+              per_channel: bool = False) -> DetectorParams:
     """Settings whose thresholds give ``target_per_hour`` false alarms on nominal data.
 
     See :func:`calibration_report` (this returns its ``params``) and the module docstring
@@ -465,4 +524,4 @@ def calibrate(nominal_streams: Sequence[object], target_per_hour: float, *,
     return calibration_report(nominal_streams, target_per_hour, base=base,
                               prime_fraction=prime_fraction, block_s=block_s, margin=margin,
                               delay_candidates=delay_candidates, set_scales=set_scales,
-                              prime_streams=prime_streams).params
+                              prime_streams=prime_streams, per_channel=per_channel).params

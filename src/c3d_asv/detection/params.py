@@ -158,12 +158,20 @@ class DetectorParams:
         CUSUM drift :math:`\\kappa` (in standard deviations of the innovation).
     residual_h : float
         CUSUM threshold (in standard deviations); sets the false-alarm rate.
+    residual_weights : tuple of float or None
+        Per-channel weights :math:`w_i > 0` of the CUSUMs in the decision: the statistic is
+        :math:`\\max_i w_i \\max(S^+_i, S^-_i)`, so channel i alarms at
+        :math:`h / w_i` (``None``: all 1, one threshold for every channel). Set by
+        :func:`~c3d_asv.detection.calibrate` (``per_channel=True``) so that each channel gets
+        the threshold of its own nominal behaviour: a channel that wanders under the weather
+        (the sway of a light hull in a breeze) then no longer sets the threshold of the
+        others (surge and yaw, where a thruster change shows first).
     residual_h_relearned : float or None
         Threshold for a detector whose reference was relearned from little data (after a
         retrain the supervisor primes a fresh detector with about a minute of the vessel as
         it is now, with the nominal data as a down-weighted prior: a reference model that is
-        less certain, whose innovations are larger where the vessel later goes); ``None``:
-        ``residual_h``. Set by the supervisor's calibration
+        less certain, whose innovations are larger where the vessel later goes), one for
+        every channel (``residual_weights`` do not apply to it); ``None``: ``residual_h``. Set by the supervisor's calibration
         (:func:`~c3d_asv.control.supervisor.calibrated_detector`).
     gap : int
         Samples a pair waits before it joins the reference (so that a change is not
@@ -215,6 +223,7 @@ class DetectorParams:
     residual_drift: float = 1.0
     residual_h: float = 12.0
     residual_h_relearned: float | None = None
+    residual_weights: tuple[float, ...] | None = None
     gap: int = 50
     refit_every: int = 50
     min_reference: int = 300
@@ -242,6 +251,11 @@ class DetectorParams:
         _int("n_input", self.n_input, 1)
         object.__setattr__(self, "state_scale", _scale("state_scale", self.state_scale))
         object.__setattr__(self, "input_scale", _scale("input_scale", self.input_scale))
+        object.__setattr__(self, "residual_weights", _scale("residual_weights", self.residual_weights))
+        if self.lift is None and self.residual_weights is not None and len(self.residual_weights) != self.n_state:
+            raise DetectorInputError(
+                f"detector.residual_weights: expected {self.n_state} values, got {len(self.residual_weights)}"
+            )
         if self.input_scale is not None and len(self.input_scale) != self.n_input:
             raise DetectorInputError(
                 f"detector.input_scale: expected {self.n_input} values, got {len(self.input_scale)}"
@@ -303,7 +317,7 @@ class DetectorParams:
     def to_dict(self) -> dict:
         """JSON-serialisable settings (callables reported only as present or not)."""
         out = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("lift", "input_map")}
-        for k in ("state_scale", "input_scale", "tests"):
+        for k in ("state_scale", "input_scale", "tests", "residual_weights"):
             if out[k] is not None:
                 out[k] = list(out[k])
         for k in ("c2", "cusum_h", "residual_h", "c1", "residual_h_relearned"):
@@ -329,7 +343,7 @@ class DetectorParams:
                 raise DetectorInputError(f"detector.{key}: unknown setting; allowed: {', '.join(sorted(known))}")
             if value == "inf":
                 value = math.inf
-            if key in ("tests", "state_scale", "input_scale") and isinstance(value, list):
+            if key in ("tests", "state_scale", "input_scale", "residual_weights") and isinstance(value, list):
                 value = tuple(value)
             values[key] = value
         return cls(**values, lift=lift, input_map=input_map)

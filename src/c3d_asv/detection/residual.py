@@ -141,8 +141,13 @@ class ResidualChangeDetector(PackedStateCopy):
         cfg[rk.C_DZ] = dz
         for i, name in enumerate(rk._FIELDS):
             cfg[rk.I_OFF + i] = layout[name][0]
+        if p.residual_weights is not None and len(p.residual_weights) != n:
+            raise DetectorInputError(
+                f"detector.residual_weights: expected {n} values (regression state size), got {len(p.residual_weights)}"
+            )
+        weights = (1.0,) * n if p.residual_weights is None else p.residual_weights
         self._cfg = np.array([p.residual_lam, p.observer_gain, p.residual_drift, p.residual_h,
-                              p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP], dtype=np.float64)
+                              p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP, *weights], dtype=np.float64)
         if p.state_scale is not None and len(p.state_scale) != n:
             raise DetectorInputError(
                 f"detector.state_scale: expected {n} values (regression state size), got {len(p.state_scale)}"
@@ -329,7 +334,7 @@ class ResidualChangeDetector(PackedStateCopy):
 
     @property
     def statistic(self) -> float:
-        """Largest of the per-channel CUSUMs :math:`S^\\pm_i` (standard deviations)."""
+        """Largest of the per-channel CUSUMs :math:`w_i S^\\pm_i` (standard deviations)."""
         return float(self._out[0])
 
     @property
