@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from c3d_asv.control.oracle import OracleController, OracleModel, ThrustInverse, linearise_vessel
-from c3d_asv.vessel import MotorEfficiency, SensorConfig, Simulator, wamv16
+from c3d_asv.control.outer import OuterLoopParams
+from c3d_asv.vessel import Environment, MotorEfficiency, SensorConfig, Simulator, WaveDrift, Wind, wamv16
 from c3d_asv.vessel.changes import Configuration
 
 QUIET = SensorConfig(position_std_m=0.0, heading_std_rad=0.0, velocity_std_mps=0.0, yaw_rate_std_radps=0.0)
@@ -134,3 +137,27 @@ def test_oracle_reaches_a_goal_at_right_angles_to_the_approach():
     reached, dist, head = _hold((-6.0, 14.0, 0.4), seed=12)
     assert reached is not None and reached < 60.0
     assert dist < 3.0
+
+
+def test_a_far_goal_is_reached_across_a_strong_wave_drift():
+    """Closed loop on the simulator: 8 cm waves push the WAM-V sideways at about 0.8 m/s. With the
+    skid limit everywhere (the earlier outer loop) the far mode held the speed at its floor while
+    the hull drifted and never reached a goal 72 m away in 300 s; limited to the last 25 m, the
+    oracle arrives."""
+    env = Environment(wind=Wind(speed_mps=3.0, direction_deg=20.0),
+                      waves=WaveDrift(enabled=True, amplitude_m=0.08, direction_deg=20.0))
+    goal = (-60.0, 40.0, np.pi)
+    reached = {}
+    for name, outer in (("near", OuterLoopParams()), ("everywhere", replace(OuterLoopParams(), skid_within_m=np.inf))):
+        sim = Simulator(environment=env)
+        ctl = OracleController(plant=sim, outer=outer)
+        obs = sim.reset(seed=2, initial_pose=(0.0, 0.0, 0.0))
+        ctl.reset(goal=goal)
+        reached[name] = None
+        for _ in range(3000):
+            obs = sim.step(ctl.command(obs))
+            if np.hypot(sim.truth.eta[0] - goal[0], sim.truth.eta[1] - goal[1]) < 2.0:
+                reached[name] = sim.time
+                break
+    assert reached["everywhere"] is None
+    assert reached["near"] is not None and reached["near"] < 250.0

@@ -424,6 +424,23 @@ def test_skid_aware_approach_speed():
     assert u3 == pytest.approx(p.u_max)
 
 
+def test_skid_limit_acts_only_near_the_goal():
+    """Far from the goal a steady sideways drift does not hold the speed at the skid floor; the
+    distance that counts is the goal's, not the aim point's on the goal line (3 m ahead)."""
+    goal = (0.0, 0.0, 0.0)
+    p = OuterLoopParams(skid_gain=1.0, skid_floor=0.15, skid_within_m=25.0)
+    drifting = (0.5, -0.9, 0.0)
+    for x, expected in ((-60.0, p.u_max), (-20.0, 0.15)):   # on the goal line, facing the goal
+        loop = LyapunovOuterLoop(params=p)
+        u, _ = loop.reference(eta=(x, 0.0, 0.0), nu=drifting, goal=goal)
+        assert u == pytest.approx(expected)
+    u_inf, _ = LyapunovOuterLoop(params=replace(p, skid_within_m=math.inf)).reference(
+        eta=(-60.0, 0.0, 0.0), nu=drifting, goal=goal)
+    assert u_inf == pytest.approx(0.15)
+    with pytest.raises(ScenarioError, match="skid_within_m"):
+        OuterLoopParams(skid_within_m=0.0)
+
+
 def test_approach_aim_is_a_lookahead_point_on_the_goal_line():
     goal = (10.0, 5.0, math.radians(30.0))
     c, s_ = math.cos(goal[2]), math.sin(goal[2])

@@ -129,7 +129,18 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
    surge speed; the V1 law compensates the sway in the distance (:math:`-a_v v/a_u`) but the
    vessel then arrives fast and skidding and overshoots into a loop. With the measured sway
    in the limit it arrives slowly exactly when it skids; on a vessel that does not skid the
-   limit is inactive (:math:`|v|` of a few cm/s).
+   limit is inactive (:math:`|v|` of a few cm/s). The limit acts only within
+   ``skid_within_m`` (25 m) of the goal, the range of goal distances it was tuned on
+   (:func:`~c3d_asv.control.tuning.tuning_case`, 8-25 m, so nothing changes there): farther
+   out, a hull that drifts sideways in waves or wind (0.8 m/s under 8 cm waves on the
+   WAM-V 16, whose sway damping is linear and small) was held at the floor speed while it
+   drifted and could take minutes to reach a far goal or never reach it. Measured on far-goal
+   problems (seeds 3000-3047, goals 30-90 m away, breezes of 0-4 m/s, waves of 0-8 cm from
+   about the wind direction, 400 s; mean distance m + mean heading rad over the paper's
+   window, a problem never reached counted as 10 m and 180 deg): C3D nominal 2.50 -> 1.60
+   and 2.31 -> 1.87 on the two halves (3 -> 0 problems never reached), the oracle 2.50 ->
+   1.53 and C3D 2.48 -> 1.53 on the first half. A gain that fades as 25 m / d beyond 25 m
+   instead of the cut-off gave 1.61 and 1.90.
 
 10. *Approach along the goal line* (``approach_lookahead_m`` finite, default 3 m, with
     ``approach_direct_m`` = 8 m; :func:`approach_aim`): a vessel more than
@@ -291,6 +302,9 @@ class OuterLoopParams:
         dimensionless (0: off; module notes, addition 9).
     skid_floor : float
         :math:`u_{floor}`, m/s (> 0, so the vessel always makes way toward the goal).
+    skid_within_m : float
+        The skid limit acts only within this distance of the goal, m (``inf``: everywhere;
+        module notes, addition 9).
     approach_decel : float
         Braking limit of the far mode, m/s^2: the forward speed limit is at most
         :math:`\\sqrt{2 a (d_g - 0.5\\,\\mathrm{m})}` (``inf``: off; module notes, addition 8).
@@ -341,6 +355,7 @@ class OuterLoopParams:
     near_line: str = "goal"
     skid_gain: float = 1.0
     skid_floor: float = 0.15
+    skid_within_m: float = 25.0
     approach_decel: float = math.inf
     lateral_gain: float = 0.0
     lateral_max: float = 0.35
@@ -357,7 +372,7 @@ class OuterLoopParams:
         for name in ("k_x", "k_psi", "d_bar", "hysteresis", "u_min", "u_max", "r_min", "r_max",
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
                      "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed", "approach_decel", "skid_gain", "skid_floor",
-                     "zigzag_lateral_m", "zigzag_step_m", "approach_lookahead_m", "approach_direct_m", "approach_detour_m",
+                     "skid_within_m", "zigzag_lateral_m", "zigzag_step_m", "approach_lookahead_m", "approach_direct_m", "approach_detour_m",
                      "exit_distance_max"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
@@ -370,6 +385,8 @@ class OuterLoopParams:
             raise ScenarioError(f"outer.skid_gain: must be finite and >= 0, got {self.skid_gain!r}")
         if not (0.0 < self.skid_floor <= self.u_max):
             raise ScenarioError(f"outer.skid_floor: must be in (0, u_max], got {self.skid_floor!r}")
+        if not self.skid_within_m > 0.0:
+            raise ScenarioError(f"outer.skid_within_m: must be > 0, got {self.skid_within_m!r}")
         if not self.approach_decel > 0.0:
             raise ScenarioError(f"outer.approach_decel: must be > 0, got {self.approach_decel!r}")
         if not (0.0 <= self.lateral_gain < math.inf):
@@ -489,10 +506,13 @@ def far_law(*, eta, nu, goal, params: OuterLoopParams) -> tuple[float, float]:
     return u_d, r_d
 
 
-def _far(eta, nu, goal, params: OuterLoopParams, reverse: bool = False) -> tuple[float, float, float, float]:
+def _far(eta, nu, goal, params: OuterLoopParams, reverse: bool = False,
+         goal_distance: float | None = None) -> tuple[float, float, float, float]:
     """Far-mode ``u_d``, ``r_d`` and the speed limits ``(u_lo, u_hi)`` that apply, m/s.
 
     ``reverse``: the stern is turned to the goal (bearing plus pi) and the vessel backs onto it.
+    ``goal``: the point steered to (the goal or an aim point on the goal line);
+    ``goal_distance``: the distance to the goal itself, m (``None``: to ``goal``).
     """
     ex, ey, d, a_u, a_v, psi = _offsets(eta, goal)
     v = float(nu[1])
@@ -512,7 +532,7 @@ def _far(eta, nu, goal, params: OuterLoopParams, reverse: bool = False) -> tuple
         if reverse:
             u_lo *= max(0.0, a_u / d) ** params.slowdown_power
         u_hi *= max(0.0, -a_u / d) ** params.slowdown_power
-    if params.skid_gain > 0.0:
+    if params.skid_gain > 0.0 and (d if goal_distance is None else goal_distance) < params.skid_within_m:
         u_hi = min(u_hi, max(params.skid_floor, params.u_max - params.skid_gain * abs(v)))
     if params.approach_decel < math.inf:
         u_hi = min(u_hi, math.sqrt(2.0 * params.approach_decel * max(0.0, d - 0.5)))
@@ -859,7 +879,7 @@ class LyapunovOuterLoop:
             aim = goal if self._reverse else approach_aim(eta=eta, goal=goal, lookahead_m=p.approach_lookahead_m,
                                                           detour_m=p.approach_detour_m if self._detour else math.inf,
                                                           direct_m=p.approach_direct_m)
-            u_d, r_d, u_lo, u_hi = _far(eta, nu, aim, p, self._reverse)
+            u_d, r_d, u_lo, u_hi = _far(eta, nu, aim, p, self._reverse, goal_distance=d)
         u_ref = _clip(u_d, u_lo, u_hi)
         r_ref = _clip(r_d, r_lo, r_hi)
         self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode, "reverse": self._reverse,
