@@ -373,3 +373,31 @@ def test_retrain_window_refills_the_retrain_budget(nominal):
     assert min(np.diff(starts)) >= 40.0 - 1e-9             # never two within one window
     with pytest.raises(ScenarioError, match="retrain_window_s"):
         SupervisorParams(retrain_window_s=0.0)
+
+
+def test_closed_loop_runs_join_the_detectors_reference(nominal):
+    """detector_prime_data: prime_runs closed-loop runs of the nominal cascade, one episode each,
+    cached as .npz and read back equal; none for prime_runs = 0. The supervisor primes its
+    nominal detector with them too (more reference pairs, and a different reference model)."""
+    from c3d_asv.control.supervisor import detector_prime_data
+
+    model, data, cache = nominal
+    calib = DetectorCalibration(n_runs=2, run_s=30.0, prime_runs=2)
+    before = set(cache.glob("detector-prime-*.npz"))
+    extra = detector_prime_data(model=model, calibration=calib, cache_dir=cache, cache_key="prime-test")
+    assert extra is not None and len(extra) == 2 * 300 and sorted(set(extra.episode.tolist())) == [0, 1]
+    assert float(np.max(np.abs(extra.nu[:, 0]))) > 0.3   # the cascade drives the vessel to its goals
+    assert len(set(cache.glob("detector-prime-*.npz")) - before) == 1
+    again = detector_prime_data(model=model, calibration=calib, cache_dir=cache, cache_key="prime-test")
+    np.testing.assert_array_equal(again.nu, extra.nu)
+    assert detector_prime_data(model=model, calibration=replace(calib, prime_runs=0)) is None
+    det = replace(DetectorParams(), residual_h=1e6)
+    sup = replace(FAST_SUP, detector=det)
+    plain = C3DSupervisor(model=model, nominal_data=data, supervisor=sup)
+    primed = C3DSupervisor(model=model, nominal_data=data, detector_data=extra, supervisor=sup)
+    n_plain = plain.detector.residual_test.reference_size
+    n_primed = primed.detector.residual_test.reference_size
+    assert n_primed > n_plain
+    assert not np.allclose(plain.detector.residual_test.theta, primed.detector.residual_test.theta)
+    with pytest.raises(ScenarioError, match="prime_runs"):
+        DetectorCalibration(prime_runs=-1)

@@ -20,6 +20,7 @@ from c3d_asv.control.supervisor import (
     NominalTraining,
     SupervisorParams,
     calibrated_detector,
+    detector_prime_data,
     nominal_model,
     training_key,
 )
@@ -223,13 +224,17 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
     sup = settings.supervisor
     if sup.detector is None and settings.calibration.enabled:
         key = training_key(vessel=vessel, training=settings.nominal, control_dt=control_dt, physics_dt=physics_dt)
+        environment = getattr(plant, "environment", None) if settings.calibration.weather == "operating" else None
         det = calibrated_detector(model=model, nominal_data=data, calibration=settings.calibration,
                                   outer=settings.outer, lqr=settings.lqr, vessel=vessel, control_dt=control_dt,
                                   physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key,
                                   relearn_prime_s=sup.excitation_s + sup.relearn_s,
-                                  relearn_prior_weight=sup.detector_prior_weight,
-                                  environment=getattr(plant, "environment", None)
-                                  if settings.calibration.weather == "operating" else None)
+                                  relearn_prior_weight=sup.detector_prior_weight, environment=environment)
         sup = replace(sup, detector=det)
-    return C3DSupervisor(model=model, nominal_data=data, outer=settings.outer, lqr=settings.lqr,
+        extra = detector_prime_data(model=model, calibration=settings.calibration, outer=settings.outer,
+                                    lqr=settings.lqr, vessel=vessel, control_dt=control_dt, physics_dt=physics_dt,
+                                    cache_dir=cache_dir, cache_key=key, environment=environment)
+    else:
+        extra = None
+    return C3DSupervisor(model=model, nominal_data=data, detector_data=extra, outer=settings.outer, lqr=settings.lqr,
                          cascade=settings.cascade, supervisor=sup, control_dt=control_dt, name="c3d")

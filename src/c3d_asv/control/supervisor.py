@@ -100,6 +100,7 @@ __all__ = [
     "training_key",
     "DetectorCalibration",
     "calibrated_detector",
+    "detector_prime_data",
     "validate_in_simulation",
 ]
 
@@ -300,6 +301,22 @@ class DetectorCalibration:
         a nominal threshold of 13.0 against 8.2 and no fewer false alarms after the retrains
         (24 against 19 in 20 runs): those come from the nominal prior of the relearned
         detector describing the trimmed vessel badly, not from the weather.
+    prime_runs : int
+        Closed-loop runs of the nominal cascade (on tuning problems after the monitored ones)
+        whose transitions join the random-walk data in the residual test's reference (0: the
+        random-walk data alone). A random walk need not reach the speeds and turn rates the
+        cascade asks for (on a heavy, slow boat its yaw rates stayed below 0.12 rad/s where the
+        cascade turns at 0.22), and a reference that extrapolates there raises the thresholds
+        of every channel it misfits. The supervisor primes its detector with the same runs
+        (:func:`detector_prime_data`). Off by default: measured with 4 runs (seeds 0-9), the
+        lake motor change was seen in 9 of 10 runs (1 of 10 without; about 33 s late) and on
+        a 1500 kg boat with 400 N motors and a 0.4 s delay a 30 % motor loss in 5 of 5 (1 of
+        5), but the WAM-V's surge threshold fell from 8.5 to 5.4 and the held-out files
+        (``benchmarks/held_out``) drew 12 false alarms before their changes in 20 runs of
+        ``port_thruster_bent`` and ``three_changes_late`` (none without): runs of the same
+        random problems as the monitored ones make the thresholds fit those problems, not
+        other weather and goals. The study's delays went 2.25 / 2.10 / 0.81 s -> 2.44 / 2.17 /
+        0.69 s and C3D's summed error 6.69 -> 6.82 m.
     per_channel : bool
         Give each channel of the residual test (surge, sway, yaw rate) the threshold of its own
         nominal behaviour (:func:`c3d_asv.detection.calibrate` with ``per_channel``; the
@@ -320,6 +337,7 @@ class DetectorCalibration:
     first_seed: int = 1000
     max_delay_steps: int = 6
     weather: str = "tuning"
+    prime_runs: int = 0
     per_channel: bool = True
 
     def __post_init__(self) -> None:
@@ -332,7 +350,7 @@ class DetectorCalibration:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
                 raise ScenarioError(f"calibration.{name}: must be a finite number > 0, got {v!r}")
-        for name, lo in (("n_runs", 1), ("first_seed", 1000), ("max_delay_steps", 0)):
+        for name, lo in (("n_runs", 1), ("first_seed", 1000), ("max_delay_steps", 0), ("prime_runs", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ScenarioError(f"calibration.{name}: must be an integer >= {lo}, got {v!r}")
@@ -422,24 +440,16 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                 return DetectorParams(**fields_, lift=base.lift, input_map=base.input_map)
             except (ValueError, TypeError, C3DInputError):
                 pass  # unreadable cache entry: recompute
-    fast = model.to_fast()
-    monitored = []
-    n = int(round(calibration.run_s / control_dt))
-    for i in range(calibration.n_runs):
-        case = calibration_case(calibration.first_seed + i, environment=environment)
-        sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt, environment=case.environment)
-        ctl = CascadeController(model=fast, outer=outer, lqr=lqr)
-        obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)
-        ctl.reset(goal=case.goal)
-        nus, acts, errs = [np.asarray(obs.nu, dtype=float).copy()], [], []
-        for _ in range(n):
-            a = ctl.command(obs)
-            acts.append(a)
-            errs.append(float(ctl.status()["tracking_error"]))
-            obs = sim.step(a)
-            nus.append(np.asarray(obs.nu, dtype=float).copy())
-        monitored.append(NominalStream(np.array(nus), np.array(acts), np.array(errs), dt=control_dt))
+    runs = dict(model=model, outer=outer, lqr=lqr, vessel=vessel, control_dt=control_dt, physics_dt=physics_dt,
+                environment=environment, run_s=calibration.run_s)
+    monitored = [NominalStream(nu, a, err, dt=control_dt) for nu, a, err in _closed_loop_runs(
+        seeds=range(calibration.first_seed, calibration.first_seed + calibration.n_runs), **runs)]
+    closed = detector_prime_data(model=model, calibration=calibration, outer=outer, lqr=lqr, vessel=vessel,
+                                 control_dt=control_dt, physics_dt=physics_dt, cache_dir=cache_dir,
+                                 cache_key=cache_key, environment=environment)
     prime = [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(nominal_data)]
+    if closed is not None:
+        prime += [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(closed)]
     params = calibrate(prime + monitored, calibration.false_alarms_per_hour, base=base,
                        prime_fraction=len(prime) / (len(prime) + len(monitored)),
                        delay_candidates=range(0, calibration.max_delay_steps + 1),
@@ -452,6 +462,83 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         # thresholds can be inf (a test that never produced a statistic): JSON's Infinity
         atomic_write_text(path, json.dumps(_jsonable_plain(_detector_fields(params)), indent=2, allow_nan=True))
     return params
+
+
+def _closed_loop_runs(*, model, seeds, outer, lqr, vessel, control_dt: float, physics_dt: float, environment,
+                      run_s: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Closed-loop runs of the nominal cascade on the calibration problems of ``seeds``:
+    ``(nu (T+1, 3), a (T, 2), tracking error (T,))`` each."""
+    from c3d_asv.control.tuning import calibration_case
+    from c3d_asv.vessel import Simulator
+
+    fast = model.to_fast()
+    n = int(round(run_s / control_dt))
+    out = []
+    for seed in seeds:
+        case = calibration_case(seed, environment=environment)
+        sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt, environment=case.environment)
+        ctl = CascadeController(model=fast, outer=outer, lqr=lqr)
+        obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)
+        ctl.reset(goal=case.goal)
+        nus, acts, errs = [np.asarray(obs.nu, dtype=float).copy()], [], []
+        for _ in range(n):
+            a = ctl.command(obs)
+            acts.append(a)
+            errs.append(float(ctl.status()["tracking_error"]))
+            obs = sim.step(a)
+            nus.append(np.asarray(obs.nu, dtype=float).copy())
+        out.append((np.array(nus), np.array(acts), np.array(errs)))
+    return out
+
+
+def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCalibration(),
+                        outer: OuterLoopParams = OuterLoopParams(), lqr: KoopmanLQRParams = KoopmanLQRParams(),
+                        vessel=None, control_dt: float = 0.1, physics_dt: float = 0.01,
+                        cache_dir: str | os.PathLike | None = None, cache_key: str | None = None,
+                        environment=None):
+    """Closed-loop transitions that join the random-walk data in the detector's reference.
+
+    ``calibration.prime_runs`` runs of the nominal cascade on the calibration problems that
+    follow the monitored ones (seeds ``first_seed + n_runs`` on), as a
+    :class:`~c3d_asv.koopman.TransitionSet` with one episode per run; ``None`` when
+    ``prime_runs`` is 0. With ``cache_key`` the set is cached (``.npz``, read without
+    executing code). Parameters as :func:`calibrated_detector`.
+    """
+    from c3d_asv.control.tuning import calibration_case
+    from c3d_asv.koopman import TransitionSet
+    from c3d_asv.vessel import wamv16
+
+    if calibration.prime_runs == 0:
+        return None
+    vessel = vessel if vessel is not None else wamv16()
+    first = calibration.first_seed + calibration.n_runs
+    seeds = range(first, first + calibration.prime_runs)
+    path = None
+    if cache_key is not None:
+        payload = {"format": _CACHE_FORMAT, "model": cache_key, "code": source_digest(("control",)),
+                   "outer": _jsonable(outer), "lqr": _jsonable(lqr), "run_s": repr(calibration.run_s),
+                   "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
+                   "cases": [repr(calibration_case(seed, environment=environment)) for seed in seeds]}
+        key = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
+        path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"detector-prime-{key}.npz"
+        if path.is_file():
+            try:
+                return TransitionSet.load(path)
+            except C3DInputError:
+                pass  # unreadable cache entry: recompute
+    runs = _closed_loop_runs(model=model, seeds=seeds, outer=outer, lqr=lqr, vessel=vessel, control_dt=control_dt,
+                             physics_dt=physics_dt, environment=environment, run_s=calibration.run_s)
+    sets = []
+    for i, (nu, a, _) in enumerate(runs):
+        t = np.arange(a.shape[0] + 1) * control_dt
+        part = TransitionSet.from_trajectory(t=t, nu=nu, a=a)
+        sets.append(TransitionSet(t=part.t, nu=part.nu, a=part.a, nu_next=part.nu_next,
+                                  episode=np.full(len(part), i, dtype=np.int64)))
+    data = TransitionSet.concat(sets)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data.save(path)
+    return data
 
 
 def _relearned_threshold(params, nominal_data, monitored, *, prime_s: float, prior_weight: float,
@@ -768,6 +855,9 @@ class C3DSupervisor:
         The nominal deep Koopman model (warm-start point of every retrain).
     nominal_data : TransitionSet, optional
         The data the nominal model was trained on (primes the detector's reference model).
+    detector_data : TransitionSet, optional
+        More nominal data for the reference of the nominal detector only, e.g. closed-loop runs
+        (:func:`detector_prime_data`, as the detector's calibration used them).
     outer, lqr, cascade : OuterLoopParams, KoopmanLQRParams, CascadeParams
         Settings of the cascade.
     supervisor : SupervisorParams
@@ -779,7 +869,7 @@ class C3DSupervisor:
         Name in the run log.
     """
 
-    def __init__(self, *, model, nominal_data=None, outer: OuterLoopParams = OuterLoopParams(),
+    def __init__(self, *, model, nominal_data=None, detector_data=None, outer: OuterLoopParams = OuterLoopParams(),
                  lqr: KoopmanLQRParams = KoopmanLQRParams(), cascade: CascadeParams = CascadeParams(),
                  supervisor: SupervisorParams = SupervisorParams(), control_dt: float = 0.1,
                  name: str = "c3d") -> None:
@@ -800,7 +890,7 @@ class C3DSupervisor:
         self._detector_params = supervisor.detector if supervisor.detector is not None else DetectorParams()
         self._detector_class = CompositeDetector
         # primed with the nominal data once here (tens of ms each); runs and retrains copy them
-        self._nominal_detector = self._primed_detector(self._detector_params)
+        self._nominal_detector = self._primed_detector(self._detector_params, extra=detector_data)
         self._prior_detector = (self._primed_detector(self._relearned_params())
                                 if self.params.detector_prior_weight > 0.0 else None)
         self.events: list[Event] = []
@@ -1193,15 +1283,15 @@ class C3DSupervisor:
             params = replace(params, residual_h=params.residual_h_relearned, residual_weights=None)
         return params
 
-    def _primed_detector(self, params):
-        """A detector with ``params`` primed with the nominal data (None without nominal data,
-        or if they are too few to prime it)."""
+    def _primed_detector(self, params, extra=None):
+        """A detector with ``params`` primed with the nominal data and ``extra`` data (None
+        without nominal data, or if they are too few to prime it)."""
         nominal = self._nominal_data
         if nominal is None or not len(nominal):
             return None
         det = self._detector_class(params)
         try:
-            det.prime(_streams(nominal))
+            det.prime(_streams(nominal) + (_streams(extra) if extra is not None and len(extra) else []))
         except (C3DInputError, ArithmeticError):
             return None
         return det
