@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
-from c3d_asv.control.tuning import FIRST_TUNING_SEED, changed_tuning_case, tuning_case
+from c3d_asv.control.tuning import FIRST_TUNING_SEED, changed_tuning_case, far_tuning_case, tuning_case
 from c3d_asv.errors import ScenarioError
 from c3d_asv.vessel import AddedLoad, MotorEfficiency, ThrusterAngle
 
@@ -34,6 +36,19 @@ def test_changed_cases_are_reproducible_and_in_the_documented_ranges():
 def test_evaluation_seeds_are_refused(seed):
     with pytest.raises(ScenarioError):
         changed_tuning_case(seed)
+    with pytest.raises(ScenarioError):
+        far_tuning_case(seed)
+
+
+def test_far_cases_are_reproducible_and_in_the_documented_ranges():
+    cases = [far_tuning_case(seed) for seed in range(3000, 3040)]
+    assert cases[0] == far_tuning_case(3000) and cases[0] != cases[1]
+    for c in cases:
+        assert 30.0 <= math.hypot(c.goal[0], c.goal[1]) <= 90.0 and c.changes == ()
+        wind, waves = c.environment.wind, c.environment.waves
+        assert 0.0 <= wind.speed_mps <= 4.0 and waves.enabled and 0.0 <= waves.amplitude_m <= 0.08
+        turn = (waves.direction_deg - wind.direction_deg + 180.0) % 360.0 - 180.0
+        assert abs(turn) <= 30.0 and -180.0 <= waves.direction_deg < 180.0
 
 
 def test_calibration_cases_take_the_operating_weather_and_keep_the_tuning_problems_otherwise():

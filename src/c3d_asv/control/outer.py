@@ -135,9 +135,10 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
    out, a hull that drifts sideways in waves or wind (0.8 m/s under 8 cm waves on the
    WAM-V 16, whose sway damping is linear and small) was held at the floor speed while it
    drifted and could take minutes to reach a far goal or never reach it. Measured on far-goal
-   problems (seeds 3000-3047, goals 30-90 m away, breezes of 0-4 m/s, waves of 0-8 cm from
-   about the wind direction, 400 s; mean distance m + mean heading rad over the paper's
-   window, a problem never reached counted as 10 m and 180 deg): C3D nominal 2.50 -> 1.60
+   problems (:func:`~c3d_asv.control.tuning.far_tuning_case`, seeds 3000-3047, goals 30-90 m
+   away, breezes of 0-4 m/s, waves of 0-8 cm from about the wind direction, 400 s;
+   ``benchmarks/far_goals.py``; mean distance m + mean heading rad over the paper's window,
+   a problem never reached counted as 10 m and 180 deg): C3D nominal 2.50 -> 1.60
    and 2.31 -> 1.87 on the two halves (3 -> 0 problems never reached), the oracle 2.50 ->
    1.53 and C3D 2.48 -> 1.53 on the first half. A gain that fades as 25 m / d beyond 25 m
    instead of the cut-off gave 1.61 and 1.90.

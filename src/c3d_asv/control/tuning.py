@@ -14,7 +14,9 @@ t = 2 s. It is what the outer loop's near-field additions were tuned on (``bench
 tune_outer.py --changed``). :func:`launch_changed_tuning_case` draws the lake tests' kind of
 problem: a vessel changed on shore (an engine trimmed 10-35 deg, with probability 1/2 a load of
 10-60 kg off the centreline), with probability 1/2 a motor efficiency of 0.7-0.95 from t = 2 s,
-and a manual retrain 1 s after the launch.
+and a manual retrain 1 s after the launch. :func:`far_tuning_case` draws far goals (30-90 m) in
+breezes and small waves, for what the near problems cannot show (a long transit, a drift across
+it); ``benchmarks/far_goals.py`` scores a controller on them.
 
 The objective of a case is the paper's score window (from the first time within 2 m, over the
 next 60 s): ``mean distance error (m) + mean heading error (rad)``, or a penalty of
@@ -33,9 +35,10 @@ import numpy as np
 from c3d_asv.control.base import press_manual_retrains
 from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.metrics import compute_metrics
-from c3d_asv.vessel import AddedLoad, EngineTrim, Environment, MotorEfficiency, Simulator, ThrusterAngle, Wind
+from c3d_asv.vessel import AddedLoad, EngineTrim, Environment, MotorEfficiency, Simulator, ThrusterAngle, WaveDrift, Wind
 
 __all__ = ["TuningCase", "tuning_case", "changed_tuning_case", "launch_changed_tuning_case", "calibration_case",
+           "far_tuning_case",
            "tuning_cases", "evaluate_case", "objective", "mean_objective",
            "coordinate_search", "FIRST_TUNING_SEED", "UNREACHED_PENALTY", "TUNING_WIND_MAX_MPS"]
 
@@ -84,6 +87,31 @@ def tuning_case(seed: int) -> TuningCase:
     initial = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
     wind = Wind(speed_mps=rng.uniform(0.0, TUNING_WIND_MAX_MPS), direction_deg=rng.uniform(-180.0, 180.0))
     return TuningCase(seed, goal, initial, Environment(wind=wind))
+
+
+#: Goal distances of :func:`far_tuning_case`, m.
+FAR_GOAL_RANGE_M = (30.0, 90.0)
+#: Largest wave amplitude of :func:`far_tuning_case`, m.
+FAR_WAVE_MAX_M = 0.08
+
+
+def far_tuning_case(seed: int) -> TuningCase:
+    """A far-goal problem of a tuning seed: a goal 30-90 m away in a random direction, random
+    goal and initial headings, a wind of 0-4 m/s and waves of 0-8 cm amplitude travelling within
+    30 deg of the wind (their drift force pushes a light hull sideways much as a current would).
+    Score it over a run long enough to arrive (``benchmarks/far_goals.py`` uses 400 s)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < FIRST_TUNING_SEED:
+        raise ScenarioError(f"tuning seed: must be an integer >= {FIRST_TUNING_SEED}, got {seed!r}")
+    rng = np.random.default_rng(seed)
+    bearing = rng.uniform(-math.pi, math.pi)
+    dist = rng.uniform(*FAR_GOAL_RANGE_M)
+    goal = (dist * math.cos(bearing), dist * math.sin(bearing), rng.uniform(-math.pi, math.pi))
+    initial = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
+    wind_dir = rng.uniform(-180.0, 180.0)
+    wind = Wind(speed_mps=rng.uniform(0.0, TUNING_WIND_MAX_MPS), direction_deg=wind_dir)
+    waves = WaveDrift(enabled=True, amplitude_m=rng.uniform(0.0, FAR_WAVE_MAX_M),
+                      direction_deg=_wrap_deg(wind_dir + rng.uniform(-30.0, 30.0)))
+    return TuningCase(seed, goal, initial, Environment(wind=wind, waves=waves))
 
 
 def _wrap_deg(angle: float) -> float:
