@@ -487,3 +487,12 @@ def test_per_channel_calibration_lets_gusts_on_one_channel_not_blunt_the_others(
     # no more false alarms on new nominal streams (0.5 h, target 0.5 per hour), faster detection
     assert results["per"][0] <= max(1, results["one"][0])
     assert results["per"][1] < 0.7 * results["one"][1]
+
+
+def test_per_channel_calibration_without_warm_data_gives_no_weights():
+    """A monitored stream too short to warm up: no per-channel figures, as with one threshold."""
+    streams = [switched(n=3000, k_switch=None, noise=0.01, seed=90), switched(n=50, k_switch=None, noise=0.01, seed=91)]
+    base = DetectorParams(tests=("residual",), residual_lags=1)
+    one = calibration_report(streams, 0.5, base=base).params
+    per = calibration_report(streams, 0.5, base=base, per_channel=True).params
+    assert per.residual_weights is None and per.residual_h == one.residual_h

@@ -333,6 +333,14 @@ def threshold_for_rate(series: Sequence[np.ndarray], *, dt: float, target_per_ho
     return thr, mu, beta, int(maxima.size), hours, observed
 
 
+def _row_max(v: np.ndarray) -> np.ndarray:
+    """Largest value of each row, NaN for a row of NaN only."""
+    out = np.full(v.shape[0], np.nan)
+    ok = ~np.all(np.isnan(v), axis=1)
+    out[ok] = np.nanmax(v[ok], axis=1)
+    return out
+
+
 def _per_channel_threshold(series: Sequence[np.ndarray], *, dt: float, target_per_hour: float,
                            block_s: float, margin: float) -> tuple:
     """Threshold and channel weights of the residual test from per-channel CUSUM series.
@@ -345,13 +353,15 @@ def _per_channel_threshold(series: Sequence[np.ndarray], *, dt: float, target_pe
     sets ``h``) and the weights.
     """
     n = next((v.shape[1] for v in series if v.ndim == 2), 0)
-    if n == 0:
-        thr, mu, beta, n_maxima, hours, observed = threshold_for_rate(
-            series, dt=dt, target_per_hour=target_per_hour, block_s=block_s, margin=margin)
-        return thr, mu, beta, n_maxima, hours, observed, None
     fits = [threshold_for_rate([v[:, i] for v in series if v.ndim == 2], dt=dt,
                                target_per_hour=target_per_hour / n, block_s=block_s, margin=margin)
             for i in range(n)]
+    if n == 0 or not all(math.isfinite(f[0]) for f in fits):
+        # a stream too short to warm up: no per-channel figures, the statistic as one series
+        joint = [_row_max(v) if v.ndim == 2 else v for v in series]
+        thr, mu, beta, n_maxima, hours, observed = threshold_for_rate(
+            joint, dt=dt, target_per_hour=target_per_hour, block_s=block_s, margin=margin)
+        return thr, mu, beta, n_maxima, hours, observed, None
     thresholds = [max(f[0], 1e-9) for f in fits]
     h = max(thresholds)
     top = fits[int(np.argmax(thresholds))]
