@@ -308,10 +308,10 @@ class DetectorCalibration:
         cascade asks for (on a heavy, slow boat its yaw rates stayed below 0.12 rad/s where the
         cascade turns at 0.22), and a reference that extrapolates there raises the thresholds
         of every channel it misfits. The supervisor primes its detector with the same runs
-        (:func:`detector_prime_data`). Off by default: measured with 4 runs (seeds 0-9), the
-        lake motor change was seen in 9 of 10 runs (1 of 10 without; about 33 s late) and on
-        a 1500 kg boat with 400 N motors and a 0.4 s delay a 30 % motor loss in 5 of 5 (1 of
-        5), but the WAM-V's surge threshold fell from 8.5 to 5.4 and the held-out files
+        (:func:`detector_prime_data`). Off by default: measured with 4 runs, the study's lake
+        motor change was seen in 9 of 10 runs (seeds 0-9; 1 of 10 without; about 33 s late)
+        and on a 1500 kg boat with 400 N motors and a 0.4 s delay a 30 % motor loss in 5 of 5
+        (seeds 0-4; 1 of 5 without), but the WAM-V's surge threshold fell from 8.5 to 5.4 and the held-out files
         (``benchmarks/held_out``) drew 12 false alarms before their changes in 20 runs of
         ``port_thruster_bent`` and ``three_changes_late`` (none without): runs of the same
         random problems as the monitored ones make the thresholds fit those problems, not
