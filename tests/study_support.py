@@ -80,3 +80,9 @@ def standin_factory(name: str, *, scenario, plant, seed: int, quick: bool = Fals
 
 
 FACTORY = "study_support:standin_factory"
+
+
+def own_factory(name: str, *, scenario, plant, seed: int, quick: bool = False) -> StandIn:
+    """A user's own controller for ``--add-controller`` (a stand-in with its own gain)."""
+    del scenario, plant, seed, quick
+    return StandIn(name=name, gain=0.2)

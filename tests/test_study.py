@@ -260,3 +260,16 @@ def test_paper_improvement_claim_is_judged_on_the_papers_tests_only():
     only_custom = {"summary": {"my_boat": summary["my_boat"]}, "config": {"groups": groups}, "tests": {}}
     rows = {r["claim"]: r for r in compare_with_paper(only_custom, changed_tests=["my_boat"])}
     assert next(r for k, r in rows.items() if "ignore changes" in k)["ours"] == "n/a"
+
+
+def test_controller_factories_route_each_controller_to_its_factory():
+    cfg = StudyConfig(tests=TESTS, controllers=("pid", "mine"), seeds=(0,), controller_factory=study_support.FACTORY,
+                      controller_factories=(("mine", "study_support:own_factory"),))
+    specs = plan_runs(cfg)
+    assert {s.controller: s.factory for s in specs} == {"pid": study_support.FACTORY,
+                                                        "mine": "study_support:own_factory"}
+    assert len({s.key for s in specs}) == len(specs)
+    for bad in ((("other", "study_support:own_factory"),), (("mine", "no-colon"),),
+                (("mine", "a:b"), ("mine", "a:c"))):
+        with pytest.raises(C3DInputError, match="controller_factories"):
+            StudyConfig(tests=TESTS, controllers=("pid", "mine"), seeds=(0,), controller_factories=bad)

@@ -200,3 +200,25 @@ def test_tune_command_refuses_an_unknown_field_in_one_line(capsys):
     assert main(["tune", "nominal", "--part", "outer", "--fields", "k_x,warp", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "warp" in err[0] and "k_x" in err[0]
+
+
+def test_reproduce_runs_a_users_own_controller_beside_the_projects(tmp_path, capsys):
+    """--add-controller NAME=MODULE:FUNCTION: the user's factory makes NAME, the project's the
+    others, on the same tests and seeds; results, summary and report carry it."""
+    code = main(["reproduce", "--quick", "--tests", "nominal", "--controllers", "pid", "--add-controller",
+                 "mine=study_support:own_factory", "--jobs", "1", "--no-progress", "--out", str(tmp_path)])
+    assert code == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    by = {r["controller"]: r for r in results["runs"]}
+    assert set(by) == {"pid", "mine"} and by["mine"]["seed"] == by["pid"]["seed"] == 0
+    assert by["mine"]["mean_distance_error_m"] != by["pid"]["mean_distance_error_m"]
+    assert "mine" in results["summary"]["nominal"]
+    assert "| nominal | mine |" in (tmp_path / "report.md").read_text()
+    capsys.readouterr()
+    assert main(["reproduce", "--quick", "--tests", "nominal", "--add-controller", "mine=no_such_module:f",
+                 "--jobs", "1", "--no-progress", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no_such_module" in err[0]
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--add-controller", "mine", "--out", str(tmp_path / "bad2")])
+    assert exc.value.code == 2

@@ -92,3 +92,12 @@ def names(text: str) -> tuple[str, ...]:
     if not out:
         raise argparse.ArgumentTypeError("must name at least one")
     return out
+
+
+def named_factory(text: str) -> tuple[str, str]:
+    """``NAME=package.module:function``: a controller name and the factory that makes it."""
+    name, sep, path = text.partition("=")
+    name, path = name.strip(), path.strip()
+    if not sep or not name or "," in name or path.count(":") != 1 or not all(path.split(":")):
+        raise argparse.ArgumentTypeError(f"expected NAME=package.module:function, got {text!r}")
+    return name, path

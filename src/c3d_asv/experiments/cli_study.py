@@ -4,7 +4,7 @@
 ``DIR/log.csv`` and ``DIR/trajectory.png`` and prints the main metrics as JSON.
 
 ``c3d reproduce [--seeds N] [--jobs J] [--out DIR] [--quick] [--executor local|dask]
-[--scheduler ADDR]`` runs every test x controller x seed (resuming what ``DIR`` already
+[--scheduler ADDR] [--add-controller NAME=MODULE:FUNCTION]`` runs every test x controller x seed (resuming what ``DIR`` already
 holds) and writes ``DIR/results.json``, ``DIR/report.md`` and ``DIR/figures/``. It exits
 with 0 when every run finished, 1 when some raised (they are listed in the report and are
 retried by the next call).
@@ -17,7 +17,8 @@ import json
 import sys
 from pathlib import Path
 
-from c3d_asv.cli_types import names, nonnegative_float, nonnegative_int, positive_float, positive_int, seed, seed_list
+from c3d_asv.cli_types import (named_factory, names, nonnegative_float, nonnegative_int, positive_float, positive_int,
+                               seed, seed_list)
 
 __all__ = ["register"]
 
@@ -50,9 +51,13 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     n_seeds = args.seeds if args.seeds is not None else (1 if args.quick else 10)
     duration = args.duration if args.duration is not None else (80.0 if args.quick else None)
+    extra = tuple(args.add_controller)
+    controllers = tuple(args.controllers or PAPER_CONTROLLERS)
+    controllers += tuple(name for name, _ in extra if name not in controllers)
     config = StudyConfig(
         tests=args.tests or PAPER_TESTS,
-        controllers=args.controllers or PAPER_CONTROLLERS,
+        controllers=controllers,
+        controller_factories=extra,
         seeds=tuple(range(n_seeds)),
         duration_s=duration,
         artefact_seeds=args.artefact_seeds,
@@ -107,6 +112,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--scheduler", default=None, help="Dask scheduler address (with --executor dask)")
     q.add_argument("--tests", type=names, default=None, help="comma-separated subset of tests (default: all 8)")
     q.add_argument("--controllers", type=names, default=None, help="comma-separated subset of controllers")
+    q.add_argument("--add-controller", type=named_factory, action="append", default=[], metavar="NAME=MODULE:FUNCTION",
+                   help="your own controller beside the project's, on the same tests and seeds: "
+                        "FUNCTION(name, *, scenario, plant, seed, quick) returns it (MODULE importable, "
+                        "e.g. on PYTHONPATH; repeatable)")
     q.add_argument("--duration", type=positive_float, default=None, help="override every run's duration, s")
     q.add_argument("--artefact-seeds", type=seed_list, default=(0,),
                    help="comma-separated seeds whose runs also write log.csv and trajectory.png (default 0)")

@@ -128,6 +128,11 @@ class StudyConfig:
     controller_factory : str
         ``"package.module:function"`` with signature
         ``function(name, *, scenario, plant, seed, quick) -> Controller``.
+    controller_factories : tuple of (str, str)
+        Controllers made by another factory than ``controller_factory``: ``(name,
+        "package.module:function")`` pairs, the function with the same signature; each name
+        must be one of ``controllers``. This is how a user's own controller joins the study
+        beside the project's, on the same tests and seeds (``c3d reproduce --add-controller``).
     quick : bool
         Shortened study (CI): passed to the factory, noted in the report.
     """
@@ -140,6 +145,7 @@ class StudyConfig:
     groups: tuple[TestGroup, ...] = PAPER_GROUPS
     detecting_controllers: tuple[str, ...] = ("c3d",)
     controller_factory: str = "c3d_asv.experiments.study:build_controller"
+    controller_factories: tuple[tuple[str, str], ...] = ()
     quick: bool = False
 
     def __post_init__(self) -> None:
@@ -164,8 +170,26 @@ class StudyConfig:
         if self.duration_s is not None and not (isinstance(self.duration_s, (int, float))
                                                 and math.isfinite(self.duration_s) and self.duration_s > 0):
             raise C3DInputError(f"study: duration_s must be a finite number > 0, got {self.duration_s!r}")
-        if self.controller_factory.count(":") != 1 or not all(self.controller_factory.split(":")):
+        if not _factory_path(self.controller_factory):
             raise C3DInputError("study: controller_factory must be 'package.module:function'")
+        names = [pair[0] if isinstance(pair, tuple) and len(pair) == 2 else None for pair in self.controller_factories]
+        for pair, name in zip(self.controller_factories, names):
+            if name is None or not isinstance(name, str) or not _factory_path(pair[1]):
+                raise C3DInputError(f"study: controller_factories: expected (name, 'package.module:function') "
+                                    f"pairs, got {pair!r}")
+            if name not in self.controllers:
+                raise C3DInputError(f"study: controller_factories: {name!r} is not one of the study's controllers")
+        if len(set(names)) != len(names):
+            raise C3DInputError("study: controller_factories: a controller is named twice")
+
+    def factory_of(self, controller: str) -> str:
+        """The factory that makes ``controller``."""
+        return dict(self.controller_factories).get(controller, self.controller_factory)
+
+
+def _factory_path(path: object) -> bool:
+    """Whether ``path`` reads ``package.module:function``."""
+    return isinstance(path, str) and path.count(":") == 1 and all(path.split(":"))
 
 
 def quick_config(*, seeds: int = 1, duration_s: float = 80.0) -> StudyConfig:
@@ -310,11 +334,12 @@ def plan_runs(config: StudyConfig, *, scenarios: Sequence[Scenario] | None = Non
         duration = sc.duration_s if config.duration_s is None else float(config.duration_s)
         for ctrl in config.controllers:
             for seed in config.seeds:
+                factory = config.factory_of(ctrl)
                 specs.append(RunSpec(
                     test=sc.name, controller=ctrl, seed=int(seed), scenario=sc, duration_s=duration,
-                    artefacts=seed in artefact, factory=config.controller_factory, quick=config.quick,
+                    artefacts=seed in artefact, factory=factory, quick=config.quick,
                     key=_run_key(scenario=sc, controller=ctrl, seed=seed, duration_s=duration,
-                                 factory=config.controller_factory, quick=config.quick),
+                                 factory=factory, quick=config.quick),
                 ))
     return specs
 
@@ -580,10 +605,17 @@ def run_study(
 
 
 def _prepare(config: StudyConfig, *, scenarios: Sequence[Scenario], controllers: Sequence[str]) -> None:
-    module = importlib.import_module(config.controller_factory.partition(":")[0])
-    hook = getattr(module, "prepare", None)
-    if hook is not None:
-        hook(tuple(controllers), scenarios=tuple(scenarios), quick=config.quick)
+    by_module: dict[str, list[str]] = {}
+    for ctrl in controllers:
+        by_module.setdefault(config.factory_of(ctrl).partition(":")[0], []).append(ctrl)
+    for name, ctrls in by_module.items():
+        try:
+            module = importlib.import_module(name)
+        except ImportError as exc:
+            raise C3DInputError(f"controller factory module {name!r}: cannot import ({exc})") from None
+        hook = getattr(module, "prepare", None)
+        if hook is not None:
+            hook(tuple(ctrls), scenarios=tuple(scenarios), quick=config.quick)
 
 
 def prepare(controllers: Sequence[str], *, scenarios: Sequence[Scenario], quick: bool = False) -> None:
