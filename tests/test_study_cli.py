@@ -222,3 +222,14 @@ def test_reproduce_runs_a_users_own_controller_beside_the_projects(tmp_path, cap
     with pytest.raises(SystemExit) as exc:
         main(["reproduce", "--add-controller", "mine", "--out", str(tmp_path / "bad2")])
     assert exc.value.code == 2
+
+
+def test_run_command_takes_a_users_own_controller(tmp_path, capsys):
+    assert main(["run", "nominal", "--controller", "study_support:own_factory", "--duration", "30",
+                 "--out", str(tmp_path)]) == 0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["controller"] == "own_factory" and metrics["reached_at_s"] is not None
+    capsys.readouterr()
+    assert main(["run", "nominal", "--controller", "no_such_module:f", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no_such_module" in err[0]

@@ -34,9 +34,15 @@ def _run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     plant = scenario.make_plant()
-    controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False,
-                                  detector_weather=args.detector_weather,
-                                  velocity_lowpass_s=args.velocity_lowpass)
+    if ":" in args.controller:  # a user's own controller, MODULE:FUNCTION as for reproduce --add-controller
+        from c3d_asv.experiments.study import _factory
+
+        controller = _factory(args.controller)(args.controller.partition(":")[2], scenario=scenario, plant=plant,
+                                               seed=args.seed, quick=False)
+    else:
+        controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False,
+                                      detector_weather=args.detector_weather,
+                                      velocity_lowpass_s=args.velocity_lowpass)
     result = run_scenario(scenario, controller, seed=args.seed, duration_s=args.duration, plant=plant)
     out = write_run(result, out_dir=args.out, goal=scenario.goal)
     shown = {k: result.metrics.get(k) for k in _SHOWN}
@@ -88,7 +94,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add ``run``, ``reproduce`` and ``tune`` to the ``c3d`` command."""
     p = sub.add_parser("run", help="one station-keeping run: metrics.json, log.csv, trajectory.png")
     p.add_argument("scenario", help="built-in scenario name or scenario file (.toml)")
-    p.add_argument("--controller", required=True, help="pid, c3d-nominal, c3d or oracle")
+    p.add_argument("--controller", required=True,
+                   help="pid, c3d-nominal, c3d or oracle, or your own as MODULE:FUNCTION (see reproduce "
+                        "--add-controller; FUNCTION gets its own name)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the plant noise (default 0)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--duration", type=positive_float, default=None, help="override the scenario's duration, s")
