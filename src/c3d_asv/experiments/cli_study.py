@@ -35,10 +35,10 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     plant = scenario.make_plant()
     if ":" in args.controller:  # a user's own controller, MODULE:FUNCTION as for reproduce --add-controller
-        from c3d_asv.experiments.study import _factory
+        from c3d_asv.experiments.study import resolve_factory
 
-        controller = _factory(args.controller)(args.controller.partition(":")[2], scenario=scenario, plant=plant,
-                                               seed=args.seed, quick=False)
+        controller = resolve_factory(args.controller)(args.controller.partition(":")[2], scenario=scenario,
+                                                      plant=plant, seed=args.seed, quick=False)
     else:
         controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False,
                                       detector_weather=args.detector_weather,

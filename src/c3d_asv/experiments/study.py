@@ -47,6 +47,7 @@ from c3d_asv.experiments.scenario import Scenario, load_scenario
 from c3d_asv.io import atomic_write, atomic_write_json, source_digest
 
 __all__ = [
+    "resolve_factory",
     "PAPER_TESTS",
     "PAPER_CONTROLLERS",
     "PAPER_GROUPS",
@@ -349,7 +350,14 @@ def plan_runs(config: StudyConfig, *, scenarios: Sequence[Scenario] | None = Non
 _FACTORIES: dict[str, Callable[..., Any]] = {}
 
 
-def _factory(path: str) -> Callable[..., Any]:
+def resolve_factory(path: str) -> Callable[..., Any]:
+    """The controller factory ``"package.module:function"`` (imported once per process).
+
+    Raises
+    ------
+    C3DInputError
+        If the module or the function cannot be found.
+    """
     fn = _FACTORIES.get(path)
     if fn is None:
         module, _, attr = path.partition(":")
@@ -413,7 +421,7 @@ def execute_run(spec: RunSpec) -> RunOutput:
     t0 = time.perf_counter()
     try:
         plant = spec.scenario.make_plant()
-        controller = _factory(spec.factory)(spec.controller, scenario=spec.scenario, plant=plant,
+        controller = resolve_factory(spec.factory)(spec.controller, scenario=spec.scenario, plant=plant,
                                             seed=spec.seed, quick=spec.quick)
         result = run_scenario(spec.scenario, controller, seed=spec.seed, duration_s=spec.duration_s, plant=plant)
         metrics = dict(result.metrics)
