@@ -401,3 +401,22 @@ def test_closed_loop_runs_join_the_detectors_reference(nominal):
     assert not np.allclose(plain.detector.residual_test.theta, primed.detector.residual_test.theta)
     with pytest.raises(ScenarioError, match="prime_runs"):
         DetectorCalibration(prime_runs=-1)
+
+
+def test_relearned_threshold_is_measured_on_changed_vessels(nominal):
+    """A relearned detector works on a changed vessel with the nominal data as its prior; its
+    threshold, measured there, is higher than one measured on the nominal vessel relearned
+    (which the prior describes exactly), so that the stated false-alarm rate holds after a retrain."""
+    from c3d_asv.control.supervisor import _closed_loop_runs, _relearned_threshold
+    from c3d_asv.detection import NominalStream
+
+    model, data, _ = nominal
+    params = replace(DetectorParams(), residual_h=5.0)
+    common = dict(model=model, seeds=range(1000, 1004), outer=OuterLoopParams(), lqr=KoopmanLQRParams(),
+                  vessel=wamv16(), control_dt=0.1, physics_dt=0.01, environment=None, run_s=120.0)
+    thresholds = {}
+    for changed in (False, True):
+        streams = [NominalStream(nu, a, e, dt=0.1) for nu, a, e in _closed_loop_runs(changed=changed, **common)]
+        thresholds[changed] = _relearned_threshold(params, data, streams, prime_s=45.0, prior_weight=0.3,
+                                                   target_per_hour=0.1)
+    assert thresholds[True] > 1.5 * thresholds[False] >= 1.5 * params.residual_h

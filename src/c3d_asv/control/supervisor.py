@@ -399,9 +399,18 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         Also set ``residual_h_relearned``: the threshold of a detector relearned after a
         retrain from ``relearn_prime_s`` seconds of data with the nominal data as a prior of
         weight ``relearn_prior_weight`` (as :class:`C3DSupervisor` does), for the same
-        false-alarm rate. Each monitored run's first ``relearn_prime_s`` seconds are that
-        short record, the rest is monitored, and the block maxima give the threshold as in
-        :func:`c3d_asv.detection.calibrate` (never below ``residual_h``).
+        false-alarm rate. It is measured where such a detector works: on runs of *changed*
+        vessels (the changes of :func:`~c3d_asv.control.tuning.changed_tuning_case` of the
+        calibration seeds), whose first ``relearn_prime_s`` seconds are that short record; the
+        rest is monitored, and the block maxima give the threshold as in
+        :func:`c3d_asv.detection.calibrate` (never below ``residual_h``). Measured (seeds
+        0-9): calibrated on the nominal vessel relearned, the threshold was 23.6 and the
+        relearned detectors raised 8 + 8 false alarms in the study's lake trim tests (10 runs
+        each, about 24 per hour of monitoring against a target of 0.1) and 2 on the held-out
+        900 kg catamaran; on changed vessels it is 146 and they raised none, while a second
+        change of the held-out ``second_change`` (port motor at 30 %, 130 s) is seen in 3 of
+        10 runs (9 of 10 before), which with one retrain per run (``max_retrains``) is only
+        logged anyway.
     relearn_prior_weight : float
         See ``relearn_prime_s``.
     environment : Environment, optional
@@ -455,8 +464,12 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                        delay_candidates=range(0, calibration.max_delay_steps + 1),
                        per_channel=calibration.per_channel)
     if relearn_prime_s is not None:
+        # a relearned detector describes a *changed* vessel (with the nominal data as its prior):
+        # its threshold comes from runs of changed vessels, relearned the same way
+        changed = [NominalStream(nu, a, err, dt=control_dt) for nu, a, err in _closed_loop_runs(
+            seeds=range(calibration.first_seed, calibration.first_seed + calibration.n_runs), changed=True, **runs)]
         params = replace(params, residual_h_relearned=_relearned_threshold(
-            params, nominal_data, monitored, prime_s=float(relearn_prime_s), prior_weight=float(relearn_prior_weight),
+            params, nominal_data, changed, prime_s=float(relearn_prime_s), prior_weight=float(relearn_prior_weight),
             target_per_hour=calibration.false_alarms_per_hour))
     if path is not None:
         # thresholds can be inf (a test that never produced a statistic): JSON's Infinity
@@ -465,10 +478,11 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
 
 
 def _closed_loop_runs(*, model, seeds, outer, lqr, vessel, control_dt: float, physics_dt: float, environment,
-                      run_s: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                      run_s: float, changed: bool = False) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Closed-loop runs of the nominal cascade on the calibration problems of ``seeds``:
-    ``(nu (T+1, 3), a (T, 2), tracking error (T,))`` each."""
-    from c3d_asv.control.tuning import calibration_case
+    ``(nu (T+1, 3), a (T, 2), tracking error (T,))`` each. With ``changed``, the vessel changes
+    as in :func:`~c3d_asv.control.tuning.changed_tuning_case` of the seed (from t = 2 s)."""
+    from c3d_asv.control.tuning import calibration_case, changed_tuning_case
     from c3d_asv.vessel import Simulator
 
     fast = model.to_fast()
@@ -476,7 +490,9 @@ def _closed_loop_runs(*, model, seeds, outer, lqr, vessel, control_dt: float, ph
     out = []
     for seed in seeds:
         case = calibration_case(seed, environment=environment)
-        sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt, environment=case.environment)
+        changes = changed_tuning_case(seed).changes if changed else ()
+        sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt, environment=case.environment,
+                        changes=changes)
         ctl = CascadeController(model=fast, outer=outer, lqr=lqr)
         obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)
         ctl.reset(goal=case.goal)
@@ -665,6 +681,9 @@ class SupervisorParams:
         1 false alarm with 0.1 (threshold 69), 7 with 0.3 (24), 19 with 1.0 (13), against 21
         with 0.3 and the nominal threshold: a heavier prior keeps more of the old vessel in the
         reference, a lighter one needs a threshold that only a large second change reaches.
+        (Those thresholds were calibrated on the nominal vessel relearned; calibrated on
+        changed vessels, as now, weight 0.3 gives 146 and no false alarm in the study; see
+        :func:`calibrated_detector`.)
 
     Measured (C3D on changed-vessel tuning problems, :func:`~c3d_asv.control.tuning.changed_tuning_case`,
     objective mean distance m + mean heading rad over the paper's window, before the
