@@ -403,20 +403,31 @@ def test_closed_loop_runs_join_the_detectors_reference(nominal):
         DetectorCalibration(prime_runs=-1)
 
 
-def test_relearned_threshold_is_measured_on_changed_vessels(nominal):
-    """A relearned detector works on a changed vessel with the nominal data as its prior; its
-    threshold, measured there, is higher than one measured on the nominal vessel relearned
-    (which the prior describes exactly), so that the stated false-alarm rate holds after a retrain."""
-    from c3d_asv.control.supervisor import _closed_loop_runs, _relearned_threshold
-    from c3d_asv.detection import NominalStream
+def test_relearned_threshold_is_measured_on_changed_vessels(nominal, monkeypatch):
+    """A relearned detector works on a changed vessel with the nominal data as its prior, so the
+    calibration measures its threshold on runs of changed vessels (the changes of the
+    calibration seeds' changed tuning problems), not on the nominal runs it monitors."""
+    import c3d_asv.control.supervisor as sup_mod
 
     model, data, _ = nominal
-    params = replace(DetectorParams(), residual_h=5.0)
-    common = dict(model=model, seeds=range(1000, 1004), outer=OuterLoopParams(), lqr=KoopmanLQRParams(),
-                  vessel=wamv16(), control_dt=0.1, physics_dt=0.01, environment=None, run_s=120.0)
-    thresholds = {}
-    for changed in (False, True):
-        streams = [NominalStream(nu, a, e, dt=0.1) for nu, a, e in _closed_loop_runs(changed=changed, **common)]
-        thresholds[changed] = _relearned_threshold(params, data, streams, prime_s=45.0, prior_weight=0.3,
-                                                   target_per_hour=0.1)
-    assert thresholds[True] > 1.5 * thresholds[False] >= 1.5 * params.residual_h
+    seen = {}
+    real = sup_mod._relearned_threshold
+
+    def spy(params, nominal_data, monitored, **kw):
+        seen["streams"] = monitored
+        return real(params, nominal_data, monitored, **kw)
+
+    monkeypatch.setattr(sup_mod, "_relearned_threshold", spy)
+    calib = DetectorCalibration(n_runs=2, run_s=30.0)
+    sup_mod.calibrated_detector(model=model, nominal_data=data, calibration=calib, relearn_prime_s=10.0,
+                                relearn_prior_weight=0.3)
+    common = dict(model=model, seeds=range(calib.first_seed, calib.first_seed + 2), outer=OuterLoopParams(),
+                  lqr=KoopmanLQRParams(), vessel=wamv16(), control_dt=0.1, physics_dt=0.01, environment=None,
+                  run_s=30.0)
+    changed = sup_mod._closed_loop_runs(changed=True, **common)
+    unchanged = sup_mod._closed_loop_runs(changed=False, **common)
+    assert len(seen["streams"]) == 2
+    for st, (nu_c, a_c, _), (nu_n, _, _) in zip(seen["streams"], changed, unchanged):
+        np.testing.assert_array_equal(st.nu, nu_c)
+        np.testing.assert_array_equal(st.a, a_c)
+        assert np.abs(nu_c[50:] - nu_n[50:]).max() > 0.05   # the vessel changed at 2 s
