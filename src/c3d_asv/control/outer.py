@@ -294,17 +294,7 @@ class OuterLoopParams:
         The near mode is left at ``d_bar + hysteresis`` only once the heading error to the goal
         heading is within this tolerance, rad (``inf``: distance only). While the vessel is
         still turning to the goal heading, the skid of the turn must not throw it back into
-        the far mode (which turns it away again, and a hull that skids or has a bent thruster
-        can go round and round the goal that way). Default 0.5 with ``exit_distance_max``
-        5 m, chosen on tuning problems (objective mean distance m + mean heading rad over the
-        paper's window; C3D nominal, nominal and changed problems, against ``inf`` / ``inf``):
-        1.800 -> 1.711 (seeds 1100-1131), 1.891 -> 1.857 (1200-1231), 1.567 -> 1.471
-        (1000-1031 with the launch-changed problems); the oracle 1.668 -> 1.578 and C3D
-        1.847 -> 1.845 (1100-1131); far-goal problems 1.735 -> 1.713. On the study
-        (seeds 0-9) it cost the oracle in the bent-thruster tests (motor_rudder 1.02 -> 1.40 m,
-        motor_rudder_load 1.29 -> 1.36 m), C3D 1.20 -> 1.30 and 1.18 -> 1.08 m; on the eleven
-        held-out files the summed objective went 19.64 -> 18.94 (C3D), 21.01 -> 20.72 (C3D
-        nominal), 16.92 -> 16.56 (oracle), mostly through the heading.
+        the far mode (which turns it away again).
     exit_distance_max : float
         ... but always at this distance, m (``inf``: never).
     skid_gain : float
@@ -361,8 +351,8 @@ class OuterLoopParams:
     slowdown_power: float = 4.0
     lateral_accel_max: float = 0.25
     reverse_within_m: float = 0.0
-    exit_heading_tol: float = 0.5
-    exit_distance_max: float = 5.0
+    exit_heading_tol: float = math.inf
+    exit_distance_max: float = math.inf
     near_line: str = "goal"
     skid_gain: float = 1.0
     skid_floor: float = 0.15
