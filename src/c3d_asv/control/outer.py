@@ -294,7 +294,16 @@ class OuterLoopParams:
         The near mode is left at ``d_bar + hysteresis`` only once the heading error to the goal
         heading is within this tolerance, rad (``inf``: distance only). While the vessel is
         still turning to the goal heading, the skid of the turn must not throw it back into
-        the far mode (which turns it away again).
+        the far mode (which turns it away again). Measured with 0.5 rad and
+        ``exit_distance_max`` 5 m against ``inf`` / ``inf`` (objective mean distance m + mean
+        heading rad over the paper's window): C3D nominal on tuning problems 1.800 -> 1.711
+        (seeds 1100-1131), 1.891 -> 1.857 (1200-1231), 1.567 -> 1.471 (1000-1031), the oracle
+        1.668 -> 1.578, C3D 1.847 -> 1.845; the eleven held-out files 19.64 -> 18.94 (C3D); but
+        the study's oracle got worse with the bent thruster (1.02 -> 1.40 m), and after a 5 s
+        velocity dropout while holding station the vessel, a few metres out and still turning,
+        stayed in the near mode, whose along-track law asked for full astern, and C3D's
+        tracking-error test alarmed without a change (``tests/test_reliability_sensors.py``).
+        Hence off by default.
     exit_distance_max : float
         ... but always at this distance, m (``inf``: never).
     skid_gain : float
