@@ -204,8 +204,17 @@ def training_key(*, vessel, training: NominalTraining, control_dt: float, physic
                "duration_s": training.duration_s,
                "seed": training.seed, "dkr": _jsonable(dkr), "excitation": _jsonable(rw),
                "control_dt": repr(float(control_dt)), "physics_dt": repr(float(physics_dt))}
-    text = json.dumps(payload, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:20]
+    return _digest(payload)
+
+
+def _digest(payload: dict) -> str:
+    """Hex digest of a JSON-able cache payload (its keys sorted)."""
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def _cache_file(name: str, cache_dir: str | os.PathLike | None) -> Path:
+    """``name`` in the cache folder (default :func:`default_cache_dir`)."""
+    return Path(cache_dir if cache_dir is not None else default_cache_dir()) / name
 
 
 def nominal_data(*, vessel, training: NominalTraining, control_dt: float = 0.1, physics_dt: float = 0.01):
@@ -249,7 +258,7 @@ def nominal_model(*, vessel, training: NominalTraining = NominalTraining(), cont
     dkr_params, _ = training.resolved(vessel=vessel, control_dt=control_dt)
     data = nominal_data(vessel=vessel, training=training, control_dt=control_dt, physics_dt=physics_dt)
     key = training_key(vessel=vessel, training=training, control_dt=control_dt, physics_dt=physics_dt)
-    path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"nominal-{key}.dkr"
+    path = _cache_file(f"nominal-{key}.dkr", cache_dir)
     if use_cache and path.is_file():
         try:
             return DeepKoopman.load(path), data
@@ -430,6 +439,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
 
     base = base if base is not None else DetectorParams()
     vessel = vessel if vessel is not None else wamv16()
+    seeds = range(calibration.first_seed, calibration.first_seed + calibration.n_runs)
     path = None
     if cache_key is not None:
         payload = {"format": _CACHE_FORMAT, "model": cache_key, "base": _jsonable(_detector_fields(base)),
@@ -438,10 +448,8 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                    "relearn": [relearn_prime_s, relearn_prior_weight],
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
                    # the monitored problems themselves, so the cache follows any change of them
-                   "cases": [repr(calibration_case(calibration.first_seed + i, environment=environment))
-                             for i in range(calibration.n_runs)]}
-        key = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
-        path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"detector-{key}.json"
+                   "cases": [repr(calibration_case(seed, environment=environment)) for seed in seeds]}
+        path = _cache_file(f"detector-{_digest(payload)}.json", cache_dir)
         if path.is_file():
             try:
                 fields_ = json.loads(path.read_text())
@@ -451,8 +459,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                 pass  # unreadable cache entry: recompute
     runs = dict(model=model, outer=outer, lqr=lqr, vessel=vessel, control_dt=control_dt, physics_dt=physics_dt,
                 environment=environment, run_s=calibration.run_s)
-    monitored = [NominalStream(nu, a, err, dt=control_dt) for nu, a, err in _closed_loop_runs(
-        seeds=range(calibration.first_seed, calibration.first_seed + calibration.n_runs), **runs)]
+    monitored = [NominalStream(nu, a, err, dt=control_dt) for nu, a, err in _closed_loop_runs(seeds=seeds, **runs)]
     closed = detector_prime_data(model=model, calibration=calibration, outer=outer, lqr=lqr, vessel=vessel,
                                  control_dt=control_dt, physics_dt=physics_dt, cache_dir=cache_dir,
                                  cache_key=cache_key, environment=environment)
@@ -466,8 +473,8 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     if relearn_prime_s is not None:
         # a relearned detector describes a *changed* vessel (with the nominal data as its prior):
         # its threshold comes from runs of changed vessels, relearned the same way
-        changed = [NominalStream(nu, a, err, dt=control_dt) for nu, a, err in _closed_loop_runs(
-            seeds=range(calibration.first_seed, calibration.first_seed + calibration.n_runs), changed=True, **runs)]
+        changed = [NominalStream(nu, a, err, dt=control_dt)
+                   for nu, a, err in _closed_loop_runs(seeds=seeds, changed=True, **runs)]
         params = replace(params, residual_h_relearned=_relearned_threshold(
             params, nominal_data, changed, prime_s=float(relearn_prime_s), prior_weight=float(relearn_prior_weight),
             target_per_hour=calibration.false_alarms_per_hour))
@@ -535,8 +542,7 @@ def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCal
                    "outer": _jsonable(outer), "lqr": _jsonable(lqr), "run_s": repr(calibration.run_s),
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
                    "cases": [repr(calibration_case(seed, environment=environment)) for seed in seeds]}
-        key = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
-        path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / f"detector-prime-{key}.npz"
+        path = _cache_file(f"detector-prime-{_digest(payload)}.npz", cache_dir)
         if path.is_file():
             try:
                 return TransitionSet.load(path)
@@ -544,13 +550,8 @@ def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCal
                 pass  # unreadable cache entry: recompute
     runs = _closed_loop_runs(model=model, seeds=seeds, outer=outer, lqr=lqr, vessel=vessel, control_dt=control_dt,
                              physics_dt=physics_dt, environment=environment, run_s=calibration.run_s)
-    sets = []
-    for i, (nu, a, _) in enumerate(runs):
-        t = np.arange(a.shape[0] + 1) * control_dt
-        part = TransitionSet.from_trajectory(t=t, nu=nu, a=a)
-        sets.append(TransitionSet(t=part.t, nu=part.nu, a=part.a, nu_next=part.nu_next,
-                                  episode=np.full(len(part), i, dtype=np.int64)))
-    data = TransitionSet.concat(sets)
+    data = TransitionSet.concat([TransitionSet.from_trajectory(t=np.arange(a.shape[0] + 1) * control_dt, nu=nu, a=a,
+                                                               episode=i) for i, (nu, a, _) in enumerate(runs)])
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         data.save(path)

@@ -76,15 +76,21 @@ class TuningCase:
     manual_retrain_s: tuple[float, ...] = ()
 
 
+def _goal_and_start(rng: np.random.Generator, lo: float, hi: float) -> tuple[tuple, tuple]:
+    """A goal ``lo``-``hi`` m from the origin in a random direction with a random heading, and a
+    start at the origin with a random heading (m, m, rad); draws in that order."""
+    bearing = rng.uniform(-math.pi, math.pi)
+    dist = rng.uniform(lo, hi)
+    goal = (dist * math.cos(bearing), dist * math.sin(bearing), rng.uniform(-math.pi, math.pi))
+    return goal, (0.0, 0.0, rng.uniform(-math.pi, math.pi))
+
+
 def tuning_case(seed: int) -> TuningCase:
     """The random problem of a tuning seed (``seed >= FIRST_TUNING_SEED``)."""
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < FIRST_TUNING_SEED:
         raise ScenarioError(f"tuning seed: must be an integer >= {FIRST_TUNING_SEED}, got {seed!r}")
     rng = np.random.default_rng(seed)
-    bearing = rng.uniform(-math.pi, math.pi)
-    dist = rng.uniform(8.0, 25.0)
-    goal = (dist * math.cos(bearing), dist * math.sin(bearing), rng.uniform(-math.pi, math.pi))
-    initial = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
+    goal, initial = _goal_and_start(rng, 8.0, 25.0)
     wind = Wind(speed_mps=rng.uniform(0.0, TUNING_WIND_MAX_MPS), direction_deg=rng.uniform(-180.0, 180.0))
     return TuningCase(seed, goal, initial, Environment(wind=wind))
 
@@ -103,10 +109,7 @@ def far_tuning_case(seed: int) -> TuningCase:
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < FIRST_TUNING_SEED:
         raise ScenarioError(f"tuning seed: must be an integer >= {FIRST_TUNING_SEED}, got {seed!r}")
     rng = np.random.default_rng(seed)
-    bearing = rng.uniform(-math.pi, math.pi)
-    dist = rng.uniform(*FAR_GOAL_RANGE_M)
-    goal = (dist * math.cos(bearing), dist * math.sin(bearing), rng.uniform(-math.pi, math.pi))
-    initial = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
+    goal, initial = _goal_and_start(rng, *FAR_GOAL_RANGE_M)
     wind_dir = rng.uniform(-180.0, 180.0)
     wind = Wind(speed_mps=rng.uniform(0.0, TUNING_WIND_MAX_MPS), direction_deg=wind_dir)
     waves = WaveDrift(enabled=True, amplitude_m=rng.uniform(0.0, FAR_WAVE_MAX_M),

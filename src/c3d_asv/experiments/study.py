@@ -173,13 +173,13 @@ class StudyConfig:
             raise C3DInputError(f"study: duration_s must be a finite number > 0, got {self.duration_s!r}")
         if not _factory_path(self.controller_factory):
             raise C3DInputError("study: controller_factory must be 'package.module:function'")
-        names = [pair[0] if isinstance(pair, tuple) and len(pair) == 2 else None for pair in self.controller_factories]
-        for pair, name in zip(self.controller_factories, names):
-            if name is None or not isinstance(name, str) or not _factory_path(pair[1]):
+        for pair in self.controller_factories:
+            if not (isinstance(pair, tuple) and len(pair) == 2 and isinstance(pair[0], str) and _factory_path(pair[1])):
                 raise C3DInputError(f"study: controller_factories: expected (name, 'package.module:function') "
                                     f"pairs, got {pair!r}")
-            if name not in self.controllers:
-                raise C3DInputError(f"study: controller_factories: {name!r} is not one of the study's controllers")
+            if pair[0] not in self.controllers:
+                raise C3DInputError(f"study: controller_factories: {pair[0]!r} is not one of the study's controllers")
+        names = [name for name, _ in self.controller_factories]
         if len(set(names)) != len(names):
             raise C3DInputError("study: controller_factories: a controller is named twice")
 
@@ -360,13 +360,20 @@ def resolve_factory(path: str) -> Callable[..., Any]:
     """
     fn = _FACTORIES.get(path)
     if fn is None:
-        module, _, attr = path.partition(":")
-        try:
-            fn = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as exc:
-            raise C3DInputError(f"controller factory {path!r}: cannot import ({exc})") from None
+        attr = path.partition(":")[2]
+        fn = getattr(_factory_module(path), attr, None)
+        if fn is None:
+            raise C3DInputError(f"controller factory {path!r}: cannot import (no {attr!r} in its module)")
         _FACTORIES[path] = fn
     return fn
+
+
+def _factory_module(path: str):
+    """The module of a factory ``"package.module:function"``."""
+    try:
+        return importlib.import_module(path.partition(":")[0])
+    except ImportError as exc:
+        raise C3DInputError(f"controller factory {path!r}: cannot import ({exc})") from None
 
 
 def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: bool = False,
@@ -613,15 +620,11 @@ def run_study(
 
 
 def _prepare(config: StudyConfig, *, scenarios: Sequence[Scenario], controllers: Sequence[str]) -> None:
-    by_module: dict[str, list[str]] = {}
+    by_module: dict[str, list[str]] = {}   # each factory module's controllers
     for ctrl in controllers:
         by_module.setdefault(config.factory_of(ctrl).partition(":")[0], []).append(ctrl)
-    for name, ctrls in by_module.items():
-        try:
-            module = importlib.import_module(name)
-        except ImportError as exc:
-            raise C3DInputError(f"controller factory module {name!r}: cannot import ({exc})") from None
-        hook = getattr(module, "prepare", None)
+    for ctrls in by_module.values():
+        hook = getattr(_factory_module(config.factory_of(ctrls[0])), "prepare", None)
         if hook is not None:
             hook(tuple(ctrls), scenarios=tuple(scenarios), quick=config.quick)
 
