@@ -431,3 +431,33 @@ def test_relearned_threshold_is_measured_on_changed_vessels(nominal, monkeypatch
         np.testing.assert_array_equal(st.nu, nu_c)
         np.testing.assert_array_equal(st.a, a_c)
         assert np.abs(nu_c[50:] - nu_n[50:]).max() > 0.05   # the vessel changed at 2 s
+
+
+def test_bumpless_transfer_keeps_the_thrusters_steady_at_the_excitations_end(nominal):
+    """Under way toward a far goal, a manual retrain: with the zero-integrator restart the first
+    command after the excitation brakes the vessel; with bumpless transfer the command continues
+    and the vessel keeps its speed (closed loop on the simulator)."""
+    model, data, _ = nominal
+    out = {}
+    for bumpless in (False, True):
+        sup = replace(FAST_SUP, excitation_mode="dither", excitation_s=10.0, bumpless_transfer=bumpless)
+        ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=sup)
+        sim = Simulator()
+        obs = sim.reset(seed=4, initial_pose=(0.0, 0.0, 0.0))
+        ctl.reset(goal=(60.0, 0.0, 0.0))
+        cmds, speeds, states = [], [], []
+        for k in range(260):
+            if k == 100:
+                ctl.trigger_retrain(reason="test")
+            a = ctl.command(obs)
+            cmds.append(a.copy())
+            states.append(ctl.state)
+            obs = sim.step(a)
+            speeds.append(sim.truth.nu[0])
+        ctl.close()
+        end = next(k for k in range(1, len(states)) if states[k - 1] == EXCITING and states[k] != EXCITING)
+        jump = float(np.abs(cmds[end] - cmds[end - 1]).max())
+        drop = float(speeds[end - 1] - min(speeds[end:end + 15]))
+        out[bumpless] = (jump, drop)
+    assert out[False][0] > 0.3 and out[False][1] > 0.15
+    assert out[True][0] < 0.05 and out[True][1] < 0.5 * out[False][1]

@@ -264,3 +264,14 @@ def test_lqr_with_identity_map_equals_lqr_without():
     for _ in range(40):
         nu, ref = rng.normal(0, 0.5, 3), rng.normal(0, 1.0, 2)
         np.testing.assert_allclose(l1.step(nu=nu, nu_ref=ref), l2.step(nu=nu, nu_ref=ref), atol=1e-12)
+
+
+def test_bumpless_restart_on_a_mapped_model_works_in_the_virtual_input():
+    model = _MappedModel([[-0.4, 0.0, 1.6], [-0.6, 0.0, 1.4]])
+    lqr = KoopmanLQR(model=model, params=KoopmanLQRParams())
+    last = np.array([0.3, -0.2])
+    lqr.reset(command=last)
+    np.testing.assert_allclose(lqr.step(nu=np.array([0.2, 0.0, 0.01]), nu_ref=np.array([0.2, 0.0])),
+                               last, atol=1e-9)
+    with pytest.raises(C3DInputError, match="command"):
+        lqr.reset(command=np.array([np.nan, 0.0]))

@@ -295,3 +295,31 @@ def test_shape_and_parameter_validation():
         KoopmanLQRParams(anti_windup="clamp")
     full = KoopmanLQRParams(q=((2.0, 0.1, 0.0), (0.1, 1.0, 0.0), (0.0, 0.0, 3.0)))
     assert full.matrices()[1][0, 1] == 0.1
+
+
+def test_bumpless_restart_continues_the_last_command_and_still_tracks():
+    """reset(command=a): the first command after the restart is a (a plain reset jumps), and the
+    loop still converges to the reference with zero steady-state error."""
+    A, B, C = _vessel_like()
+    plant = _Plant(A, B, C)
+    lqr = KoopmanLQR(model=_StateModel(plant), params=KoopmanLQRParams())
+    ref = np.array([0.4, 0.05])
+    for _ in range(150):
+        a = lqr.step(nu=plant.nu(), nu_ref=ref)
+        plant.step(a)
+    last = a.copy()
+    assert np.abs(last).max() > 0.1                  # a cruise command, away from zero
+
+    plain = KoopmanLQR(model=_StateModel(plant), params=KoopmanLQRParams())
+    plain.reset()
+    jump = plain.step(nu=plant.nu(), nu_ref=ref) - last
+    assert np.abs(jump).max() > 0.05                  # the zero integrator drops the command
+
+    lqr.reset(command=last)
+    first = lqr.step(nu=plant.nu(), nu_ref=ref)
+    np.testing.assert_allclose(first, last, atol=1e-9)
+    plant.step(first)
+    for _ in range(300):
+        plant.step(lqr.step(nu=plant.nu(), nu_ref=ref))
+    np.testing.assert_allclose(C_I @ plant.nu(), ref, atol=1e-4)
+

@@ -233,3 +233,9 @@ def test_run_command_takes_a_users_own_controller(tmp_path, capsys):
     assert main(["run", "nominal", "--controller", "no_such_module:f", "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no_such_module" in err[0]
+    # the options of the built-in controllers do not silently vanish with one's own
+    assert main(["run", "nominal", "--controller", "study_support:own_factory", "--velocity-lowpass", "0.14",
+                 "--out", str(tmp_path / "lowpass")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--velocity-lowpass" in err[0]
+    assert not (tmp_path / "lowpass").exists()

@@ -168,6 +168,7 @@ class CascadeController:
         self._tracking_error = 0.0
         k = int(getattr(self.inner.model, "input_delay_steps", 0) or 0)
         self._history = np.zeros((k, 2))  # the last k commands sent, oldest first
+        self._last_command = np.zeros(2)
         self._status = {"u_ref": 0.0, "r_ref": 0.0, "u_err": 0.0, "r_err": 0.0,
                         "tracking_error": 0.0, "mode": "idle", "d_g": float("nan")}
 
@@ -214,9 +215,10 @@ class CascadeController:
         supervisor's excitation) records it here, with ``replace_last`` if it overrides the
         command the cascade just returned.
         """
+        a = np.asarray(a, dtype=float).reshape(2)
+        self._last_command = a.copy()
         if self._history.shape[0] == 0:
             return
-        a = np.asarray(a, dtype=float).reshape(2)
         if not replace_last:
             self._history[:-1] = self._history[1:]
         self._history[-1] = a
@@ -255,6 +257,22 @@ class CascadeController:
             self._nu_f = self._nu_f + (1.0 - math.exp(-dt / tau)) * (nu - self._nu_f)
         self._nu_f_t = t
         return self._nu_f
+
+    def restart_inner(self, *, bumpless: bool = False) -> None:
+        """Restart the inner loop (its integrator was built on a vessel or model no longer in use).
+
+        Parameters
+        ----------
+        bumpless : bool
+            Start from the command last sent (:meth:`KoopmanLQR.reset` with ``command``): the
+            thrusters do not jump. False: the integrator restarts at zero.
+        """
+        self.inner.reset(command=self._last_command if bumpless else None)
+
+    @property
+    def last_command(self) -> np.ndarray:
+        """The command last sent to the thrusters (zeros before the first), in [-1, 1]."""
+        return self._last_command.copy()
 
     def resume_if_failsafe(self, t: float) -> None:
         """Leave the failsafe (event ``"resume"``, integrator zeroed) if it is active."""

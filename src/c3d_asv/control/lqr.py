@@ -31,6 +31,13 @@ Choices (documented here because the paper leaves them open):
   of the origin. The integrator supplies the steady command for any constant reference
   (zero steady-state error whenever the closed loop is stable), so a lifting with a
   non-zero :math:`g(0)` or a thrust-curve offset is absorbed by :math:`i`.
+- *Bumpless restart* (beyond the paper; :meth:`KoopmanLQR.reset` with ``command``). After a
+  reset the integrator is zero, so the first command is the state feedback
+  :math:`-K_z z` alone, which brakes a vessel under way. Given the command last sent, the
+  next step instead solves :math:`K_i i = -(w + K_z z + K_w w)` for the integrator (w the
+  virtual input of that command, also taken as the previous input of the command-rate term)
+  (least squares, then clamped), so that its command is that command again and the
+  integrator evolves from there.
 - *Static input map.* If the model has ``input_inverse`` (a Hammerstein model
   :math:`z_{k+1} = A z_k + B h(a_k)`, e.g. the DKR with a learned monotone input map), the
   LQR plans in the virtual input :math:`w = h(a)`: :math:`w` is saturated to
@@ -371,6 +378,7 @@ class KoopmanLQR:
         self.integrator = np.zeros(2)
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
+        self._bumpless: np.ndarray | None = None
         self._bundle: tuple | None = None
         self.set_model(model)
 
@@ -418,11 +426,31 @@ class KoopmanLQR:
         """Riccati solution."""
         return self._bundle[2]
 
-    def reset(self) -> None:
-        """Zero the integrator (``i_0 = 0``) and the remembered previous input."""
+    def reset(self, *, command: np.ndarray | None = None) -> None:
+        """Restart the loop: zero the integrator (``i_0 = 0``) and the remembered previous input.
+
+        Parameters
+        ----------
+        command : numpy.ndarray (2,), optional
+            The command last sent to the thrusters, in [-1, 1] (bumpless transfer, beyond the
+            paper; module notes). The next :meth:`step` then sets the integrator so that its
+            command equals this one (before the integrator update), and the previous input of
+            the command-rate weight is this command: the restart does not jump the thrusters.
+            ``None``: the integrator starts at zero, the paper's :math:`i_0 = 0`.
+        """
         self.integrator = np.zeros(2)
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
+        self._bumpless = None
+        if command is not None:
+            a = np.asarray(command, dtype=float).reshape(-1)
+            if a.shape != (2,) or not np.all(np.isfinite(a)):
+                raise C3DInputError(f"command: need two finite numbers, got {command!r}")
+            a = np.clip(a, self._lo, self._hi)
+            input_map = getattr(self._bundle[0], "input_map", None) if self._bundle[7] is not None else None
+            w = np.asarray(input_map(a), dtype=float).reshape(2) if input_map is not None else a
+            self._w_prev = w
+            self._bumpless = w
 
     # -- control ------------------------------------------------------------------------
     def step(self, *, nu: np.ndarray, nu_ref: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
@@ -446,6 +474,9 @@ class KoopmanLQR:
         model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse, Kw = self._bundle
         if z is None:
             z = model.lift(nu)
+        if self._bumpless is not None:
+            self.integrator = self._bumpless_integrator(Ki, Kz, Kw, z, self._bumpless)
+            self._bumpless = None
         i = self.integrator
         a_raw = -(Ki @ i) - (Kz @ z)
         if Kw is not None:
@@ -465,3 +496,16 @@ class KoopmanLQR:
         self.integrator = i_new
         self.last_unsaturated = a_raw
         return a if inverse is None else np.asarray(inverse(a), dtype=float)
+
+    def _bumpless_integrator(self, Ki, Kz, Kw, z, w) -> np.ndarray:
+        """The integrator state for which :math:`-K_i i - K_z z - K_w w_{k-1} = w` (least
+        squares if :math:`K_i` is singular), clamped to ``integrator_limit``."""
+        rhs = -(np.asarray(w, dtype=float) + Kz @ z)
+        if Kw is not None:
+            rhs = rhs - Kw @ self._w_prev
+        i, *_ = np.linalg.lstsq(Ki, rhs, rcond=None)
+        if not np.all(np.isfinite(i)):
+            return np.zeros(2)
+        if self._limit < math.inf:
+            i = np.minimum(np.maximum(i, -self._limit), self._limit)
+        return i

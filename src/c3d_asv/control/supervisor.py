@@ -710,6 +710,22 @@ class SupervisorParams:
         problems (seeds 2100-2107, :func:`~c3d_asv.control.tuning.changed_tuning_case`) it
         gave a mean distance error of 1.73 m and VRX score 3.40 against 2.70 m and 12.83 with
         the plain random walk.
+    bumpless_transfer : bool
+        Restart the inner loop at the excitation's end and at a model swap from the command
+        last sent (:meth:`~c3d_asv.control.cascade.CascadeController.restart_inner`), instead of
+        from a zero integrator (Algorithm 1's reset). Without it the first command after the
+        restart is the state feedback alone, which brakes a vessel under way: measured on the
+        built-in changed tests at seeds 1000-1004 (15 runs), the command jumped by 1.35 (median;
+        at most 1.75 of the range 2) at the excitation's end and the surge speed fell by
+        0.36 m/s within 1.5 s; at a swap the jump was 1.60. With it both jumps are 0 and the
+        speed falls by 0.01 m/s. Accuracy on changed tuning problems (seeds 1000-1047, objective
+        m + rad over the paper's window) was equal within the noise: 1.643 / 40.3 deg -> 1.678 /
+        41.5 deg (changed, paired difference +0.057 +- 0.064), 0.936 / 19.7 -> 0.940 / 19.8
+        (launch-changed, +0.006 +- 0.037); in the study (seeds 0-9) C3D's summed error rose from
+        6.69 to 6.96 m (``motor`` 1.09 -> 0.97 m, ``motor_rudder`` 1.20 -> 1.29,
+        ``motor_rudder_load`` 1.18 -> 1.28, ``real_motor_trim_sandbag`` 0.38 -> 0.52): the braking
+        restart makes a slower arrival, which the paper's score window rewards. Off by default;
+        turn it on where thruster jolts matter more than that.
     detector : DetectorParams or None
         Change point detector settings (``None``: defaults).
     """
@@ -732,6 +748,7 @@ class SupervisorParams:
     prior_weights: tuple[float, ...] = (0.1, 0.3, 1.0)
     validate: bool = True
     excitation_mode: str = "dither"
+    bumpless_transfer: bool = False
     detector: Any = None
 
     def __post_init__(self) -> None:
@@ -763,7 +780,7 @@ class SupervisorParams:
             raise ScenarioError(f"supervisor.prior_weights: must be a non-empty tuple of numbers >= 0, got {pw!r}")
         if self.adaptation not in ("refit", "retrain", "both"):
             raise ScenarioError(f"supervisor.adaptation: must be 'refit', 'retrain' or 'both', got {self.adaptation!r}")
-        for name in ("deterministic", "validate"):
+        for name in ("deterministic", "validate", "bumpless_transfer"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"supervisor.{name}: must be true or false")
         if self.excitation_mode not in ("random_walk", "dither"):
@@ -989,7 +1006,7 @@ class C3DSupervisor:
             self._event(t, "excitation_end", {"samples": self._n_recorded()})
             self._exc_data = self._recorded_data()
             self._start_retrain(t, self._exc_data)
-            self.cascade.inner.reset()
+            self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
             self.cascade.outer.reset()
 
         if self.state == EXCITING:
@@ -1261,7 +1278,7 @@ class C3DSupervisor:
             if ok:
                 self._dkr = res["model"]
                 self._version = job.version
-                self.cascade.inner.reset()
+                self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
             else:
                 accepted, reason = False, "no stabilising LQR"
         self._event(t, "retrain_done", {

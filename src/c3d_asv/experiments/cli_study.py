@@ -19,6 +19,7 @@ from pathlib import Path
 
 from c3d_asv.cli_types import (named_factory, names, nonnegative_float, nonnegative_int, positive_float, positive_int,
                                seed, seed_list)
+from c3d_asv.errors import ScenarioError
 
 __all__ = ["register"]
 
@@ -36,6 +37,10 @@ def _run(args: argparse.Namespace) -> int:
     plant = scenario.make_plant()
     if ":" in args.controller:  # a user's own controller, MODULE:FUNCTION as for reproduce --add-controller
         from c3d_asv.experiments.study import resolve_factory
+
+        if args.detector_weather is not None or args.velocity_lowpass:
+            raise ScenarioError("--detector-weather and --velocity-lowpass: apply to the built-in controllers "
+                                "only; set them in your controller factory")
 
         controller = resolve_factory(args.controller)(args.controller.partition(":")[2], scenario=scenario,
                                                       plant=plant, seed=args.seed, quick=False)
