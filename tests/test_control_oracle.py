@@ -161,3 +161,27 @@ def test_a_far_goal_is_reached_across_a_strong_wave_drift():
                 break
     assert reached["everywhere"] is None
     assert reached["near"] is not None and reached["near"] < 250.0
+
+
+def test_projected_anti_windup_holds_station_better_with_a_dead_motor():
+    """Closed loop on the simulator: the port motor dies (0 %) while the oracle keeps station in
+    a breeze. The conditional rule stalls the working motor whenever the dead one is saturated;
+    the projected rule lets it keep position."""
+    from c3d_asv.control.lqr import KoopmanLQRParams
+
+    goal = (10.0, 5.0, np.radians(20.0))
+    for seed in (21, 23):
+        held = {}
+        for rule in ("conditional", "projected"):
+            sim = Simulator(environment=Environment(wind=Wind(speed_mps=1.5, direction_deg=200.0)),
+                            changes=(MotorEfficiency(time_s=40.0, side="port", factor=0.0),))
+            ctl = OracleController(plant=sim, lqr=KoopmanLQRParams(anti_windup=rule))
+            obs = sim.reset(seed=seed, initial_pose=(0.0, 0.0, 0.0))
+            ctl.reset(goal=goal)
+            dist = []
+            for k in range(1400):
+                obs = sim.step(ctl.command(obs))
+                if k >= 800:
+                    dist.append(np.hypot(sim.truth.eta[0] - goal[0], sim.truth.eta[1] - goal[1]))
+            held[rule] = float(np.mean(dist))
+        assert held["projected"] < 0.8 * held["conditional"], (seed, held)

@@ -224,6 +224,36 @@ def test_conditional_integration_limits_windup():
     assert abs(final_none - 0.5) > abs(final_cond - 0.5)
 
 
+def test_projected_integration_keeps_integrating_the_unsaturated_channel():
+    """A dead port motor under a model that thinks it works: the port command saturates. The
+    conditional rule then stops integrating whenever the increment would push port further,
+    and the starboard command stalls with it; the projected rule keeps the part of the
+    increment that leaves the port command as it is, so starboard does what it can."""
+    A, B, C = _vessel_like()
+    dead = B.copy()
+    dead[:, 0] = 0.0
+    ref = np.array([0.3, 0.0])
+    out = {}
+    for rule in ("conditional", "projected"):
+        plant = _Plant(A, dead, C)
+        # the model has both motors; the plant's full state is passed as the lifted state
+        lqr = KoopmanLQR(model=LinearLiftedModel(A=A, B=B, C=C), params=KoopmanLQRParams(anti_windup=rule))
+        ki_port = lqr.K[0, :2]
+        port_push = []
+        for k in range(600):
+            i_before = lqr.integrator.copy()
+            a = lqr.step(nu=plant.nu(), nu_ref=ref, z=plant.x.copy())
+            plant.step(a)
+            if lqr.last_unsaturated[0] > 1.0:
+                port_push.append(float(-ki_port @ (lqr.integrator - i_before)))
+        out[rule] = (C_I @ plant.nu(), a, np.array(port_push))
+    (nu_c, a_c, _), (nu_p, a_p, push_p) = out["conditional"], out["projected"]
+    assert a_c[0] == pytest.approx(1.0) and a_p[0] == pytest.approx(1.0)   # port saturated
+    assert len(push_p) > 500 and np.all(push_p < 1e-9)       # never pushed further into saturation
+    assert nu_c[0] < 0.6 * ref[0]                               # conditional: stalls at half speed
+    assert nu_p[0] > 0.9 * ref[0]                               # projected: starboard alone gets there
+
+
 def test_integrator_clamp():
     A, B, C = _vessel_like()
     plant = _Plant(A, B, C)

@@ -26,7 +26,9 @@ Choices (documented here because the paper leaves them open):
   integrator increment is skipped if it would drive that channel further into saturation
   (its effect on the command, :math:`-K_i\\,\\Delta i`, has the sign of the violated limit).
   The integrator is also clamped to ``±integrator_limit`` per channel. ``anti_windup="none"``
-  integrates unconditionally (the paper's literal law).
+  integrates unconditionally (the paper's literal law); ``"projected"`` drops only the part
+  of the increment that pushes the saturated channel (for a dead motor; off by default, see
+  :class:`KoopmanLQRParams`).
 - *Equilibrium.* The lifted model is used as learned: no reference feedforward and no shift
   of the origin. The integrator supplies the steady command for any constant reference
   (zero steady-state error whenever the closed loop is stable), so a lifting with a
@@ -168,8 +170,19 @@ class KoopmanLQRParams:
         positive semi-definite (zero: the paper's cost; module notes).
     a_min, a_max : float
         Command saturation (the thruster range is [-1, 1]).
-    anti_windup : {"conditional", "none"}
-        Integrator handling while saturated (see the module notes).
+    anti_windup : {"conditional", "projected", "none"}
+        Integrator handling while saturated (see the module notes). ``"projected"``: when
+        one channel is saturated and the increment would push it further, only that part of
+        the increment is dropped (the increment is projected onto the null space of that
+        channel's row of :math:`K_i`), so the other thruster keeps integrating; with both
+        channels pushed further nothing is integrated. Measured with a dead port motor (0 %
+        at 60 s while holding station in a 1.5 m/s breeze, seeds 0-5; last 60 s of the run):
+        C3D nominal 1.34 m / 8.8 deg -> 0.58 m / 17.8 deg, the oracle 1.07 / 13.3 -> 0.63 /
+        17.9, C3D 1.52 / 19.3 -> 0.78 / 20.2 (the working motor keeps position at the cost of
+        heading, where the conditional rule stalls it with the dead one). But on the tuning
+        problems (seeds 1000-1047, C3D nominal, objective m + rad over the paper's window)
+        1.723 -> 1.922 (nominal 0.94 -> 1.01 m, changed 1.53 -> 1.70 m): a thruster saturated
+        for a moment in a turn lets the other wind up. Hence ``"conditional"`` by default.
     integrator_limit : float
         Clamp on each integrator state (units of the integrated error, m/s and rad/s summed
         per control period); ``inf`` disables it.
@@ -225,8 +238,9 @@ class KoopmanLQRParams:
             raise ScenarioError(f"lqr.integrator_limit: must be > 0, got {self.integrator_limit!r}")
         if not (0.0 <= self.stability_margin < 1.0):
             raise ScenarioError(f"lqr.stability_margin: must be in [0, 1), got {self.stability_margin!r}")
-        if self.anti_windup not in ("conditional", "none"):
-            raise ScenarioError(f"lqr.anti_windup: must be 'conditional' or 'none', got {self.anti_windup!r}")
+        if self.anti_windup not in ("conditional", "projected", "none"):
+            raise ScenarioError(f"lqr.anti_windup: must be 'conditional', 'projected' or 'none', "
+                                f"got {self.anti_windup!r}")
 
     def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Q_i, Q, R)`` as arrays."""
@@ -374,7 +388,8 @@ class KoopmanLQR:
         self._lo = float(params.a_min)
         self._hi = float(params.a_max)
         self._limit = float(params.integrator_limit)
-        self._conditional = params.anti_windup == "conditional"
+        self._conditional = params.anti_windup in ("conditional", "projected")
+        self._projected = params.anti_windup == "projected"
         self.integrator = np.zeros(2)
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
@@ -488,8 +503,15 @@ class KoopmanLQR:
         if self._conditional and (r0 > hi0 or r1 > hi1 or r0 < lo0 or r1 < lo1):
             push = -(Ki @ e)
             p0, p1 = float(push[0]), float(push[1])
-            if (r0 > hi0 and p0 > 0.0) or (r1 > hi1 and p1 > 0.0) or (r0 < lo0 and p0 < 0.0) or (r1 < lo1 and p1 < 0.0):
+            v0 = (r0 > hi0 and p0 > 0.0) or (r0 < lo0 and p0 < 0.0)
+            v1 = (r1 > hi1 and p1 > 0.0) or (r1 < lo1 and p1 < 0.0)
+            if v0 and v1 or (v0 or v1) and not self._projected:
                 e = np.zeros(2)
+            elif v0 or v1:
+                # keep the part of the increment that leaves the saturated channel's command as it is
+                row = Ki[0 if v0 else 1]
+                nn = float(row @ row)
+                e = e - row * (float(row @ e) / nn) if nn > 0.0 else np.zeros(2)
         i_new = i + e
         if self._limit < math.inf:
             i_new = np.minimum(np.maximum(i_new, -self._limit), self._limit)
