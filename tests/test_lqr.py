@@ -254,6 +254,36 @@ def test_projected_integration_keeps_integrating_the_unsaturated_channel():
     assert nu_p[0] > 0.9 * ref[0]                               # projected: starboard alone gets there
 
 
+def test_projection_waits_for_a_persistently_saturated_channel():
+    """Saturated for fewer than projection_after_steps periods in a row, "projected" integrates
+    exactly as "conditional" (a thruster saturated for a moment in a turn); after that it
+    projects."""
+    A, B, C = _vessel_like()
+    dead = B.copy()
+    dead[:, 0] = 0.0
+    runs = {}
+    for name, params in (("conditional", KoopmanLQRParams(anti_windup="conditional")),
+                         ("projected", KoopmanLQRParams(anti_windup="projected", projection_after_steps=40))):
+        plant = _Plant(A, dead, C)
+        lqr = KoopmanLQR(model=LinearLiftedModel(A=A, B=B, C=C), params=params)
+        ints, sat = [], []
+        for _ in range(200):
+            a = lqr.step(nu=plant.nu(), nu_ref=np.array([0.3, 0.0]), z=plant.x.copy())
+            plant.step(a)
+            ints.append(lqr.integrator.copy())
+            sat.append(lqr.last_unsaturated[0] > 1.0)
+        runs[name] = (np.array(ints), np.array(sat))
+    (i_c, sat_c), (i_p, _) = runs["conditional"], runs["projected"]
+    # the first step at which the port channel has been saturated for 40 periods in a row
+    runs_of = np.array([sat_c[max(0, k - 39):k + 1].all() and k >= 39 for k in range(len(sat_c))])
+    k40 = int(np.argmax(runs_of))
+    assert runs_of.any() and k40 > 45              # it saturated earlier, but not for long
+    np.testing.assert_array_equal(i_p[:k40], i_c[:k40])
+    assert np.abs(i_p[-1] - i_c[-1]).max() > 0.1
+    with pytest.raises(ScenarioError, match="projection_after_steps"):
+        KoopmanLQRParams(projection_after_steps=-1)
+
+
 def test_integrator_clamp():
     A, B, C = _vessel_like()
     plant = _Plant(A, B, C)

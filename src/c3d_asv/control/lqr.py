@@ -26,8 +26,9 @@ Choices (documented here because the paper leaves them open):
   integrator increment is skipped if it would drive that channel further into saturation
   (its effect on the command, :math:`-K_i\\,\\Delta i`, has the sign of the violated limit).
   The integrator is also clamped to ``±integrator_limit`` per channel. ``anti_windup="none"``
-  integrates unconditionally (the paper's literal law); ``"projected"`` drops only the part
-  of the increment that pushes the saturated channel (for a dead motor; off by default, see
+  integrates unconditionally (the paper's literal law); ``"projected"`` (default) drops, once a
+  channel has been saturated for ``projection_after_steps`` periods, only the part of the
+  increment that pushes it (a dead motor must not stall the working one; see
   :class:`KoopmanLQRParams`).
 - *Equilibrium.* The lifted model is used as learned: no reference feedforward and no shift
   of the origin. The integrator supplies the steady command for any constant reference
@@ -170,19 +171,29 @@ class KoopmanLQRParams:
         positive semi-definite (zero: the paper's cost; module notes).
     a_min, a_max : float
         Command saturation (the thruster range is [-1, 1]).
-    anti_windup : {"conditional", "projected", "none"}
-        Integrator handling while saturated (see the module notes). ``"projected"``: when
-        one channel is saturated and the increment would push it further, only that part of
-        the increment is dropped (the increment is projected onto the null space of that
-        channel's row of :math:`K_i`), so the other thruster keeps integrating; with both
-        channels pushed further nothing is integrated. Measured with a dead port motor (0 %
-        at 60 s while holding station in a 1.5 m/s breeze, seeds 0-5; last 60 s of the run):
-        C3D nominal 1.34 m / 8.8 deg -> 0.58 m / 17.8 deg, the oracle 1.07 / 13.3 -> 0.63 /
-        17.9, C3D 1.52 / 19.3 -> 0.78 / 20.2 (the working motor keeps position at the cost of
-        heading, where the conditional rule stalls it with the dead one). But on the tuning
-        problems (seeds 1000-1047, C3D nominal, objective m + rad over the paper's window)
-        1.723 -> 1.922 (nominal 0.94 -> 1.01 m, changed 1.53 -> 1.70 m): a thruster saturated
-        for a moment in a turn lets the other wind up. Hence ``"conditional"`` by default.
+    anti_windup : {"projected", "conditional", "none"}
+        Integrator handling while saturated (see the module notes). ``"conditional"``: while a
+        channel is saturated, an increment that would push it further is dropped whole.
+        ``"projected"`` (default): the same, except once a channel has been saturated for
+        ``projection_after_steps`` periods in a row: then only the part of the increment that
+        pushes that channel is dropped (the increment is projected onto the null space of its
+        row of :math:`K_i`), so the other thruster keeps integrating; with both channels pushed
+        further nothing is integrated. A motor that has died (or is fouled) stays saturated,
+        and under the conditional rule it stalls the working one with it. Measured with a dead
+        port motor (0 % at 60 s while holding station in a 1.5 m/s breeze, seeds 0-5; last
+        60 s of the run): C3D nominal 1.34 m / 8.8 deg conditional, 0.58 m / 17.8 deg projected
+        at once, 0.53 m / 16.6 deg after 50 periods (the working motor keeps position at the
+        cost of heading); the oracle 1.07 / 13.3 -> 0.63 / 17.9 (at once). On the tuning
+        problems (seeds 1000-1047, C3D nominal, objective m + rad over the paper's window;
+        last 60 s) conditional 1.723 / 1.761, projected at once 1.922 / 2.048 (a thruster
+        saturated for a moment in a turn lets the other wind up), after 30 periods 1.722 /
+        1.794, after 50 periods 1.727 / 1.764; the study and the held-out files are the same
+        with 50 periods as with the conditional rule (every figure of the study to the second
+        decimal; the held-out files' summed C3D error 19.64 -> 19.66 m): nothing there stays
+        saturated for 5 s.
+    projection_after_steps : int
+        Control periods a channel must have been saturated in a row before ``"projected"``
+        projects instead of dropping the increment (0: at once; 50 = 5 s at the 10 Hz loop).
     integrator_limit : float
         Clamp on each integrator state (units of the integrated error, m/s and rad/s summed
         per control period); ``inf`` disables it.
@@ -211,7 +222,8 @@ class KoopmanLQRParams:
     r_rate: tuple = (2.0, 2.0)
     a_min: float = -1.0
     a_max: float = 1.0
-    anti_windup: str = "conditional"
+    anti_windup: str = "projected"
+    projection_after_steps: int = 50
     integrator_limit: float = 50.0
     stability_margin: float = 1e-9
 
@@ -238,6 +250,9 @@ class KoopmanLQRParams:
             raise ScenarioError(f"lqr.integrator_limit: must be > 0, got {self.integrator_limit!r}")
         if not (0.0 <= self.stability_margin < 1.0):
             raise ScenarioError(f"lqr.stability_margin: must be in [0, 1), got {self.stability_margin!r}")
+        n = self.projection_after_steps
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ScenarioError(f"lqr.projection_after_steps: must be an integer >= 0, got {n!r}")
         if self.anti_windup not in ("conditional", "projected", "none"):
             raise ScenarioError(f"lqr.anti_windup: must be 'conditional', 'projected' or 'none', "
                                 f"got {self.anti_windup!r}")
@@ -390,6 +405,8 @@ class KoopmanLQR:
         self._limit = float(params.integrator_limit)
         self._conditional = params.anti_windup in ("conditional", "projected")
         self._projected = params.anti_windup == "projected"
+        self._project_after = int(params.projection_after_steps)
+        self._saturated_for = (0, 0)
         self.integrator = np.zeros(2)
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
@@ -457,6 +474,7 @@ class KoopmanLQR:
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
         self._bumpless = None
+        self._saturated_for = (0, 0)
         if command is not None:
             a = np.asarray(command, dtype=float).reshape(-1)
             if a.shape != (2,) or not np.all(np.isfinite(a)):
@@ -500,12 +518,16 @@ class KoopmanLQR:
         a = np.array([min(max(r0, lo0), hi0), min(max(r1, lo1), hi1)])
         self._w_prev = a
         e = CiC @ z - nu_ref
-        if self._conditional and (r0 > hi0 or r1 > hi1 or r0 < lo0 or r1 < lo1):
+        sat0 = r0 > hi0 or r0 < lo0
+        sat1 = r1 > hi1 or r1 < lo1
+        self._saturated_for = (self._saturated_for[0] + 1 if sat0 else 0, self._saturated_for[1] + 1 if sat1 else 0)
+        if self._conditional and (sat0 or sat1):
             push = -(Ki @ e)
             p0, p1 = float(push[0]), float(push[1])
             v0 = (r0 > hi0 and p0 > 0.0) or (r0 < lo0 and p0 < 0.0)
             v1 = (r1 > hi1 and p1 > 0.0) or (r1 < lo1 and p1 < 0.0)
-            if v0 and v1 or (v0 or v1) and not self._projected:
+            stuck = self._saturated_for[0 if v0 else 1] >= self._project_after
+            if v0 and v1 or (v0 or v1) and not (self._projected and stuck):
                 e = np.zeros(2)
             elif v0 or v1:
                 # keep the part of the increment that leaves the saturated channel's command as it is
