@@ -269,11 +269,6 @@ class CascadeController:
         """
         self.inner.reset(command=self._last_command if bumpless else None)
 
-    @property
-    def last_command(self) -> np.ndarray:
-        """The command last sent to the thrusters (zeros before the first), in [-1, 1]."""
-        return self._last_command.copy()
-
     def resume_if_failsafe(self, t: float) -> None:
         """Leave the failsafe (event ``"resume"``, integrator zeroed) if it is active."""
         if self._failsafe:

@@ -37,10 +37,10 @@ Choices (documented here because the paper leaves them open):
 - *Bumpless restart* (beyond the paper; :meth:`KoopmanLQR.reset` with ``command``). After a
   reset the integrator is zero, so the first command is the state feedback
   :math:`-K_z z` alone, which brakes a vessel under way. Given the command last sent, the
-  next step instead solves :math:`K_i i = -(w + K_z z + K_w w)` for the integrator (w the
-  virtual input of that command, also taken as the previous input of the command-rate term)
-  (least squares, then clamped), so that its command is that command again and the
-  integrator evolves from there.
+  next step instead sets the integrator to the least-squares solution of
+  :math:`K_i i = -(w + K_z z + K_w w)`, clamped (w is the virtual input of that command,
+  also taken as the previous input of the command-rate term), so that its command is that
+  command again and the integrator evolves from there.
 - *Static input map.* If the model has ``input_inverse`` (a Hammerstein model
   :math:`z_{k+1} = A z_k + B h(a_k)`, e.g. the DKR with a learned monotone input map), the
   LQR plans in the virtual input :math:`w = h(a)`: :math:`w` is saturated to
@@ -480,8 +480,8 @@ class KoopmanLQR:
             if a.shape != (2,) or not np.all(np.isfinite(a)):
                 raise C3DInputError(f"command: need two finite numbers, got {command!r}")
             a = np.clip(a, self._lo, self._hi)
-            input_map = getattr(self._bundle[0], "input_map", None) if self._bundle[7] is not None else None
-            w = np.asarray(input_map(a), dtype=float).reshape(2) if input_map is not None else a
+            model, inverse = self._bundle[0], self._bundle[7]
+            w = a if inverse is None else np.asarray(model.input_map(a), dtype=float).reshape(2)
             self._w_prev = w
             self._bumpless = w
 

@@ -724,8 +724,10 @@ class SupervisorParams:
         (launch-changed, +0.006 +- 0.037); in the study (seeds 0-9) C3D's summed error rose from
         6.69 to 6.96 m (``motor`` 1.09 -> 0.97 m, ``motor_rudder`` 1.20 -> 1.29,
         ``motor_rudder_load`` 1.18 -> 1.28, ``real_motor_trim_sandbag`` 0.38 -> 0.52): the braking
-        restart makes a slower arrival, which the paper's score window rewards. Off by default;
-        turn it on where thruster jolts matter more than that.
+        restart makes a slower arrival, which the paper's score window rewards. (At the swap
+        alone, measured in an earlier version: changed tuning problems 1.871 -> 2.020, seeds
+        1100-1131, launch-changed 1.646 -> 1.677, seeds 1000-1031.) Off by default; turn it on
+        where thruster jolts matter more than that.
     detector : DetectorParams or None
         Change point detector settings (``None``: defaults).
     """
