@@ -274,7 +274,7 @@ class CascadeController:
         if self._failsafe:
             self._failsafe = False
             self._nu_f = None
-            self.inner.reset()
+            self.restart_inner()
             self.pose_filter.reset()
             self._event(t, "resume", {})
 

@@ -406,7 +406,7 @@ class KoopmanLQR:
         self._conditional = params.anti_windup in ("conditional", "projected")
         self._projected = params.anti_windup == "projected"
         self._project_after = int(params.projection_after_steps)
-        self._saturated_for = (0, 0)
+        self._sat_steps = [0, 0]  # control periods each channel has been saturated in a row
         self.integrator = np.zeros(2)
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
@@ -474,7 +474,7 @@ class KoopmanLQR:
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
         self._bumpless = None
-        self._saturated_for = (0, 0)
+        self._sat_steps = [0, 0]
         if command is not None:
             a = np.asarray(command, dtype=float).reshape(-1)
             if a.shape != (2,) or not np.all(np.isfinite(a)):
@@ -520,26 +520,36 @@ class KoopmanLQR:
         e = CiC @ z - nu_ref
         sat0 = r0 > hi0 or r0 < lo0
         sat1 = r1 > hi1 or r1 < lo1
-        self._saturated_for = (self._saturated_for[0] + 1 if sat0 else 0, self._saturated_for[1] + 1 if sat1 else 0)
+        self._sat_steps[0] = self._sat_steps[0] + 1 if sat0 else 0
+        self._sat_steps[1] = self._sat_steps[1] + 1 if sat1 else 0
         if self._conditional and (sat0 or sat1):
             push = -(Ki @ e)
             p0, p1 = float(push[0]), float(push[1])
             v0 = (r0 > hi0 and p0 > 0.0) or (r0 < lo0 and p0 < 0.0)
             v1 = (r1 > hi1 and p1 > 0.0) or (r1 < lo1 and p1 < 0.0)
-            stuck = self._saturated_for[0 if v0 else 1] >= self._project_after
-            if v0 and v1 or (v0 or v1) and not (self._projected and stuck):
+            if v0 and v1:
                 e = np.zeros(2)
             elif v0 or v1:
-                # keep the part of the increment that leaves the saturated channel's command as it is
-                row = Ki[0 if v0 else 1]
-                nn = float(row @ row)
-                e = e - row * (float(row @ e) / nn) if nn > 0.0 else np.zeros(2)
-        i_new = i + e
-        if self._limit < math.inf:
-            i_new = np.minimum(np.maximum(i_new, -self._limit), self._limit)
-        self.integrator = i_new
+                e = self._without_push(e, Ki[0 if v0 else 1], self._sat_steps[0 if v0 else 1])
+        self.integrator = self._clamped(i + e)
         self.last_unsaturated = a_raw
         return a if inverse is None else np.asarray(inverse(a), dtype=float)
+
+    def _without_push(self, e: np.ndarray, row: np.ndarray, saturated_steps: int) -> np.ndarray:
+        """The integrator increment ``e`` without what pushes a saturated channel further (its
+        row of :math:`K_i` is ``row``): all of it (conditional rule), or, with the projected
+        rule once the channel has been saturated ``projection_after_steps`` periods, only its
+        component along ``row``, so the other channel keeps integrating."""
+        nn = float(row @ row)
+        if not (self._projected and saturated_steps >= self._project_after and nn > 0.0):
+            return np.zeros(2)
+        return e - row * (float(row @ e) / nn)
+
+    def _clamped(self, i: np.ndarray) -> np.ndarray:
+        """``i`` clamped to ``±integrator_limit`` per channel."""
+        if self._limit < math.inf:
+            return np.minimum(np.maximum(i, -self._limit), self._limit)
+        return i
 
     def _bumpless_integrator(self, Ki, Kz, Kw, z, w) -> np.ndarray:
         """The integrator state for which :math:`-K_i i - K_z z - K_w w_{k-1} = w` (least
@@ -548,8 +558,4 @@ class KoopmanLQR:
         if Kw is not None:
             rhs = rhs - Kw @ self._w_prev
         i, *_ = np.linalg.lstsq(Ki, rhs, rcond=None)
-        if not np.all(np.isfinite(i)):
-            return np.zeros(2)
-        if self._limit < math.inf:
-            i = np.minimum(np.maximum(i, -self._limit), self._limit)
-        return i
+        return self._clamped(i) if np.all(np.isfinite(i)) else np.zeros(2)

@@ -558,6 +558,12 @@ def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCal
     return data
 
 
+def _one_threshold(params, h: float):
+    """``params`` with one residual threshold ``h`` for every channel (no channel weights): what a
+    relearned detector uses, since the weights describe the nominal reference's channels."""
+    return replace(params, residual_h=h, residual_weights=None)
+
+
 def _relearned_threshold(params, nominal_data, monitored, *, prime_s: float, prior_weight: float,
                          target_per_hour: float) -> float:
     """Residual threshold of a relearned detector (see :func:`calibrated_detector`)."""
@@ -566,8 +572,7 @@ def _relearned_threshold(params, nominal_data, monitored, *, prime_s: float, pri
 
     if "residual" not in params.tests or not monitored:
         return params.residual_h
-    # one threshold for every channel: the weights describe the nominal reference's channels
-    free = ResidualChangeDetector(replace(params, residual_h=math.inf, tests=("residual",), residual_weights=None))
+    free = ResidualChangeDetector(replace(_one_threshold(params, math.inf), tests=("residual",)))
     use_prior = prior_weight > 0.0 and nominal_data is not None and len(nominal_data) > 0
     if use_prior:
         free.prime(_streams(nominal_data))  # once; each run starts from a copy
@@ -1319,7 +1324,7 @@ class C3DSupervisor:
         (one for every channel, as :func:`calibrated_detector` calibrates it)."""
         params = self._detector_params
         if getattr(params, "residual_h_relearned", None) is not None:
-            params = replace(params, residual_h=params.residual_h_relearned, residual_weights=None)
+            params = _one_threshold(params, params.residual_h_relearned)
         return params
 
     def _primed_detector(self, params, extra=None):
