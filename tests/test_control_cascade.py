@@ -44,7 +44,7 @@ def test_is_a_controller_and_reports_status():
 @pytest.mark.parametrize("bad", [
     dict(eta=(np.nan, 0.0, 0.0)),
     dict(nu=(0.0, np.inf, 0.0)),
-    dict(pose_age=0.6),
+    dict(pose_age=2.1),  # beyond the default dead reckoning of 2 s
     dict(vel_age=0.51),
 ])
 def test_invalid_observation_gives_zero_thrust_then_resumes(bad):
@@ -76,6 +76,30 @@ def test_stale_threshold_is_inclusive_and_configurable():
     assert observation_problem(_obs(1.0, vel_age=math.inf), stale_after_s=3.0) == "stale velocity"
     with pytest.raises(ScenarioError, match="cascade.stale_after_s"):
         CascadeParams(stale_after_s=0.0)
+    # the pose has its own, longer limit when it is dead-reckoned
+    assert observation_problem(_obs(1.0, pose_age=1.9), stale_after_s=0.5, pose_stale_after_s=2.0) is None
+    assert observation_problem(_obs(1.0, pose_age=2.01), stale_after_s=0.5, pose_stale_after_s=2.0) == "stale pose"
+    assert observation_problem(_obs(1.0, pose_age=1.0, vel_age=0.6), stale_after_s=0.5,
+                               pose_stale_after_s=2.0) == "stale velocity"
+    assert CascadeParams(stale_after_s=0.5, dead_reckoning_s=2.0).pose_stale_after_s == 2.0
+    assert CascadeParams(stale_after_s=0.5, dead_reckoning_s=0.2).pose_stale_after_s == 0.5
+    with pytest.raises(ScenarioError, match="cascade.dead_reckoning_s"):
+        CascadeParams(dead_reckoning_s=math.inf)
+
+
+def test_between_slow_fixes_the_pose_is_dead_reckoned_not_held():
+    """A fix once a second: in between, the controller steers on the pose carried forward with
+    the velocity (no failsafe); once the fix is older than the dead-reckoning limit it stops."""
+    ctl = CascadeController(model=_model(), cascade=CascadeParams(stale_after_s=0.5, dead_reckoning_s=2.0))
+    ctl.reset(goal=(20.0, 0.0, 0.0))
+    u = 1.0
+    for k in range(16):  # the fix of t = 0 held for 1.5 s while the vessel moves at 1 m/s
+        t = 0.1 * k
+        a = ctl.command(Observation(t, np.zeros(3), np.array([u, 0.0, 0.0]), 0.0, t))
+        assert not ctl.failsafe and np.all(np.isfinite(a))
+    assert ctl.status()["d_g"] == pytest.approx(20.0 - 1.5 * u, abs=1e-9)  # not the held 20 m
+    ctl.command(Observation(2.1, np.zeros(3), np.array([u, 0.0, 0.0]), 0.0, 2.1))
+    assert ctl.failsafe and [e.detail["reason"] for e in ctl.events] == ["stale pose"]
 
 
 def test_never_nan_on_random_and_hostile_measurements():

@@ -56,9 +56,14 @@ def test_a_held_fix_is_not_used_twice_and_a_jump_reinitialises():
     assert np.isnan(f.estimate).all()
 
 
-def test_disabled_filter_passes_the_measurement_through():
+def test_disabled_filter_passes_each_new_fix_through_and_predicts_between_fixes():
     f = PoseFilter(params=PoseFilterParams(enabled=False))
     assert f.update(t=1.0, eta=(1.0, 2.0, 3.0), nu=(0.0, 0.0, 0.0), pose_stamp=0.5) == (1.0, 2.0, 3.0)
+    # a new fix far from the prediction is still used as it is (no filtering, no reset rule)
+    assert f.update(t=1.1, eta=(9.0, 2.0, 0.0), nu=(1.0, 0.0, 0.0), pose_stamp=1.1) == (9.0, 2.0, 0.0)
+    # the same fix again: carried forward with the body velocity (heading 0: along x; yaw rate)
+    x, y, psi = f.update(t=1.3, eta=(9.0, 2.0, 0.0), nu=(1.0, 0.5, 0.1), pose_stamp=1.1)
+    assert (x, y, psi) == pytest.approx((9.2, 2.1, 0.02))
 
 
 @pytest.mark.parametrize("field,value", [("position_tau_s", 0.0), ("heading_tau_s", math.inf),

@@ -87,7 +87,7 @@ def test_invalid_measurements_failsafe_and_resume():
     pid.command(_obs(0.0))
     a = pid.command(_obs(0.1, eta=(np.nan, 0.0, 0.0)))
     assert np.array_equal(a, np.zeros(2)) and pid.status()["mode"] == "failsafe"
-    a = pid.command(Observation(0.2, np.zeros(3), np.zeros(3), -1.0, 0.2))   # stale pose
+    a = pid.command(Observation(0.2, np.zeros(3), np.zeros(3), -2.0, 0.2))   # stale pose (older than the 2 s dead reckoning)
     assert np.array_equal(a, np.zeros(2))
     pid.command(_obs(0.3))
     assert [e.kind for e in pid.events] == ["failsafe", "resume"]

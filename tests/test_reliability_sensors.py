@@ -2,8 +2,9 @@
 
 Every controller (PID, oracle, the C3D nominal cascade, the C3D supervisor) keeps station
 through dropouts, NaN and inf values: it never commands NaN or inf, commands zero thrust
-whenever its newest valid sample is older than 0.5 s, and resumes within one control period
-of valid data returning. A single outlier does not make C3D retrain, while a real change
+whenever its newest valid velocity sample is older than 0.5 s or its newest position fix
+older than the 2 s it dead-reckons, and resumes within one control period of valid data
+returning. A single outlier does not make C3D retrain, while a real change
 still does. The distance errors are measured by :mod:`c3d_asv.experiments.faults` (the
 figures in docs/reliability.md come from ``c3d bench faults``).
 """
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 
 import reliability_support as rs
+from c3d_asv.control.cascade import CascadeParams
 from c3d_asv.experiments.faults import FaultCase, default_cases, run_campaign
 from c3d_asv.experiments.run import run_scenario
 from c3d_asv.vessel import MotorEfficiency
@@ -24,6 +26,7 @@ from c3d_asv.vessel.sensors import SensorFault
 START = 15.0  # s: the vessel keeps station by then (it starts 1.5 m from its goal)
 RECOVERY = 15.0  # s (shorter than C3D's excitation: a wrongly triggered retrain shows, and costs nothing)
 DT = 0.1
+POSE_LIMIT = CascadeParams().pose_stale_after_s  # s: how long a lost position fix is dead-reckoned
 CONTROLLERS = ("pid", "c3d-nominal", "c3d")  # the oracle is the same cascade as c3d-nominal
 INVALID = ("pose_dropout_5s", "velocity_dropout_5s", "all_dropout_5s", "pose_nan_5s", "velocity_nan_5s",
            "all_inf_5s")
@@ -45,14 +48,17 @@ def campaign():
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("case", INVALID)
-def test_invalid_data_zero_thrust_after_half_a_second_then_resume(campaign, case, controller):
+def test_invalid_data_zero_thrust_past_the_stale_limit_then_resume(campaign, case, controller):
     r = campaign[(case, controller)]
+    limit = POSE_LIMIT if case == "pose_dropout_5s" else 0.5  # a lost fix alone is dead-reckoned
     assert r["nonfinite_commands"] == 0
     assert r["max_data_age_s"] >= 4.9  # the fault really hid the data for 5 s
-    assert r["thrust_while_stale"] == 0  # zero thrust whenever the newest valid sample is > 0.5 s old
+    assert r["thrust_while_stale"] == 0  # zero thrust whenever the newest valid sample is past its limit
     assert r["failsafe"]
-    assert r["zero_thrust_age_s"] is not None and r["zero_thrust_age_s"] <= 0.5 + DT + 1e-6
-    if "dropout" not in case:  # NaN / inf are invalid at once
+    assert r["zero_thrust_age_s"] is not None and r["zero_thrust_age_s"] <= limit + DT + 1e-6
+    if "dropout" in case:  # thrust until the limit, not before
+        assert r["zero_thrust_age_s"] >= limit - 1e-6
+    else:  # NaN / inf are invalid at once
         assert r["zero_thrust_age_s"] <= DT + 1e-6
     assert r["resumed_after_s"] is not None and r["resumed_after_s"] <= DT + 1e-6
     # back to station keeping: inside the paper's 4 m circle at the end, never far away
@@ -176,3 +182,36 @@ def test_the_fault_measurement_itself_on_a_synthetic_run():
     cmds[50] = np.nan
     m = measure_fault(res, rows, fault=fault, goal=(0.0, 0.0, 0.0), recovery_s=4.0, stale_after_s=0.5)
     assert m["thrust_while_stale"] == 2 and m["nonfinite_commands"] == 1
+
+
+@pytest.mark.parametrize("controller", ("pid", "c3d-nominal"))
+def test_a_one_hertz_gps_keeps_station_on_dead_reckoning(controller):
+    """A position fix once a second (a common small-boat GPS), on the simulator: the pose is
+    carried forward between fixes, so the controller never drops into the failsafe and keeps
+    station about as well as with a fix every period. With the pose held to the 0.5 s limit of
+    the velocity (no dead reckoning) the same run spends most of its time in the failsafe."""
+    from c3d_asv.control.factory import make_controller
+
+    base = rs.station_scenario(duration_s=60.0)
+    slow = replace(base, sensors=replace(base.sensors, pose_rate_hz=1.0))
+
+    def run(scenario, dead_reckoning_s):
+        params = CascadeParams(dead_reckoning_s=dead_reckoning_s)
+        if controller == "pid":
+            ctl = make_controller("pid", plant=scenario.make_plant())
+            ctl = type(ctl)(params=ctl.params, cascade=params)
+        else:
+            model, _ = rs.small_nominal()
+            from c3d_asv.control.cascade import CascadeController
+            ctl = CascadeController(model=model.to_fast(), cascade=params)
+        res = run_scenario(scenario, ctl, seed=3)
+        d = np.hypot(res.true_eta[:, 0] - scenario.goal[0], res.true_eta[:, 1] - scenario.goal[1])
+        zero = np.all(res.commands == 0.0, axis=1)
+        return float(np.mean(d[res.t >= 20.0])), float(np.mean(zero)), res.metrics["events"]
+
+    d_fast, _, _ = run(base, 2.0)
+    d_slow, zero_slow, events = run(slow, 2.0)
+    _, zero_held, events_held = run(slow, 0.5)
+    assert not any(e["kind"] == "failsafe" for e in events) and zero_slow < 0.02
+    assert d_slow <= d_fast + 0.6
+    assert zero_held > 0.3 and any(e["kind"] == "failsafe" for e in events_held)

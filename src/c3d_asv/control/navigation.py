@@ -23,6 +23,11 @@ deviation :math:`\\sigma` the estimate's noise is :math:`\\sigma\\sqrt{\\lambda 
 bias :math:`b\\,\\tau`. A fix more than ``reset_distance_m`` from the prediction (a restart,
 a jump of the reference) re-initialises the filter; so does :meth:`PoseFilter.reset`.
 
+Between fixes (a fix whose stamp did not advance: a GPS slower than the control loop, a
+short loss of the fix) the filter predicts only. Disabled, it still does that, and uses each
+new fix as it is (:math:`\\lambda = 1`): with a fix every control period the raw measurement
+passes through unchanged.
+
 Off by default: on the built-in tests nominal, motor and motor_rudder (seeds 1000-1003,
 mean distance m + mean heading rad, before the outer loop's approach along the goal line)
 the filter gave 0.954 against 0.871 without it for the oracle cascade, 0.927 against 0.867
@@ -54,7 +59,8 @@ class PoseFilterParams:
     Parameters
     ----------
     enabled : bool
-        Filter the pose (``False``: the raw measurement is used, as in the paper).
+        Filter the pose (``False``: each new fix is used as it is, as in the paper; between
+        fixes the pose is still carried forward with the velocity, the prediction above).
     position_tau_s : float
         Time constant :math:`\\tau_p` of the position correction, s.
     heading_tau_s : float
@@ -121,20 +127,22 @@ class PoseFilter:
             Time of the pose fix, s; a fix whose stamp did not advance is not used again.
         """
         xm, ym, psim = float(eta[0]), float(eta[1]), float(eta[2])
-        if not self.params.enabled:
-            return xm, ym, psim
         u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
         t = float(t)
+        stamp = float(pose_stamp)
+        if not self.params.enabled and (stamp > self._stamp or not math.isfinite(self._x) or t < self._t):
+            # a new fix (or none yet) is used as it is
+            self._init(t, xm, ym, psim, stamp)
+            return xm, ym, psim
         if not math.isfinite(self._x) or not (t > self._t):
             if not math.isfinite(self._x) or t < self._t:
-                self._init(t, xm, ym, psim, pose_stamp)
+                self._init(t, xm, ym, psim, stamp)
             return self._x, self._y, self._psi
         dt = t - self._t
         c, s = math.cos(self._psi), math.sin(self._psi)
         x = self._x + dt * (c * u - s * v)
         y = self._y + dt * (s * u + c * v)
         psi = self._psi + dt * r
-        stamp = float(pose_stamp)
         if stamp > self._stamp:
             if math.hypot(xm - x, ym - y) > self.params.reset_distance_m:
                 self._init(t, xm, ym, psim, stamp)

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from c3d_asv.control.base import Event
-from c3d_asv.control.cascade import CascadeParams, observation_problem
+from c3d_asv.control.cascade import CascadeParams
 from c3d_asv.control.navigation import PoseFilter
 from c3d_asv.control.outer import FAR, NEAR, approach_aim, detour_active, wrap_angle
 from c3d_asv.errors import ScenarioError
@@ -167,7 +167,7 @@ class PIDController:
         """``(a_port, a_starboard)`` in [-1, 1]; zero thrust on invalid measurements."""
         if math.isfinite(float(obs.t)):
             self._last_t = float(obs.t)
-        problem = observation_problem(obs, stale_after_s=self.cascade_params.stale_after_s)
+        problem = self.cascade_params.problem(obs)
         if problem is not None:
             if not self._failsafe:
                 self._failsafe = True

@@ -81,7 +81,7 @@ from typing import Any
 import numpy as np
 
 from c3d_asv.control.base import Event
-from c3d_asv.control.cascade import CascadeController, CascadeParams, observation_problem
+from c3d_asv.control.cascade import CascadeController, CascadeParams
 from c3d_asv.control.lqr import KoopmanLQRParams, solve_gain
 from c3d_asv.control.outer import OuterLoopParams
 from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError, RiccatiError, ScenarioError
@@ -975,7 +975,7 @@ class C3DSupervisor:
         """One control period of Algorithm 1; ``(a_port, a_starboard)`` in [-1, 1], never NaN."""
         t = float(obs.t) if math.isfinite(float(obs.t)) else self._t
         self._t = t
-        problem = observation_problem(obs, stale_after_s=self.cascade.cascade_params.stale_after_s)
+        problem = self.cascade.cascade_params.problem(obs)
         valid = problem is None
         nu = np.asarray(obs.nu, dtype=float) if valid else None
         # a held velocity sample (its stamp did not advance: the first 0.5 s of a dropout, or a

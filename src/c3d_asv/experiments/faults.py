@@ -18,7 +18,9 @@ Measured per run (distance error = true horizontal distance to the goal, m):
 - ``nonfinite_commands``: commands that were NaN/inf (the controller contract says 0);
 - ``max_data_age_s``: longest time without a valid sample (finite values; age by the
   samples' stamps); ``thrust_while_stale``: control steps at which the newest valid sample
-  was older than ``stale_after_s`` and the command was not zero thrust (should be 0);
+  was older than the controller's limit (``stale_after_s``; for the pose alone the longer
+  ``dead_reckoning_s``, while the velocity is fresh) and the command was not zero thrust
+  (should be 0);
   ``zero_thrust_age_s``: age of the newest valid sample at the first zero-thrust command
   of the fault (None if the controller never went to zero thrust);
 - ``failsafe`` / ``resumed_after_s``: whether the controller logged a ``failsafe`` event
@@ -48,6 +50,7 @@ from c3d_asv.vessel.sensors import SensorFault
 __all__ = [
     "FaultCase",
     "FaultOutcome",
+    "controller_limits",
     "default_cases",
     "measure_fault",
     "run_fault_case",
@@ -187,19 +190,31 @@ class _Recorder:
         return self._plant.truth
 
 
-def _data_age(rows: list[tuple[float, float, float, bool]]) -> np.ndarray:
-    """Age of the newest valid sample at each step, s (inf before the first one)."""
-    age = np.empty(len(rows))
-    newest = -math.inf
+def _data_ages(rows: list[tuple[float, float, float, bool]]) -> tuple[np.ndarray, np.ndarray]:
+    """Ages of the newest valid pose and velocity samples at each step, s (inf before the first)."""
+    pose_age, vel_age = np.empty(len(rows)), np.empty(len(rows))
+    newest_p = newest_v = -math.inf
     for k, (t, ps, vs, finite) in enumerate(rows):
         if finite:
-            newest = max(newest, min(ps, vs))
-        age[k] = t - newest
-    return age
+            newest_p, newest_v = max(newest_p, ps), max(newest_v, vs)
+        pose_age[k], vel_age[k] = t - newest_p, t - newest_v
+    return pose_age, vel_age
+
+
+def controller_limits(controller) -> tuple[float, float] | None:
+    """``(stale_after_s, pose_stale_after_s)`` of a project controller (its ``CascadeParams``),
+    or None for a controller that does not say."""
+    params = getattr(controller, "cascade_params", None)
+    if params is None:
+        params = getattr(getattr(controller, "cascade", None), "cascade_params", None)
+    if params is None or not hasattr(params, "pose_stale_after_s"):
+        return None
+    return float(params.stale_after_s), float(params.pose_stale_after_s)
 
 
 def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: float, stale_after_s: float,
-                  baseline=None, reach_radius_m: float = 2.0, recovery_margin_m: float = 0.5) -> dict[str, Any]:
+                  pose_stale_after_s: float | None = None, baseline=None, reach_radius_m: float = 2.0,
+                  recovery_margin_m: float = 0.5) -> dict[str, Any]:
     """The outcome fields of one run (see the module docstring).
 
     Parameters
@@ -216,6 +231,9 @@ def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: 
         Length of the window after the fault, s.
     stale_after_s : float
         The controller's stale-data limit, s.
+    pose_stale_after_s : float, optional
+        Its limit for the pose alone (it dead-reckons a pose up to this old while the velocity
+        is fresh; ``CascadeParams.dead_reckoning_s``), s; default ``stale_after_s``.
     baseline : RunResult, optional
         The fault-free run with the same seed (for the ``baseline_*`` fields).
     reach_radius_m : float
@@ -261,9 +279,11 @@ def measure_fault(result, rows, *, fault: SensorFault | None, goal, recovery_s: 
             recovered = float(t[outside[-1] + 1] - end)
     cmds = np.asarray(result.commands)
     nonfinite = int(np.sum(~np.all(np.isfinite(cmds), axis=1)))
-    age = _data_age(rows)[: len(t)]
+    pose_age, vel_age = (a[: len(t)] for a in _data_ages(rows))
+    age = np.maximum(pose_age, vel_age)  # the older of the two newest valid samples
     zero = np.all(cmds[: len(age)] == 0.0, axis=1)
-    stale = age > stale_after_s + eps
+    pose_limit = stale_after_s if pose_stale_after_s is None else pose_stale_after_s
+    stale = (vel_age > stale_after_s + eps) | (pose_age > pose_limit + eps)
     thrust_stale = int(np.sum(stale & ~zero & window[: len(age)]))
     zero_age = None
     first_zero = np.nonzero(zero & window[: len(age)] & (age > 0) & np.isfinite(age))[0]
@@ -311,7 +331,8 @@ def _run(scenario, controller, *, seed: int, faults: tuple, duration_s: float):
 
 
 def run_fault_case(*, scenario, case: FaultCase, controller, seed: int, recovery_s: float = 30.0,
-                   stale_after_s: float = 0.5, baseline=None) -> FaultOutcome:
+                   stale_after_s: float | None = None, pose_stale_after_s: float | None = None,
+                   baseline=None) -> FaultOutcome:
     """Run one fault case and measure it.
 
     Parameters
@@ -326,8 +347,9 @@ def run_fault_case(*, scenario, case: FaultCase, controller, seed: int, recovery
         Seed of the plant's noise.
     recovery_s : float
         Window after the fault, s.
-    stale_after_s : float
-        Stale-data limit the outcome is checked against, s.
+    stale_after_s, pose_stale_after_s : float, optional
+        Stale-data limits the outcome is checked against (all data; the pose alone), s.
+        Default: the controller's own (:func:`controller_limits`), else 0.5 s for both.
     baseline : (RunResult, rows), optional
         The fault-free run with the same seed and controller; run here if not given.
     """
@@ -336,8 +358,13 @@ def run_fault_case(*, scenario, case: FaultCase, controller, seed: int, recovery
     result, rows, ctl = _run(scenario, controller, seed=seed, faults=(case.fault,), duration_s=duration)
     if baseline is None:
         baseline = _run(scenario, controller, seed=seed, faults=(), duration_s=duration)[:2]
+    own = controller_limits(ctl) or (0.5, 0.5)
+    stale_after_s = own[0] if stale_after_s is None else float(stale_after_s)
+    if pose_stale_after_s is None:
+        pose_stale_after_s = max(own[1], stale_after_s)
     fields = measure_fault(result, rows, fault=case.fault, goal=scenario.goal, recovery_s=recovery_s,
-                           stale_after_s=stale_after_s, baseline=baseline[0],
+                           stale_after_s=stale_after_s, pose_stale_after_s=pose_stale_after_s,
+                           baseline=baseline[0],
                            reach_radius_m=scenario.metrics.reach_radius_m)
     f = case.fault
     return FaultOutcome(case=case.name, controller=str(getattr(ctl, "name", "?")), seed=int(seed), kind=f.kind,
