@@ -89,6 +89,8 @@ class CascadeParams:
         v = self.dead_reckoning_s
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
             raise ScenarioError(f"cascade.dead_reckoning_s: must be a finite number > 0, got {v!r}")
+        # the pose limit, once (it is read at every control step)
+        object.__setattr__(self, "_pose_limit", float(max(self.stale_after_s, self.dead_reckoning_s)))
         if not isinstance(self.pose_filter, PoseFilterParams):
             raise ScenarioError("cascade.pose_filter: expected PoseFilterParams")
         v = self.velocity_lowpass_s
@@ -99,12 +101,11 @@ class CascadeParams:
     @property
     def pose_stale_after_s(self) -> float:
         """Age beyond which a pose fix is stale, s: ``max(stale_after_s, dead_reckoning_s)``."""
-        return max(self.stale_after_s, self.dead_reckoning_s)
+        return self._pose_limit
 
     def problem(self, obs) -> str | None:
         """:func:`observation_problem` with these limits."""
-        return observation_problem(obs, stale_after_s=self.stale_after_s,
-                                   pose_stale_after_s=self.pose_stale_after_s)
+        return observation_problem(obs, stale_after_s=self.stale_after_s, pose_stale_after_s=self._pose_limit)
 
 
 def observation_problem(obs, *, stale_after_s: float, pose_stale_after_s: float | None = None) -> str | None:

@@ -104,6 +104,7 @@ class PoseFilter:
         if not isinstance(params, PoseFilterParams):
             raise ScenarioError(f"pose_filter: expected PoseFilterParams, got {type(params).__name__}")
         self.params = params
+        self._enabled = params.enabled
         self.reset()
 
     def reset(self) -> None:
@@ -127,13 +128,13 @@ class PoseFilter:
             Time of the pose fix, s; a fix whose stamp did not advance is not used again.
         """
         xm, ym, psim = float(eta[0]), float(eta[1]), float(eta[2])
-        u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
         t = float(t)
         stamp = float(pose_stamp)
-        if not self.params.enabled and (stamp > self._stamp or not math.isfinite(self._x) or t < self._t):
-            # a new fix (or none yet) is used as it is
-            self._init(t, xm, ym, psim, stamp)
+        if not self._enabled and (stamp > self._stamp or not (t >= self._t)):
+            # a new fix (or none yet, or time went back) is used as it is
+            self._x, self._y, self._psi, self._t, self._stamp = xm, ym, psim, t, stamp
             return xm, ym, psim
+        u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
         if not math.isfinite(self._x) or not (t > self._t):
             if not math.isfinite(self._x) or t < self._t:
                 self._init(t, xm, ym, psim, stamp)
