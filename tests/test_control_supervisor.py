@@ -27,6 +27,8 @@ from c3d_asv.control.supervisor import (
     DetectorCalibration,
     NominalTraining,
     SupervisorParams,
+    delay_candidates,
+    nominal_data,
     nominal_model,
     training_key,
     validate_in_simulation,
@@ -461,3 +463,31 @@ def test_bumpless_transfer_keeps_the_thrusters_steady_at_the_excitations_end(nom
         out[bumpless] = (jump, drop)
     assert out[False][0] > 0.3 and out[False][1] > 0.15
     assert out[True][0] < 0.05 and out[True][1] < 0.5 * out[False][1]
+
+
+def test_the_detectors_delay_candidates_reach_the_vessels_delay_at_any_loop_rate():
+    """The candidates are set in seconds (0.6 s, and the vessel's own delay plus two periods),
+    so a 20 Hz loop is not cut at six periods (0.3 s, short of the WAM-V's 0.4 s transport
+    delay); on random-walk data the calibration then finds about the same delay in seconds at
+    10 and 20 Hz (the transport delay plus part of the thrust lag)."""
+    from c3d_asv.control.supervisor import _streams
+    from c3d_asv.detection import NominalStream
+    from c3d_asv.detection.calibration import calibration_report
+
+    cal = DetectorCalibration()
+    vessel = wamv16()
+    assert list(delay_candidates(cal, vessel=vessel, control_dt=0.1)) == list(range(7))
+    assert max(delay_candidates(cal, vessel=vessel, control_dt=0.05)) == 12
+    assert max(delay_candidates(cal, vessel=replace(vessel, input_delay_s=1.0), control_dt=0.1)) == 12
+    assert max(delay_candidates(replace(cal, max_delay_s=0.0), vessel=None, control_dt=0.1)) == 2
+    with pytest.raises(ScenarioError, match="calibration.max_delay_s"):
+        DetectorCalibration(max_delay_s=-0.1)
+    chosen = {}
+    for dt in (0.1, 0.05):
+        data = nominal_data(vessel=vessel, training=NominalTraining(duration_s=300.0, seed=4), control_dt=dt)
+        streams = [NominalStream(nu, a, None, dt=dt) for nu, a in _streams(data)]
+        rep = calibration_report(streams, 0.1, base=DetectorParams(tests=("residual",)),
+                                 delay_candidates=delay_candidates(cal, vessel=vessel, control_dt=dt))
+        chosen[dt] = rep.params.input_delay_steps * dt
+    assert 0.35 <= chosen[0.1] <= 0.65 and 0.35 <= chosen[0.05] <= 0.65
+    assert chosen[0.05] > 6 * 0.05  # beyond what six periods reach at 20 Hz

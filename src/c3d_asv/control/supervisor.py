@@ -100,6 +100,7 @@ __all__ = [
     "training_key",
     "DetectorCalibration",
     "calibrated_detector",
+    "delay_candidates",
     "detector_prime_data",
     "validate_in_simulation",
 ]
@@ -295,8 +296,14 @@ class DetectorCalibration:
         Length of each run, s.
     first_seed : int
         First tuning seed.
-    max_delay_steps : int
-        Input delays 0..max tried for the residual test, control periods.
+    max_delay_s : float
+        The residual test tries input delays from 0 to this long (rounded up to control
+        periods, and at least the vessel's own ``input_delay_s`` plus two periods), s; the
+        calibration keeps the one that fits the nominal data best (:func:`delay_candidates`).
+        In seconds, so that a faster loop still reaches the vessel's delay: with six periods
+        at a 20 Hz loop (0.3 s, short of the WAM-V's 0.4 s) a 40 % motor loss went unseen in
+        4 of 4 runs; with the candidates reaching 0.6 s it was seen within 1.15 s (1.13 s at
+        10 Hz, where the candidates are the same six periods as before).
     weather : {"tuning", "operating"}
         The weather of the monitored runs. ``"tuning"`` (default): the tuning problems'
         breezes of 0-4 m/s from random directions, the same for every vessel. ``"operating"``:
@@ -344,7 +351,7 @@ class DetectorCalibration:
     n_runs: int = 10
     run_s: float = 150.0
     first_seed: int = 1000
-    max_delay_steps: int = 6
+    max_delay_s: float = 0.6
     weather: str = "tuning"
     prime_runs: int = 0
     per_channel: bool = True
@@ -359,10 +366,33 @@ class DetectorCalibration:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
                 raise ScenarioError(f"calibration.{name}: must be a finite number > 0, got {v!r}")
-        for name, lo in (("n_runs", 1), ("first_seed", 1000), ("max_delay_steps", 0), ("prime_runs", 0)):
+        v = self.max_delay_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 10.0):
+            raise ScenarioError(f"calibration.max_delay_s: must be a number in [0, 10] s, got {v!r}")
+        for name, lo in (("n_runs", 1), ("first_seed", 1000), ("prime_runs", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ScenarioError(f"calibration.{name}: must be an integer >= {lo}, got {v!r}")
+
+
+def delay_candidates(calibration: DetectorCalibration, *, vessel=None, control_dt: float = 0.1) -> range:
+    """Input delays (control periods) the calibration tries for the residual test.
+
+    ``0 .. max(ceil(max_delay_s / control_dt), round(input_delay_s / control_dt) + 2)``, with
+    the vessel's ``input_delay_s`` if it has one (0 otherwise).
+
+    Examples
+    --------
+    >>> from c3d_asv.vessel import wamv16
+    >>> delay_candidates(DetectorCalibration(), vessel=wamv16(), control_dt=0.1)
+    range(0, 7)
+    >>> delay_candidates(DetectorCalibration(), vessel=wamv16(), control_dt=0.05)
+    range(0, 13)
+    """
+    dt = float(control_dt)
+    span = math.ceil(float(calibration.max_delay_s) / dt - 1e-9)
+    own = float(getattr(vessel, "input_delay_s", 0.0) or 0.0)
+    return range(0, max(span, int(round(own / dt)) + 2) + 1)
 
 
 def _detector_fields(params) -> dict[str, Any]:
@@ -468,7 +498,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         prime += [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(closed)]
     params = calibrate(prime + monitored, calibration.false_alarms_per_hour, base=base,
                        prime_fraction=len(prime) / (len(prime) + len(monitored)),
-                       delay_candidates=range(0, calibration.max_delay_steps + 1),
+                       delay_candidates=delay_candidates(calibration, vessel=vessel, control_dt=control_dt),
                        per_channel=calibration.per_channel)
     if relearn_prime_s is not None:
         # a relearned detector describes a *changed* vessel (with the nominal data as its prior):
