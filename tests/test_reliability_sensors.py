@@ -215,3 +215,20 @@ def test_a_one_hertz_gps_keeps_station_on_dead_reckoning(controller):
     assert not any(e["kind"] == "failsafe" for e in events) and zero_slow < 0.02
     assert d_slow <= d_fast + 0.6
     assert zero_held > 0.3 and any(e["kind"] == "failsafe" for e in events_held)
+
+
+def test_a_velocity_sensor_slower_than_the_loop_is_reported_once():
+    """A velocity at half the control rate leaves C3D's detector and relearning without a
+    single one-period transition; the supervisor says so once (and not with a sensor at the
+    loop's rate), and still keeps station on the cascade."""
+    base = rs.station_scenario(duration_s=30.0)
+    slow = replace(base, sensors=replace(base.sensors, velocity_rate_hz=5.0))
+    for scenario, expect in ((base, 0), (slow, 1)):
+        ctl = rs.supervisor(detector=rs.SILENT_DETECTOR)
+        res = run_scenario(scenario, ctl, seed=2)
+        said = [e for e in res.metrics["events"] if e["kind"] == "slow_velocity_sensor"]
+        assert len(said) == expect
+        assert res.metrics["invalid_commands"] == 0
+        if expect:
+            assert said[0]["detail"]["held_fraction"] == pytest.approx(0.5, abs=0.05)
+            assert said[0]["t"] == pytest.approx(9.9, abs=0.05)  # after the first 100 valid steps

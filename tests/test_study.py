@@ -222,14 +222,16 @@ def test_problem_list_names_each_kind_of_trouble():
         {"test": "a", "controller": "c3d", "seed": 0, "reason": "never within 2 m of the goal (closest 3.00 m)",
          "change_times_s": [2.0], "duration_s": 100.0, "detection_delay_s": None, "false_alarms": 1,
          "detection_times_s": [50.0], "retrains": [{"accepted": False, "reason": "worse fit"}],
-         "events": [{"t": 1.0, "kind": "failsafe"}, {"t": 2.0, "kind": "riccati_failed"}],
+         "events": [{"t": 1.0, "kind": "failsafe"}, {"t": 2.0, "kind": "riccati_failed"},
+                    {"t": 9.9, "kind": "slow_velocity_sensor"}],
          "invalid_commands": 3},
         {"test": "a", "controller": "pid", "seed": 0, "reason": None, "change_times_s": [2.0],
          "duration_s": 100.0, "detection_delay_s": None, "false_alarms": 0, "retrains": [], "events": []},
     ]
     rows = run_problems(runs, [], detecting=("c3d",))
     assert {r["kind"] for r in rows} == {"not_scored", "invalid_commands", "false_alarm", "missed_detection",
-                                         "retrain_rejected", "failsafe", "riccati_failed"}
+                                         "retrain_rejected", "failsafe", "riccati_failed",
+                                         "slow_velocity_sensor"}
     probs = [p["problem"] for p in rows]
     assert any("never within 2 m" in p for p in probs)
     assert any("3 invalid" in p for p in probs)
@@ -237,7 +239,8 @@ def test_problem_list_names_each_kind_of_trouble():
     assert any("change at 2.0 s not detected" in p for p in probs)
     assert any("retrain(s) rejected (worse fit)" in p for p in probs)
     assert any("failsafe" in p for p in probs) and any("riccati_failed" in p for p in probs)
-    assert len(probs) == 7  # nothing listed for the pid run (it has no detector)
+    assert any("slow_velocity_sensor" in p for p in probs)
+    assert len(probs) == 8  # nothing listed for the pid run (it has no detector)
 
 
 def test_paper_improvement_claim_is_judged_on_the_papers_tests_only():

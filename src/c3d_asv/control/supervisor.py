@@ -988,6 +988,8 @@ class C3DSupervisor:
         self._prev: tuple[np.ndarray, np.ndarray, float] | None = None
         self._vel_stamp = -math.inf
         self._last_nu: np.ndarray | None = None
+        self._rate_steps = self._rate_held = 0
+        self._rate_checked = False
         self._pending_trigger: str | None = None
         self._retrain_starts: list[float] = []   # start times of this run's retrains, s
         self._relearn_until = -math.inf
@@ -1012,11 +1014,13 @@ class C3DSupervisor:
         # sensor slower than the loop) is not a new transition, nor is a value repeated bit for
         # bit under a new stamp (a stuck driver; noisy measurements never repeat): the detector
         # and the recorded data see a break there, not a vessel that stopped dead
-        fresh = (valid and float(obs.velocity_stamp) > self._vel_stamp
-                 and (self._last_nu is None or not np.array_equal(nu, self._last_nu)))
+        advanced = valid and float(obs.velocity_stamp) > self._vel_stamp
+        fresh = advanced and (self._last_nu is None or not np.array_equal(nu, self._last_nu))
         if valid:
             self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
             self._last_nu = nu.copy()
+            if not self._rate_checked:
+                self._check_velocity_rate(t, advanced)
 
         if self.state == STATION_KEEPING:
             if self._relearning:
@@ -1107,6 +1111,23 @@ class C3DSupervisor:
         return self._version
 
     # -- alarms and excitation ------------------------------------------------------------
+    def _check_velocity_rate(self, t: float, advanced: bool) -> None:
+        """Say once (event ``"slow_velocity_sensor"``) if the velocity arrives slower than the
+        control loop: the detector and the relearning need a new velocity every control
+        period (their transitions are one period long), so with a sensor at half the loop's
+        rate they never see a transition. Judged on the first 100 valid control steps."""
+        self._rate_steps += 1
+        self._rate_held += 0 if advanced else 1
+        if self._rate_steps >= 100:
+            self._rate_checked = True
+            held = self._rate_held / self._rate_steps
+            if held > 0.3:
+                self._event(t, "slow_velocity_sensor", {
+                    "held_fraction": held,
+                    "advice": "the velocity stamp did not advance in this fraction of control periods: "
+                              "change detection and relearning see no transitions; run the control loop "
+                              "at the velocity sensor's rate"})
+
     def _on_alarm(self, t: float) -> None:
         det = self.detector
         detail = {"test": det.alarm_source, "statistic": float(det.decision_statistic),

@@ -193,7 +193,8 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
     Exceptions; runs that were not scored or whose window was cut short (the metrics'
     ``reason``); invalid commands; false alarms; missed detections (detecting controllers,
     a change during the run and no detection); rejected retrains; failed Riccati designs;
-    failsafe episodes.
+    failsafe episodes; a velocity sensor slower than the control loop (C3D's detector and
+    relearning cannot work with it).
     """
     rows: list[dict[str, Any]] = []
 
@@ -219,7 +220,7 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
             add(r, "retrain_rejected", f"{len(rejected)} retrain(s) rejected ({why})")
         kinds: dict[str, int] = {}
         for e in r.get("events") or []:
-            if e.get("kind") in ("riccati_failed", "failsafe"):
+            if e.get("kind") in ("riccati_failed", "failsafe", "slow_velocity_sensor"):
                 kinds[e["kind"]] = kinds.get(e["kind"], 0) + 1
         for kind, n in kinds.items():
             add(r, kind, f"{n} {kind} event(s)")
