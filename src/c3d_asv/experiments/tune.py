@@ -11,6 +11,10 @@ sensors come from the scenario; its goal, wind and changes do not enter the tuni
 Which controller scores a part: ``outer`` and ``lqr`` the cascade on the nominal deep Koopman
 model (``c3d-nominal``: the C3D controller without relearning; its model is trained for the
 vessel on the first use and cached), ``oracle_lqr`` the oracle, ``pid`` the PID baseline.
+C3D nominal never restarts its inner loop, C3D does (after an excitation, at a model swap):
+check a tuned ``lqr`` table with ``c3d`` as well. Measured on the WAM-V 16: the surge
+integrator weight 1 -> 0.25 with the rate weight 2 -> 8 improved C3D nominal on 256 tuning
+problems and made C3D worse on 32 changed ones (objective 2.01 -> 2.53).
 """
 
 from __future__ import annotations
