@@ -182,6 +182,15 @@ def test_the_fault_measurement_itself_on_a_synthetic_run():
     cmds[50] = np.nan
     m = measure_fault(res, rows, fault=fault, goal=(0.0, 0.0, 0.0), recovery_s=4.0, stale_after_s=0.5)
     assert m["thrust_while_stale"] == 2 and m["nonfinite_commands"] == 1
+    # a lost fix alone (the velocity fresh) is judged against the pose's own, longer limit
+    pose_only = [(float(tk), float(s), float(tk), True) for tk, s in zip(t, stamps)]
+    res.commands[:] = 0.3
+    m = measure_fault(res, pose_only, fault=fault, goal=(0.0, 0.0, 0.0), recovery_s=4.0, stale_after_s=0.5,
+                      pose_stale_after_s=2.5)
+    assert m["thrust_while_stale"] == 0 and m["max_data_age_s"] == pytest.approx(1.9)
+    m = measure_fault(res, pose_only, fault=fault, goal=(0.0, 0.0, 0.0), recovery_s=4.0, stale_after_s=0.5,
+                      pose_stale_after_s=1.0)
+    assert m["thrust_while_stale"] == 9  # pose 1.1 .. 1.9 s old with thrust
 
 
 @pytest.mark.parametrize("controller", ("pid", "c3d-nominal"))

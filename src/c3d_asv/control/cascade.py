@@ -97,7 +97,6 @@ class CascadeParams:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < math.inf):
             raise ScenarioError(f"cascade.velocity_lowpass_s: must be a finite number >= 0, got {v!r}")
 
-
     @property
     def pose_stale_after_s(self) -> float:
         """Age beyond which a pose fix is stale, s: ``max(stale_after_s, dead_reckoning_s)``."""
