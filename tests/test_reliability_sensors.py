@@ -227,9 +227,8 @@ def test_a_one_hertz_gps_keeps_station_on_dead_reckoning(controller):
 
 
 def test_a_velocity_sensor_slower_than_the_loop_is_reported_once():
-    """A velocity at half the control rate leaves C3D's detector and relearning without a
-    single one-period transition; the supervisor says so once (and not with a sensor at the
-    loop's rate), and still keeps station on the cascade."""
+    """A velocity at half the control rate: the supervisor says so once (not with a sensor at
+    the loop's rate) and keeps station on the cascade."""
     base = rs.station_scenario(duration_s=30.0)
     slow = replace(base, sensors=replace(base.sensors, velocity_rate_hz=5.0))
     for scenario, expect in ((base, 0), (slow, 1)):
@@ -241,3 +240,25 @@ def test_a_velocity_sensor_slower_than_the_loop_is_reported_once():
         if expect:
             assert said[0]["detail"]["held_fraction"] == pytest.approx(0.5, abs=0.05)
             assert said[0]["t"] == pytest.approx(9.9, abs=0.05)  # after the first 100 valid steps
+
+
+@pytest.mark.parametrize("rate_hz", [5.0, 2.5])
+def test_with_a_slow_velocity_sensor_a_change_is_still_seen_and_learnt(rate_hz):
+    """The held steps are filled in by interpolation between fresh samples, so the detector
+    sees one-period transitions and the excitation yields data to learn from. (Before, every
+    held step broke the stream: with a 5 Hz sensor at a 10 Hz loop a weakened motor was never
+    detected and no transition was ever recorded.)"""
+    base = rs.station_scenario(duration_s=60.0)
+    sc = replace(base, sensors=replace(base.sensors, velocity_rate_hz=rate_hz),
+                 changes=(MotorEfficiency(time_s=START, side="starboard", factor=0.5),))
+    ctl = rs.supervisor(detector=rs.small_detector())
+    res = run_scenario(sc, ctl, seed=0)
+    kinds = [e.kind for e in res.events]
+    assert "detection" in kinds and min(e.t for e in res.events if e.kind == "detection") >= START
+    starts = [e for e in res.events if e.kind == "retrain_start"]
+    # 20 s of excitation at 10 Hz: about 200 one-period transitions, though only a half or a
+    # quarter of the velocity samples are new
+    assert starts and starts[0].detail["samples"] >= 150
+    done = [e for e in res.events if e.kind == "retrain_done"]
+    assert done and "only" not in str(done[0].detail.get("reason"))
+    assert np.all(np.isfinite(res.commands))

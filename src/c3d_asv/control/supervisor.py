@@ -1000,6 +1000,9 @@ class C3DSupervisor:
         self._rec_t: list[float] = []
         self._rec_nu: list[np.ndarray] = []
         self._rec_a: list[np.ndarray | None] = []
+        self._rec_held: list[int] = []
+        self._held: list[tuple[float, np.ndarray, float]] = []  # held steps since the last fresh sample
+        self._prev_t = 0.0
         self._t = 0.0
         self._last_ignored_t = -math.inf
 
@@ -1016,6 +1019,10 @@ class C3DSupervisor:
         # and the recorded data see a break there, not a vessel that stopped dead
         advanced = valid and float(obs.velocity_stamp) > self._vel_stamp
         fresh = advanced and (self._last_nu is None or not np.array_equal(nu, self._last_nu))
+        # a held sample between two fresh ones (a velocity sensor slower than the loop, or the
+        # first moments of a dropout): its step is filled in by interpolation once the next
+        # fresh sample arrives (one sensor period late); a dropout past the stale limit breaks
+        held = valid and not advanced and self._prev is not None
         if valid:
             self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
             self._last_nu = nu.copy()
@@ -1027,14 +1034,14 @@ class C3DSupervisor:
                 if t >= self._relearn_until - 1e-9:
                     self._end_relearning()
             elif fresh and self._prev is not None:
-                nu_prev, a_prev, e_prev = self._prev
-                try:
-                    self.detector.update(nu_prev, a_prev, nu, e_prev)
-                except C3DInputError:
-                    pass  # a malformed sample is skipped; the detector state is unchanged
-                else:
+                for x, ax, ex, y in self._transitions_to(t, nu):
+                    try:
+                        self.detector.update(x, ax, y, ex)
+                    except C3DInputError:
+                        continue  # a malformed sample is skipped; the detector state is unchanged
                     if self.detector.drift_detected:
                         self._on_alarm(t)
+                        break
             if self._pending_trigger is not None and self.state == STATION_KEEPING:
                 reason = self._pending_trigger
                 self._pending_trigger = None
@@ -1054,7 +1061,7 @@ class C3DSupervisor:
             if valid:
                 self.cascade.resume_if_failsafe(t)
                 self._take_cascade_events()
-                a = self._excite(obs, record=fresh)
+                a = self._excite(obs, record="fresh" if fresh else ("held" if held else "break"))
             else:                                # invalid data: zero thrust, a break in the record
                 a = self.cascade.command_checked(obs, problem)
                 self._take_cascade_events()
@@ -1071,14 +1078,32 @@ class C3DSupervisor:
         if self._relearning:
             if fresh:
                 self._record(t, nu, a)
+            elif held:
+                self._record_held(t, a)
             else:
                 self._record_break()
+        e = self.cascade.tracking_error if self.state == STATION_KEEPING else 0.0
+        e = e if math.isfinite(e) else 0.0
         if fresh:
-            e = self.cascade.tracking_error if self.state == STATION_KEEPING else 0.0
-            self._prev = (nu, a, e if math.isfinite(e) else 0.0)
+            self._prev, self._prev_t, self._held = (nu, a, e), t, []
+        elif held and self._prev is not None:
+            self._held.append((t, a, e))
         else:
-            self._prev = None
+            self._prev, self._held = None, []
         return a
+
+    def _transitions_to(self, t: float, nu: np.ndarray):
+        """The one-period transitions ``(nu_k, a_k, e_k, nu_k+1)`` from the last fresh sample to
+        ``nu`` at ``t``, the held steps between them filled in by linear interpolation in time."""
+        nu_prev, a_prev, e_prev = self._prev
+        out, x, ax, ex = [], nu_prev, a_prev, e_prev
+        span = t - self._prev_t
+        for tj, aj, ej in self._held:
+            y = nu_prev + ((tj - self._prev_t) / span) * (nu - nu_prev) if span > 0 else nu
+            out.append((x, ax, ex, y))
+            x, ax, ex = y, aj, ej
+        out.append((x, ax, ex, nu))
+        return out
 
     def status(self) -> dict[str, Any]:
         """The cascade's status plus ``state``, ``model_version`` and detector statistics."""
@@ -1113,9 +1138,10 @@ class C3DSupervisor:
     # -- alarms and excitation ------------------------------------------------------------
     def _check_velocity_rate(self, t: float, advanced: bool) -> None:
         """Say once (event ``"slow_velocity_sensor"``) if the velocity arrives slower than the
-        control loop: the detector and the relearning need a new velocity every control
-        period (their transitions are one period long), so with a sensor at half the loop's
-        rate they never see a transition. Judged on the first 100 valid control steps."""
+        control loop. The detector and the relearning work on one-period transitions; the
+        steps between two samples are filled in by linear interpolation once the later sample
+        arrives (:meth:`_transitions_to`), so the detector runs a sensor period late and the
+        learnt model sees interpolated velocities. Judged on the first 100 valid steps."""
         self._rate_steps += 1
         self._rate_held += 0 if advanced else 1
         if self._rate_steps >= 100:
@@ -1125,8 +1151,8 @@ class C3DSupervisor:
                 self._event(t, "slow_velocity_sensor", {
                     "held_fraction": held,
                     "advice": "the velocity stamp did not advance in this fraction of control periods: "
-                              "change detection and relearning see no transitions; run the control loop "
-                              "at the velocity sensor's rate"})
+                              "change detection and relearning interpolate between its samples and run a "
+                              "sensor period late; running the control loop at the sensor's rate avoids it"})
 
     def _on_alarm(self, t: float) -> None:
         det = self.detector
@@ -1159,7 +1185,7 @@ class C3DSupervisor:
         self._event(t, "excitation_start", {"duration_s": self.params.excitation_s,
                                             "mode": self.params.excitation_mode})
 
-    def _excite(self, obs, *, record: bool = True) -> np.ndarray:
+    def _excite(self, obs, *, record: str = "fresh") -> np.ndarray:
         walk = self._exc_source.next()
         if self.params.excitation_mode == "dither":
             base = self.cascade.command_checked(obs, None)
@@ -1169,8 +1195,10 @@ class C3DSupervisor:
         else:
             a = walk
             self.cascade.note_command(a)
-        if record:
+        if record == "fresh":
             self._record(float(obs.t), np.asarray(obs.nu, dtype=float), a)
+        elif record == "held":
+            self._record_held(float(obs.t), a)
         else:
             self._record_break()
         return a
@@ -1178,16 +1206,42 @@ class C3DSupervisor:
     # -- recording of transitions ---------------------------------------------------------
     def _clear_recording(self) -> None:
         self._rec_t, self._rec_nu, self._rec_a = [], [], []
+        self._rec_held: list[int] = []   # indices of held steps waiting for the next fresh sample
 
     def _n_recorded(self) -> int:
         return sum(1 for a in self._rec_a if a is not None)
 
     def _record(self, t: float, nu: np.ndarray, a: np.ndarray | None) -> None:
+        nu = np.array(nu, dtype=float)
+        if self._rec_held:
+            # fill the held steps in between by interpolation from the sample before them
+            i0 = self._rec_held[0] - 1
+            if i0 >= 0 and math.isfinite(self._rec_t[i0]) and t > self._rec_t[i0]:
+                t0, nu0 = self._rec_t[i0], self._rec_nu[i0]
+                for i in self._rec_held:
+                    self._rec_nu[i] = nu0 + ((self._rec_t[i] - t0) / (t - t0)) * (nu - nu0)
+                self._rec_held = []
+            else:
+                self._unheld()
         self._rec_t.append(t)
-        self._rec_nu.append(np.array(nu, dtype=float))
+        self._rec_nu.append(nu)
         self._rec_a.append(None if a is None else np.array(a, dtype=float))
 
+    def _record_held(self, t: float, a: np.ndarray) -> None:
+        """A step whose velocity sample was held: its command now, its velocity later."""
+        self._rec_held.append(len(self._rec_t))
+        self._rec_t.append(t)
+        self._rec_nu.append(np.full(3, np.nan))
+        self._rec_a.append(np.array(a, dtype=float))
+
+    def _unheld(self) -> None:
+        """Held steps that no fresh sample followed become breaks."""
+        for i in self._rec_held:
+            self._rec_t[i], self._rec_a[i] = math.nan, None
+        self._rec_held = []
+
     def _record_break(self) -> None:
+        self._unheld()
         self._rec_t.append(math.nan)
         self._rec_nu.append(np.full(3, np.nan))
         self._rec_a.append(None)
@@ -1196,6 +1250,7 @@ class C3DSupervisor:
         """The recorded samples as a TransitionSet (a break or a missing command splits it)."""
         from c3d_asv.koopman import TransitionSet
 
+        self._unheld()
         parts = []
         t_seg: list[float] = []
         nu_seg: list[np.ndarray] = []
@@ -1345,7 +1400,7 @@ class C3DSupervisor:
             "candidates": res.get("candidates", [])})
         self._take_cascade_events()
         self.state = STATION_KEEPING
-        self._prev = None
+        self._prev, self._held = None, []
         # accepted or not, the vessel is now described by the new data: the detector relearns
         self._relearning = True
         self._relearn_until = t + self.params.relearn_s
@@ -1361,7 +1416,7 @@ class C3DSupervisor:
         self._new_relearned_detector(streams)
         self._relearning = False
         self._clear_recording()
-        self._prev = None
+        self._prev, self._held = None, []
         self._event(self._t, "detector_reset", {"samples": int(sum(len(s) for s in streams if s is not None))})
 
     def _join_job(self) -> None:
