@@ -1209,7 +1209,8 @@ class C3DSupervisor:
         self._rec_held: list[int] = []   # indices of held steps waiting for the next fresh sample
 
     def _n_recorded(self) -> int:
-        return sum(1 for a in self._rec_a if a is not None)
+        # held steps still waiting for their velocity are not counted yet
+        return sum(1 for a in self._rec_a if a is not None) - len(self._rec_held)
 
     def _record(self, t: float, nu: np.ndarray, a: np.ndarray | None) -> None:
         nu = np.array(nu, dtype=float)
