@@ -199,3 +199,19 @@ def test_held_out_benchmark_files_load_with_distinct_names():
     scenarios = load_tests(files)
     assert all(sc.changes for sc in scenarios)
     assert not {sc.name for sc in scenarios} & set(builtin_names())
+
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "docs" / "examples").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
+def test_every_example_file_loads_and_builds_its_plant(path):
+    """The files users copy from stay valid as the format evolves, and say what they claim."""
+    sc = load_scenario(path)
+    plant = sc.make_plant()
+    assert sc.name == path.stem and sc.duration_s > 0 and plant.control_dt > 0
+    if path.stem == "slow_sensors":
+        assert sc.sensors.pose_rate_hz == 1.0 and sc.sensors.velocity_rate_hz == 5.0
+        obs = [plant.reset(seed=0)] + [plant.step((0.3, 0.3)) for _ in range(20)]
+        assert len({o.pose_stamp for o in obs}) == 3       # fixes at 0, 1 and 2 s
+        assert len({o.velocity_stamp for o in obs}) == 11  # every 0.2 s
