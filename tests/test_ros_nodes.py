@@ -270,11 +270,19 @@ def c3d_run(tmp_path_factory):
     text = re.sub(r"(?m)^time_s = .*$", "time_s = 0.0", builtin_text("motor_rudder"))
     path = work / "changed_at_0.toml"
     path.write_text(text)
+    # the backseat's C3D excites with the paper's random walk (open loop, seeded): its data,
+    # and so the accept decision, are the same from run to run (nominal model's held-out error
+    # 0.504-0.505, the refit's 0.369-0.376 in four runs). With the default dither on the
+    # station-keeping command the data follow the closed loop's timing over ROS: 1.81-2.27
+    # against 0.95-1.17 in three runs, and 0.97 against 1.02 (rejected) in one of about eight
+    # on a loaded machine, with the code of this change and of the one before it alike.
+    backseat = work / "backseat.toml"
+    backseat.write_text(builtin_text("nominal") + '\n[controller.supervisor]\nexcitation_mode = "random_walk"\n')
     # event mode: every command answers a fresh state, so the excitation record has no breaks
     # (in timer mode a tick that finds no new state is a break in the supervisor's record)
     return _run_stack(work / "run", scenario=str(path), duration_s=C3D_S, controller="c3d",
                       mode="event", retrain_at_s=C3D_RETRAIN_AT_S, until_event="retrain_done",
-                      backseat_scenario="nominal", speed=8.0)
+                      backseat_scenario=str(backseat), speed=8.0)
 
 
 def _pairs(messages: dict) -> tuple[np.ndarray, np.ndarray]:

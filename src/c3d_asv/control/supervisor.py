@@ -1022,7 +1022,7 @@ class C3DSupervisor:
         # a held sample between two fresh ones (a velocity sensor slower than the loop, or the
         # first moments of a dropout): its step is filled in by interpolation once the next
         # fresh sample arrives (one sensor period late); a dropout past the stale limit breaks
-        held = valid and not advanced and self._prev is not None
+        held = valid and not advanced and self._prev is not None and t > self._prev_t
         if valid:
             self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
             self._last_nu = nu.copy()
@@ -1086,7 +1086,7 @@ class C3DSupervisor:
         e = e if math.isfinite(e) else 0.0
         if fresh:
             self._prev, self._prev_t, self._held = (nu, a, e), t, []
-        elif held and self._prev is not None:
+        elif held and self._prev is not None and t > (self._held[-1][0] if self._held else self._prev_t):
             self._held.append((t, a, e))
         else:
             self._prev, self._held = None, []
