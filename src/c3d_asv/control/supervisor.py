@@ -588,6 +588,12 @@ def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCal
     return data
 
 
+def _interpolated(t0: float, nu0: np.ndarray, t1: float, nu1: np.ndarray, t: float) -> np.ndarray:
+    """The velocity at ``t`` on the straight line between ``(t0, nu0)`` and ``(t1, nu1)``
+    (``nu1`` if ``t1 <= t0``)."""
+    return nu0 + ((t - t0) / (t1 - t0)) * (nu1 - nu0) if t1 > t0 else nu1
+
+
 def _one_threshold(params, h: float):
     """``params`` with one residual threshold ``h`` for every channel (no channel weights): what a
     relearned detector uses, since the weights describe the nominal reference's channels."""
@@ -985,7 +991,8 @@ class C3DSupervisor:
         self.state = STATION_KEEPING
         self.detector = (self._nominal_detector.copy() if self._nominal_detector is not None
                          else self._detector_class(self._detector_params))
-        self._prev: tuple[np.ndarray, np.ndarray, float] | None = None
+        # the last fresh sample: (t, nu, the command sent then, its tracking error)
+        self._prev: tuple[float, np.ndarray, np.ndarray, float] | None = None
         self._vel_stamp = -math.inf
         self._last_nu: np.ndarray | None = None
         self._rate_steps = self._rate_held = 0
@@ -1002,7 +1009,6 @@ class C3DSupervisor:
         self._rec_a: list[np.ndarray | None] = []
         self._rec_held: list[int] = []
         self._held: list[tuple[float, np.ndarray, float]] = []  # held steps since the last fresh sample
-        self._prev_t = 0.0
         self._t = 0.0
         self._last_ignored_t = -math.inf
 
@@ -1022,7 +1028,9 @@ class C3DSupervisor:
         # a held sample between two fresh ones (a velocity sensor slower than the loop, or the
         # first moments of a dropout): its step is filled in by interpolation once the next
         # fresh sample arrives (one sensor period late); a dropout past the stale limit breaks
-        held = valid and not advanced and self._prev is not None and t > self._prev_t
+        held = (valid and not advanced and self._prev is not None
+                and t > (self._held[-1][0] if self._held else self._prev[0]))
+        record = "fresh" if fresh else ("held" if held else "break")
         if valid:
             self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
             self._last_nu = nu.copy()
@@ -1061,7 +1069,7 @@ class C3DSupervisor:
             if valid:
                 self.cascade.resume_if_failsafe(t)
                 self._take_cascade_events()
-                a = self._excite(obs, record="fresh" if fresh else ("held" if held else "break"))
+                a = self._excite(obs, record=record)
             else:                                # invalid data: zero thrust, a break in the record
                 a = self.cascade.command_checked(obs, problem)
                 self._take_cascade_events()
@@ -1076,17 +1084,12 @@ class C3DSupervisor:
             a0 = a1 = 0.0
         a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
         if self._relearning:
-            if fresh:
-                self._record(t, nu, a)
-            elif held:
-                self._record_held(t, a)
-            else:
-                self._record_break()
+            self._record_as(record, t, nu, a)
         e = self.cascade.tracking_error if self.state == STATION_KEEPING else 0.0
         e = e if math.isfinite(e) else 0.0
         if fresh:
-            self._prev, self._prev_t, self._held = (nu, a, e), t, []
-        elif held and self._prev is not None and t > (self._held[-1][0] if self._held else self._prev_t):
+            self._prev, self._held = (t, nu, a, e), []
+        elif held and self._prev is not None:  # (a finished retrain may have reset it meanwhile)
             self._held.append((t, a, e))
         else:
             self._prev, self._held = None, []
@@ -1095,11 +1098,10 @@ class C3DSupervisor:
     def _transitions_to(self, t: float, nu: np.ndarray):
         """The one-period transitions ``(nu_k, a_k, e_k, nu_k+1)`` from the last fresh sample to
         ``nu`` at ``t``, the held steps between them filled in by linear interpolation in time."""
-        nu_prev, a_prev, e_prev = self._prev
+        t_prev, nu_prev, a_prev, e_prev = self._prev
         out, x, ax, ex = [], nu_prev, a_prev, e_prev
-        span = t - self._prev_t
         for tj, aj, ej in self._held:
-            y = nu_prev + ((tj - self._prev_t) / span) * (nu - nu_prev) if span > 0 else nu
+            y = _interpolated(t_prev, nu_prev, t, nu, tj)
             out.append((x, ax, ex, y))
             x, ax, ex = y, aj, ej
         out.append((x, ax, ex, nu))
@@ -1195,12 +1197,7 @@ class C3DSupervisor:
         else:
             a = walk
             self.cascade.note_command(a)
-        if record == "fresh":
-            self._record(float(obs.t), np.asarray(obs.nu, dtype=float), a)
-        elif record == "held":
-            self._record_held(float(obs.t), a)
-        else:
-            self._record_break()
+        self._record_as(record, float(obs.t), obs.nu, a)
         return a
 
     # -- recording of transitions ---------------------------------------------------------
@@ -1218,15 +1215,24 @@ class C3DSupervisor:
             # fill the held steps in between by interpolation from the sample before them
             i0 = self._rec_held[0] - 1
             if i0 >= 0 and math.isfinite(self._rec_t[i0]) and t > self._rec_t[i0]:
-                t0, nu0 = self._rec_t[i0], self._rec_nu[i0]
                 for i in self._rec_held:
-                    self._rec_nu[i] = nu0 + ((self._rec_t[i] - t0) / (t - t0)) * (nu - nu0)
+                    self._rec_nu[i] = _interpolated(self._rec_t[i0], self._rec_nu[i0], t, nu, self._rec_t[i])
                 self._rec_held = []
             else:
                 self._unheld()
         self._rec_t.append(t)
         self._rec_nu.append(nu)
         self._rec_a.append(None if a is None else np.array(a, dtype=float))
+
+    def _record_as(self, kind: str, t: float, nu, a: np.ndarray) -> None:
+        """Record a step: ``kind`` "fresh" (its sample), "held" (its velocity filled in later)
+        or "break"."""
+        if kind == "fresh":
+            self._record(t, np.asarray(nu, dtype=float), a)
+        elif kind == "held":
+            self._record_held(t, a)
+        else:
+            self._record_break()
 
     def _record_held(self, t: float, a: np.ndarray) -> None:
         """A step whose velocity sample was held: its command now, its velocity later."""
