@@ -196,6 +196,46 @@ def test_residual_test_exact_alarm_index_on_switch():
     assert alarms[0] == k_switch
 
 
+def drifting(*, n: int, k_switch: int | None, noise: float, seed: int, push: float, dt: float):
+    """``switched`` with a constant push fixed in the world frame (a current, a steady wind).
+
+    The third state channel is a yaw rate (rad/s): the heading integrates it over periods of
+    ``dt`` s, and the push ``(push, 0)`` of the world frame acts on the first two channels
+    rotated into the body frame, as on a vessel.
+    """
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-1.0, 1.0, size=(n, 2))
+    nu = np.zeros((n + 1, 3))
+    psi = 0.0
+    for k in range(n):
+        A, B = (A2, B2) if k_switch is not None and k >= k_switch else (A1, B1)
+        push_body = push * np.array([math.cos(psi), -math.sin(psi), 0.0])
+        nu[k + 1] = A @ nu[k] + B @ a[k] + push_body + noise * rng.normal(size=3)
+        psi += nu[k + 1, 2] * dt
+    return nu, a
+
+
+def test_a_world_fixed_push_is_estimated_not_alarmed_and_a_change_still_is():
+    """``push_window_s`` > 0: the observer carries the push along as the heading turns."""
+    train, a_train = switched(n=3000, k_switch=None, noise=0.01, seed=41)
+    p = DetectorParams(residual_features="linear", residual_lags=1, residual_h=6.0, tests=("residual",),
+                       sample_dt_s=1.0)
+    nu, a = drifting(n=1500, k_switch=None, noise=0.01, seed=42, push=0.03, dt=1.0)
+    assert np.ptp(np.cumsum(nu[1:, 2])) > 2 * math.pi  # the heading covers a revolution at least
+
+    def monitored(window_s, nu, a):
+        det = ResidualChangeDetector(dataclasses.replace(p, push_window_s=window_s))
+        det.prime([(train, a_train)])
+        return run(det, nu, a)
+
+    assert monitored(0.0, nu, a)  # over ground, the push looks like a changed vessel
+    assert monitored(20.0, nu, a) == []
+    # the same push, and one actuator loses half its effect at update 1200
+    nu2, a2 = drifting(n=1500, k_switch=1200, noise=0.01, seed=42, push=0.03, dt=1.0)
+    alarms = monitored(20.0, nu2, a2)
+    assert alarms and 1200 <= alarms[0] <= 1300  # 1290 without the push and its estimate
+
+
 def test_discounted_reference_is_the_weighted_ridge_fit():
     """discount_reference(w) then prime(new) == ridge fit with the old rows weighted by w."""
     lags, lam = 2, 1e-3
@@ -266,11 +306,13 @@ def test_composite_defaults_no_alarm_on_long_stationary_stream():
 
 
 def test_composite_detects_switch_and_names_the_test():
+    # the third state of this linear system is no yaw rate: no push estimate (push_window_s)
+    params = DetectorParams(push_window_s=0.0)
     nu, a = switched(n=3000, k_switch=2500, noise=0.01, seed=13)
-    det = CompositeDetector(DetectorParams())
+    det = CompositeDetector(params)
     alarms = run(det, nu, a)
     assert alarms and 2500 <= alarms[0] <= 2700
-    det2 = CompositeDetector(DetectorParams())
+    det2 = CompositeDetector(params)
     for k in range(alarms[0] + 1):
         det2.update(nu[k], a[k], nu[k + 1], 0.0)
     assert det2.drift_detected and det2.alarm_source == "residual"
@@ -349,7 +391,8 @@ def test_invalid_samples_raise_and_leave_state_unchanged(nu_k, a_k, nu_next, err
      ("observer_gain", 0.0), ("observer_gain", 1.5), ("residual_features", "cubic"),
      ("forgetting", 0.0), ("state_scale", (1.0, -1.0, 1.0)), ("state_scale", (1.0, 1.0)),
      ("input_scale", (1.0,)), ("c2", float("nan")), ("lift", 3), ("gap", 0), ("n1", 5),
-     ("residual_weights", (1.0, 1.0)), ("residual_weights", (1.0, 0.0, 1.0))],
+     ("residual_weights", (1.0, 1.0)), ("residual_weights", (1.0, 0.0, 1.0)),
+     ("push_window_s", -1.0), ("push_window_s", math.nan), ("sample_dt_s", 0.0)],
 )
 def test_invalid_settings_raise_named_error(field, value):
     with pytest.raises(DetectorInputError, match=field):

@@ -182,3 +182,32 @@ def test_single_measurement_outlier_is_ignored_but_a_lasting_offset_alarms(prime
     lasting[400:, 0] += 1.0  # the surge reading is off by 1 m/s from sample 400 on
     hits = _alarms(det.copy(), lasting, s.a, pairs)
     assert hits and 400 <= hits[0] <= 460
+
+
+def test_in_a_current_the_push_estimate_stops_false_alarms_and_a_bent_thruster_still_alarms():
+    """Station keeping in a 0.2 m/s current: the reference model primed in still water."""
+    import dataclasses
+
+    from c3d_asv.experiments.scenario import load_scenario
+    from c3d_asv.vessel import Current
+
+    base = load_scenario("nominal")
+    current = dataclasses.replace(base, environment=dataclasses.replace(
+        base.environment, current=Current(speed_mps=0.2, direction_deg=60.0)))
+    prime = [excited_stream(seed=s, duration_s=150.0).as_pair() for s in (900, 901, 902)]
+    nominal = [station_keeping_stream(seed=s, duration_s=120.0, scenario=current) for s in (40, 41)]
+    bent = [station_keeping_stream(seed=s, duration_s=40.0, scenario=current, kind="rudder", change_time_s=10.0)
+            for s in (43, 44)]
+
+    def summary(window_s):
+        params = DetectorParams(input_delay_steps=4, state_scale=(0.5, 0.4, 0.18), input_scale=(0.5, 0.5),
+                                residual_h=8.0, tests=("residual",), push_window_s=window_s)
+        det = CompositeDetector(params)
+        det.prime(prime)
+        return evaluate(det, change_streams=bent, nominal_streams=nominal)
+
+    without = summary(0.0)
+    assert without.false_alarms >= 5  # over ground, the current looks like a changed vessel
+    carried = summary(10.0)
+    assert carried.false_alarms == 0 and carried.early_alarms == 0
+    assert all(0.0 <= d <= 3.0 for d in carried.delays_all_s["rudder"])

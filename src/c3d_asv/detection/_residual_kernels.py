@@ -24,9 +24,11 @@ K_HASLAST, K_STEPN, K_SINCEOUT, C_OUTLIM = 24, 25, 26, 27
 I_OFF = 32
 I_CFG_SIZE = 32
 _FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
-           "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev", "xlast", "stepsq")
+           "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev", "xlast", "stepsq", "bias")
 # cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting, 5 outlier sigma,
-#      6 outlier step (in RMS reference steps), 7.. 7+n channel weights of the decision
+#      6 outlier step (in RMS reference steps), 7.. 7+n channel weights of the decision,
+#      7+n 1 / length of the world-fixed push estimate's window in samples (0: off),
+#      8+n sample period, s
 # out: 0 statistic (max weighted CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
 #      -1 not positive definite), 3.. 3+n standardised innovations
 
@@ -48,6 +50,7 @@ def residual_layout(n: int, m: int, q: int, lags: int, delay: int, gap: int, dz:
         "ge": (gap, n), "szz": (dz, dz), "sxz": (n, dz), "chol": (dz, dz), "theta": (n, dz),
         "xhat": (n,), "zw": (dz,), "xw": (n,), "ew": (n,), "esum": (n,), "cus": (2 * n,),
         "out": (3 + n,), "elag": (n,), "eprev": (n,), "xlast": (n,), "stepsq": (n,),
+        "bias": (n,),
     }
     layout = {}
     off = 0
@@ -147,6 +150,21 @@ def _add_step(stepsq: np.ndarray, step: np.ndarray, ints: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
+def _update_bias(bias: np.ndarray, e: np.ndarray, sx: np.ndarray, dpsi: float, gain: float) -> None:
+    """World-fixed acceleration on (u, v): turn it into the next body frame, then correct.
+
+    A constant force or current fixed in the world frame appears in the body frame rotated
+    by minus the heading change ``dpsi`` (rad) of each step.
+    """
+    bu = bias[0] * sx[0]
+    bv = bias[1] * sx[1]
+    c = math.cos(dpsi)
+    s = math.sin(dpsi)
+    bias[0] = (c * bu + s * bv) / sx[0] + gain * e[0]
+    bias[1] = (c * bv - s * bu) / sx[1] + gain * e[1]
+
+
+@numba.njit(cache=True, nogil=True)
 def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in: np.ndarray,
                     use_phi_in: bool, fs: np.ndarray, ints: np.ndarray, cfg: np.ndarray) -> None:
     """One update; ``ints[C_MODE]``: 0 online, 1 prime the reference, 2 prime the variance."""
@@ -185,6 +203,8 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     eprev = fs[ints[o + 18]:ints[o + 18] + n]
     xlast = fs[ints[o + 19]:ints[o + 19] + n]
     stepsq = fs[ints[o + 20]:ints[o + 20] + n]
+    bias = fs[ints[o + 21]:ints[o + 21] + n]
+    gb = cfg[7 + n]  # 1 / window of the push estimate, samples (0: no estimate)
     out[1] = 0.0
     if mode == 0:
         # an update that does not continue the previous one (skipped samples) starts a new
@@ -239,7 +259,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         for i in range(dz):
             gz[gs, i] = zw[i]
         for i in range(n):
-            gx[gs, i] = xw[i]
+            gx[gs, i] = xw[i] - bias[i]  # the reference learns the hull, not the current
         ints[K_GAPP] = gp + 1
         # 3. refit the reference model every R updates
         ints[K_SINCE] += 1
@@ -258,13 +278,14 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     if ints[K_OBS] == 0:
         for i in range(n):
             xhat[i] = x_k[i] / sx[i]
+            bias[i] = 0.0
         ints[K_OBS] = 1
         ints[K_AGE] = 0
     _state_features(xhat, poly_s, zw)  # input part of zw is unchanged
     g = cfg[1]
     big = False
     for i in range(n):
-        acc = xhat[i]
+        acc = xhat[i] + bias[i]
         for j in range(dz):
             acc += theta[i, j] * zw[j]
         e = x_next[i] / sx[i] - acc
@@ -272,9 +293,16 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         xhat[i] = acc + g * e
         if not abs(xhat[i]) < 1e6:
             big = True
+    if gb > 0.0:
+        # the mean of the evidence since the observer started, then over the last 1 / gb
+        # samples; an innovation carries about 1 / g of the push the observer did not predict
+        age = float(ints[K_AGE] + 1)
+        w = 1.0 / age if age * gb < 1.0 else gb
+        _update_bias(bias, ew, sx, x_next[2] * cfg[8 + n], g * w)
     if big:  # a diverging reference model: restart the observer from the measurement
         for i in range(n):
             xhat[i] = x_next[i] / sx[i]
+            bias[i] = 0.0
         ints[K_AGE] = 0
     ints[K_AGE] += 1
     if mode == 2:

@@ -452,6 +452,8 @@ def calibration_report(
     dt = streams[0].dt
     if primers is not None and primers[0].dt != dt:
         raise DetectorInputError("prime_streams: must share dt with nominal_streams")
+    if params.sample_dt_s != dt:
+        params = dataclasses.replace(params, sample_dt_s=float(dt))
     if set_scales:
         sx, su = _scales(streams if primers is None else primers)
         changes: dict = {}

@@ -184,6 +184,20 @@ class DetectorParams:
         Innovations needed in the variance estimate before an alarm may be raised.
     forgetting : float
         Exponential forgetting factor of the reference sums, in (0, 1] (1: grow forever).
+    push_window_s : float
+        Window of the observer's estimate of a push fixed in the world frame (a current, the
+        mean wind, wave drift), s; 0 turns the estimate off. The reference model describes
+        the hull over ground in the weather it was primed in; a current or a steadier wind
+        adds an acceleration on surge and sway that turns with the vessel, which the test
+        would otherwise take for a changed vessel. The observer carries an estimate of it,
+        rotated each step by minus the heading change :math:`r\\,\\Delta t` (paper eq. (1)),
+        corrected by the mean of the innovations since the observer started, then over the
+        last ``push_window_s`` seconds: slow enough that an abrupt change of the vessel is
+        not explained away before the CUSUM sees it. Used only for the vessel state
+        (u, v, r) without ``lift``.
+    sample_dt_s : float
+        Period between updates, s (set by :func:`~c3d_asv.detection.calibrate` from the
+        streams' ``dt``); turns the yaw rate into the heading change of one step.
     lift : callable or None
         Optional Koopman lifting :math:`g(\\nu)`, mapping a ``(n_state,)`` array to a
         ``(n_lift,)`` array; the window and residual regressions then run on the lifted
@@ -229,6 +243,8 @@ class DetectorParams:
     min_reference: int = 300
     min_variance: int = 100
     forgetting: float = 1.0
+    push_window_s: float = 10.0
+    sample_dt_s: float = 0.1
     lift: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
     input_map: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
 
@@ -296,6 +312,8 @@ class DetectorParams:
         _int("min_reference", self.min_reference, 1)
         _int("min_variance", self.min_variance, 1)
         _num("forgetting", self.forgetting, 0.0, strict=True, hi=1.0)
+        _num("push_window_s", self.push_window_s, 0.0, strict=False, hi=1e6)
+        _num("sample_dt_s", self.sample_dt_s, 0.0, strict=True, hi=60.0)
 
     @classmethod
     def paper(cls) -> "DetectorParams":

@@ -18,7 +18,14 @@ ridge regression; test whether recent data still follow it) but
    e_{k+1} = x_{k+1} - \\hat x^-_{k+1},\\; \\hat x_{k+1} = \\hat x^-_{k+1} + g e_{k+1}`,
    so that a changed plant shows as a growing, persistent innovation (a one-step residual
    is dominated by the sensor noise of two consecutive samples; the observer accumulates
-   the model error over about :math:`1/g` samples);
+   the model error over about :math:`1/g` samples). For a vessel the prediction adds an
+   estimate :math:`\\hat b_k` of a push fixed in the world frame (current, mean wind, wave
+   drift) on surge and sway, turned into the next body frame by the heading change
+   :math:`r_{k+1} \\Delta t` and corrected by
+   :math:`\\hat b \\leftarrow R(-r\\Delta t)\\hat b + g\\,w_k e` with
+   :math:`w_k = \\max(1/k, \\Delta t / T_b)` (``push_window_s`` :math:`= T_b`): the mean
+   evidence since the observer started, then a window of :math:`T_b`. Pairs join the
+   reference with the push removed;
 3. decides with a two-sided CUSUM per channel on the innovations standardised by their
    own RMS (measured ``gap`` samples late):
    :math:`S^\\pm_i \\leftarrow \\max(0, S^\\pm_i \\pm e_i/\\sigma_i - \\kappa)`, alarm at
@@ -147,7 +154,8 @@ class ResidualChangeDetector(PackedStateCopy):
             )
         weights = (1.0,) * n if p.residual_weights is None else p.residual_weights
         self._cfg = np.array([p.residual_lam, p.observer_gain, p.residual_drift, p.residual_h,
-                              p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP, *weights], dtype=np.float64)
+                              p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP, *weights,
+                              self._push_rate(n), p.sample_dt_s], dtype=np.float64)
         if p.state_scale is not None and len(p.state_scale) != n:
             raise DetectorInputError(
                 f"detector.state_scale: expected {n} values (regression state size), got {len(p.state_scale)}"
@@ -156,6 +164,13 @@ class ResidualChangeDetector(PackedStateCopy):
         self._out = self._views["out"]
         self._allocated = True
         self.reset()
+
+    def _push_rate(self, n: int) -> float:
+        """1 / the push estimate's window in samples; 0 without a vessel state (u, v, r)."""
+        p = self._params
+        if p.push_window_s <= 0.0 or p.lift is not None or n != 3:
+            return 0.0
+        return min(1.0, p.sample_dt_s / p.push_window_s)
 
     def reset(self) -> None:
         """Forget everything: reference model, variance, observer, CUSUM, delay line."""
