@@ -254,7 +254,8 @@ def test_relearned_detector_gets_its_own_calibrated_threshold(nominal):
     assert calibrated_detector(**kwargs).residual_h_relearned is None
     # per channel by default: the channel with the highest threshold has weight 1, the others more
     w = params.residual_weights
-    assert w is not None and len(w) == 3 and min(w) == 1.0 and all(x >= 1.0 for x in w)
+    # one weight per channel of the decision: surge, sway, yaw rate and the three fault signatures
+    assert w is not None and len(w) == 6 and min(w) == 1.0 and all(x >= 1.0 for x in w)
     single = calibrated_detector(**{**kwargs, "calibration": replace(calib, per_channel=False)})
     assert single.residual_weights is None and single.residual_h != params.residual_h
     det = replace(QUIET, tests=("residual", "tracking"), residual_h=1e6, residual_h_relearned=2e6,

@@ -392,7 +392,8 @@ def test_invalid_samples_raise_and_leave_state_unchanged(nu_k, a_k, nu_next, err
      ("forgetting", 0.0), ("state_scale", (1.0, -1.0, 1.0)), ("state_scale", (1.0, 1.0)),
      ("input_scale", (1.0,)), ("c2", float("nan")), ("lift", 3), ("gap", 0), ("n1", 5),
      ("residual_weights", (1.0, 1.0)), ("residual_weights", (1.0, 0.0, 1.0)),
-     ("push_window_s", -1.0), ("push_window_s", math.nan), ("sample_dt_s", 0.0)],
+     ("push_window_s", -1.0), ("push_window_s", math.nan), ("sample_dt_s", 0.0),
+     ("residual_signatures", 1), ("residual_weights", (1.0,) * 5)],
 )
 def test_invalid_settings_raise_named_error(field, value):
     with pytest.raises(DetectorInputError, match=field):
@@ -493,7 +494,8 @@ def test_channel_weights_give_each_channel_its_own_threshold():
     nu, a = switched(n=400, k_switch=None, noise=0.01, seed=82)
     nu = nu.copy()
     nu[200:, 1] += np.linspace(0.0, 0.5, nu.shape[0] - 200)  # channel 1 drifts away
-    base = DetectorParams(residual_features="linear", residual_lags=1, residual_h=10.0, tests=("residual",))
+    base = DetectorParams(residual_features="linear", residual_lags=1, residual_h=10.0, tests=("residual",),
+                          residual_signatures=False)  # the state channels alone
     alarms = {}
     for w in (None, (1.0, 0.01, 1.0)):
         det = ResidualChangeDetector(dataclasses.replace(base, residual_weights=w))
@@ -539,3 +541,51 @@ def test_per_channel_calibration_without_warm_data_gives_no_weights():
     one = calibration_report(streams, 0.5, base=base).params
     per = calibration_report(streams, 0.5, base=base, per_channel=True).params
     assert per.residual_weights is None and per.residual_h == one.residual_h
+
+
+def test_fault_signatures_find_an_actuator_loss_sooner_at_the_same_false_alarm_rate():
+    """``residual_signatures``: the innovations projected on each thruster's part of the
+    prediction see a lost actuator whose effect changes sign with its command, which the
+    per-channel sums, fed alternately up and down, see late or not at all."""
+    streams = [switched(n=3000, k_switch=None, noise=0.01, seed=s) for s in range(50, 58)]
+    results = {}
+    for sig in (False, True):
+        base = DetectorParams(tests=("residual",), residual_lags=1, residual_features="linear",
+                              residual_signatures=sig)
+        p = calibration_report(streams, 0.5, base=base, per_channel=True).params
+        assert len(p.residual_weights) == (6 if sig else 3)  # one weight per channel of the decision
+        det = ResidualChangeDetector(p)
+        det.prime(streams[:4])
+        false_alarms = 0
+        for s in range(60, 66):
+            d = det.copy()
+            d._restart_stream()
+            false_alarms += len(run(d, *switched(n=3000, k_switch=None, noise=0.01, seed=s)))
+        delays = []
+        for s in range(70, 80):
+            d = det.copy()
+            d._restart_stream()
+            hits = [k for k in run(d, *switched(n=800, k_switch=400, noise=0.01, seed=s)) if k >= 400]
+            delays.append(hits[0] - 400 if hits else 400)
+        results[sig] = (false_alarms, float(np.median(delays)))
+    # 0.5 h of new nominal data at a target of 0.5 per hour: no more false alarms, and the
+    # actuator that lost half its effect is seen sooner (median 14 against 30.5 updates)
+    assert results[True][0] <= max(1, results[False][0])
+    assert results[True][1] < 0.7 * results[False][1]
+
+
+def test_muted_signatures_leave_the_decision_to_the_state_channels():
+    """mute_signatures(): the signatures' sums no longer decide; the alarms are those of the
+    detector without signatures, to the update."""
+    train, a_train = switched(n=3000, k_switch=None, noise=0.01, seed=41)
+    nu, a = drifting(n=600, k_switch=300, noise=0.01, seed=1, push=0.0, dt=1.0)
+    alarms = {}
+    for name, sig, mute in (("with", True, False), ("muted", True, True), ("without", False, False)):
+        det = ResidualChangeDetector(DetectorParams(residual_features="linear", residual_lags=1, residual_h=8.0,
+                                                    tests=("residual",), sample_dt_s=1.0, residual_signatures=sig))
+        det.prime([(train, a_train)])
+        if mute:
+            det.mute_signatures()
+        alarms[name] = run(det, nu, a)
+    assert alarms["with"] and 300 <= alarms["with"][0] < 400  # the signatures see the lost actuator
+    assert alarms["muted"] == alarms["without"] and alarms["muted"] != alarms["with"]

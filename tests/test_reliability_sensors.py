@@ -239,6 +239,7 @@ def test_a_velocity_sensor_slower_than_the_loop_is_reported_once():
         assert res.metrics["invalid_commands"] == 0
         if expect:
             assert said[0]["detail"]["held_fraction"] == pytest.approx(0.5, abs=0.05)
+            assert said[0]["detail"]["fault_signatures_muted"] is True  # since step 20
             assert said[0]["t"] == pytest.approx(9.9, abs=0.05)  # after the first 100 valid steps
 
 

@@ -996,6 +996,7 @@ class C3DSupervisor:
         self._vel_stamp = -math.inf
         self._last_nu: np.ndarray | None = None
         self._rate_steps = self._rate_held = 0
+        self._mute_signatures = False
         self._rate_checked = False
         self._pending_trigger: str | None = None
         self._retrain_starts: list[float] = []   # start times of this run's retrains, s
@@ -1146,15 +1147,27 @@ class C3DSupervisor:
         learnt model sees interpolated velocities. Judged on the first 100 valid steps."""
         self._rate_steps += 1
         self._rate_held += 0 if advanced else 1
+        if self._rate_steps == 20 and self._rate_held > 0.3 * self._rate_steps:
+            # interpolated steps do not follow the commands: the fault signatures would take
+            # that for a fault (DetectorParams.residual_signatures); the channels still decide
+            self._mute_signatures = True
+            self._muted(self.detector)
         if self._rate_steps >= 100:
             self._rate_checked = True
             held = self._rate_held / self._rate_steps
             if held > 0.3:
                 self._event(t, "slow_velocity_sensor", {
                     "held_fraction": held,
+                    "fault_signatures_muted": self._mute_signatures,
                     "advice": "the velocity stamp did not advance in this fraction of control periods: "
                               "change detection and relearning interpolate between its samples and run a "
                               "sensor period late; running the control loop at the sensor's rate avoids it"})
+
+    def _muted(self, detector):
+        """``detector`` with its fault signatures muted if the velocity sensor is slow."""
+        if self._mute_signatures and hasattr(detector, "mute_signatures"):
+            detector.mute_signatures()
+        return detector
 
     def _on_alarm(self, t: float) -> None:
         det = self.detector
@@ -1456,7 +1469,7 @@ class C3DSupervisor:
     def _new_relearned_detector(self, datasets) -> None:
         """The detector after a retrain: its reference from ``datasets`` (the excitation and the
         relearning minute), with the nominal data as a down-weighted prior when configured."""
-        self.detector = self._detector_class(self._relearned_params())
+        self.detector = self._muted(self._detector_class(self._relearned_params()))
         streams = []
         for data in datasets:
             if data is not None and len(data):
@@ -1464,7 +1477,7 @@ class C3DSupervisor:
         if self._prior_detector is not None and streams:
             # the nominal data as a down-weighted prior of the relearned reference
             n_new = sum(len(a) for _, a in streams)
-            self.detector = self._prior_detector.copy()
+            self.detector = self._muted(self._prior_detector.copy())
             self.detector.discount_reference(
                 weight=min(1.0, self.params.detector_prior_weight * n_new / len(self._nominal_data)))
         if streams:

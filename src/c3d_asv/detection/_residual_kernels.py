@@ -24,11 +24,13 @@ K_HASLAST, K_STEPN, K_SINCEOUT, C_OUTLIM = 24, 25, 26, 27
 I_OFF = 32
 I_CFG_SIZE = 32
 _FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
-           "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev", "xlast", "stepsq", "bias")
+           "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev", "xlast", "stepsq", "bias",
+           "sig", "sd")
 # cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting, 5 outlier sigma,
 #      6 outlier step (in RMS reference steps), 7.. 7+n channel weights of the decision,
 #      7+n 1 / length of the world-fixed push estimate's window in samples (0: off),
-#      8+n sample period, s
+#      8+n sample period, s, 9+n number of fault signatures (0 or 3), 10+n.. their weights
+# cus: the upper sums of the n state channels and the signatures, then the lower ones
 # out: 0 statistic (max weighted CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
 #      -1 not positive definite), 3.. 3+n standardised innovations
 
@@ -43,14 +45,15 @@ def n_input_features(m: int, poly: bool) -> int:
     return 5 * m if poly else m
 
 
-def residual_layout(n: int, m: int, q: int, lags: int, delay: int, gap: int, dz: int) -> tuple[dict, int]:
+def residual_layout(n: int, m: int, q: int, lags: int, delay: int, gap: int, dz: int,
+                    ms: int = 0) -> tuple[dict, int]:
     """Offsets and shapes of the packed state."""
     shapes = {
         "sx": (n,), "su": (m,), "ubuf": (delay + lags, q), "gz": (gap, dz), "gx": (gap, n),
         "ge": (gap, n), "szz": (dz, dz), "sxz": (n, dz), "chol": (dz, dz), "theta": (n, dz),
-        "xhat": (n,), "zw": (dz,), "xw": (n,), "ew": (n,), "esum": (n,), "cus": (2 * n,),
+        "xhat": (n,), "zw": (dz,), "xw": (n,), "ew": (n,), "esum": (n,), "cus": (2 * (n + ms),),
         "out": (3 + n,), "elag": (n,), "eprev": (n,), "xlast": (n,), "stepsq": (n,),
-        "bias": (n,),
+        "bias": (n,), "sig": (max(ms, 1) * n,), "sd": (n,),
     }
     layout = {}
     off = 0
@@ -205,6 +208,9 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     stepsq = fs[ints[o + 20]:ints[o + 20] + n]
     bias = fs[ints[o + 21]:ints[o + 21] + n]
     gb = cfg[7 + n]  # 1 / window of the push estimate, samples (0: no estimate)
+    ms = int(cfg[9 + n])  # fault signatures (0 or 3: port input, starboard input, inertia)
+    sig = fs[ints[o + 22]:ints[o + 22] + max(ms, 1) * n]
+    sdv = fs[ints[o + 23]:ints[o + 23] + n]
     out[1] = 0.0
     if mode == 0:
         # an update that does not continue the previous one (skipped samples) starts a new
@@ -279,15 +285,36 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         for i in range(n):
             xhat[i] = x_k[i] / sx[i]
             bias[i] = 0.0
+        for i in range(sig.shape[0]):
+            sig[i] = 0.0
         ints[K_OBS] = 1
         ints[K_AGE] = 0
     _state_features(xhat, poly_s, zw)  # input part of zw is unchanged
     g = cfg[1]
     big = False
+    if ms > 0:
+        # the observer's response to a fault of the signature's direction: an innovation
+        # follows e_k+1 = (1 - g) e_k + d_k (its model error d), and so does the signature
+        qq = ints[C_Q]
+        per = qq // 2
+        for i in range(n):
+            s0 = 0.0
+            s1 = 0.0
+            for j in range(lags):
+                c0 = ns + j * qq
+                for c in range(per):
+                    s0 += theta[i, c0 + c] * zw[c0 + c]
+                    s1 += theta[i, c0 + per + c] * zw[c0 + per + c]
+            sig[i] = (1.0 - g) * sig[i] + s0
+            sig[n + i] = (1.0 - g) * sig[n + i] + s1
     for i in range(n):
         acc = xhat[i] + bias[i]
+        tot = 0.0
         for j in range(dz):
-            acc += theta[i, j] * zw[j]
+            tot += theta[i, j] * zw[j]
+        if ms > 2:
+            sig[2 * n + i] = (1.0 - g) * sig[2 * n + i] + tot
+        acc += tot
         e = x_next[i] / sx[i] - acc
         ew[i] = e
         xhat[i] = acc + g * e
@@ -337,6 +364,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         rho = elag[i] / esum[i] if esum[i] > 0.0 else 0.0
         rho = 0.0 if rho < 0.0 else (0.9 if rho > 0.9 else rho)
         sd = math.sqrt(var * (1.0 + rho) / (1.0 - rho))
+        sdv[i] = sd
         r = ew[i] / sd if sd > 0.0 else 0.0
         out[3 + i] = r
         if abs(r) > biggest:
@@ -363,15 +391,28 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
             return
     _add_step(stepsq, xw, ints)
     stat = 0.0
-    for i in range(n):
-        r = out[3 + i]
+    hh = n + ms  # channels: the state's, then the signatures'
+    for i in range(hh):
+        if i < n:
+            r = out[3 + i]
+            w = cfg[7 + i]
+        else:
+            # the innovations projected on a fault signature, in units of their own spread
+            j = i - n
+            num = 0.0
+            den = 0.0
+            for c in range(n):
+                sc = sig[j * n + c] / sdv[c] if sdv[c] > 0.0 else 0.0
+                num += sc * out[3 + c]
+                den += sc * sc
+            r = num / math.sqrt(den) if den > 1e-24 else 0.0
+            w = cfg[10 + n + j]
         up = cus[i] + r - kappa
-        dn = cus[n + i] - r - kappa
+        dn = cus[hh + i] - r - kappa
         up = up if up > 0.0 else 0.0
         dn = dn if dn > 0.0 else 0.0
         cus[i] = up
-        cus[n + i] = dn
-        w = cfg[7 + i]
+        cus[hh + i] = dn
         if w * up > stat:
             stat = w * up
         if w * dn > stat:
@@ -380,7 +421,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     out[2] = 1.0
     if stat >= cfg[3]:
         out[1] = 1.0
-        for i in range(2 * n):
+        for i in range(2 * hh):
             cus[i] = 0.0
 
 

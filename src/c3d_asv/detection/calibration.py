@@ -249,11 +249,12 @@ def record_statistics(params: DetectorParams, prime: Sequence[NominalStream],
             for k in range(T):
                 det.update(s.nu[k], s.a[k], s.nu[k + 1])
                 if vals is None:
-                    vals = np.full((T, det._n) if per_channel else T, np.nan)
+                    vals = np.full((T, det._views["cus"].shape[0] // 2) if per_channel else T, np.nan)
                 if det.warmed_up:
                     if per_channel:
                         cus = det._views["cus"]
-                        vals[k] = np.maximum(cus[:det._n], cus[det._n:])
+                        half = cus.shape[0] // 2
+                        vals[k] = np.maximum(cus[:half], cus[half:])
                     else:
                         vals[k] = det.statistic
             out["residual"].append(vals if vals is not None else np.full(T, np.nan))

@@ -137,6 +137,11 @@ class CompositeDetector:
         if self.residual_test is not None:
             self.residual_test.discount_reference(weight=weight)
 
+    def mute_signatures(self) -> None:
+        """:meth:`ResidualChangeDetector.mute_signatures` of the residual test, if it runs."""
+        if self.residual_test is not None:
+            self.residual_test.mute_signatures()
+
     def reset(self) -> None:
         """Clear every test (call after a retrain, then :meth:`prime`)."""
         for test in (self.parameter_test, self.residual_test, self.tracking_test):

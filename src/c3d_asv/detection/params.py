@@ -161,7 +161,9 @@ class DetectorParams:
     residual_weights : tuple of float or None
         Per-channel weights :math:`w_i > 0` of the CUSUMs in the decision: the statistic is
         :math:`\\max_i w_i \\max(S^+_i, S^-_i)`, so channel i alarms at
-        :math:`h / w_i` (``None``: all 1, one threshold for every channel). Set by
+        :math:`h / w_i` (``None``: all 1, one threshold for every channel); one per state
+        channel, or with ``residual_signatures`` one more per fault signature (n + 3; n alone
+        leaves the signatures at 1). Set by
         :func:`~c3d_asv.detection.calibrate` (``per_channel=True``) so that each channel gets
         the threshold of its own nominal behaviour: a channel that wanders under the weather
         (the sway of a light hull in a breeze) then no longer sets the threshold of the
@@ -195,6 +197,20 @@ class DetectorParams:
         last ``push_window_s`` seconds: slow enough that an abrupt change of the vessel is
         not explained away before the CUSUM sees it. Used only for the vessel state
         (u, v, r) without ``lift``.
+    residual_signatures : bool
+        Add three channels to the residual test's decision (beyond the paper): the
+        innovations projected on the signature of a fault, each as the observer would see
+        it (filtered like an innovation, :math:`\\tilde s_{k+1} = (1 - g)\\tilde s_k + s_k`)
+        and in units of the innovations' own spread,
+        :math:`t = \\sum_i \\tilde s_i e_i / \\sigma_i^2 / \\sqrt{\\sum_i \\tilde s_i^2 / \\sigma_i^2}`,
+        each with its own two-sided CUSUM. The signatures are the reference model's own
+        prediction: the part due to the port thruster's inputs, the part due to the
+        starboard one's (a motor that loses efficiency scales its part, whatever its sign),
+        and the whole predicted change (a load scales the accelerations). A channel sum fed
+        by a fault whose effect changes sign with the command (a random walk, station
+        keeping) rises and falls; its projection rises. Used for a vessel state (u, v, r)
+        with two inputs, without ``lift`` or ``input_map``; the calibration gives each its
+        own threshold (``residual_weights`` of length n + 3).
     sample_dt_s : float
         Period between updates, s (set by :func:`~c3d_asv.detection.calibrate` from the
         streams' ``dt``); turns the yaw rate into the heading change of one step.
@@ -244,6 +260,7 @@ class DetectorParams:
     min_variance: int = 100
     forgetting: float = 1.0
     push_window_s: float = 10.0
+    residual_signatures: bool = True
     sample_dt_s: float = 0.1
     lift: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
     input_map: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
@@ -268,9 +285,10 @@ class DetectorParams:
         object.__setattr__(self, "state_scale", _scale("state_scale", self.state_scale))
         object.__setattr__(self, "input_scale", _scale("input_scale", self.input_scale))
         object.__setattr__(self, "residual_weights", _scale("residual_weights", self.residual_weights))
-        if self.lift is None and self.residual_weights is not None and len(self.residual_weights) != self.n_state:
+        n_w = (self.n_state,) + ((self.n_state + 3,) if self.residual_signatures else ())
+        if self.lift is None and self.residual_weights is not None and len(self.residual_weights) not in n_w:
             raise DetectorInputError(
-                f"detector.residual_weights: expected {self.n_state} values, got {len(self.residual_weights)}"
+                f"detector.residual_weights: expected {' or '.join(map(str, n_w))} values, got {len(self.residual_weights)}"
             )
         if self.input_scale is not None and len(self.input_scale) != self.n_input:
             raise DetectorInputError(
@@ -313,6 +331,9 @@ class DetectorParams:
         _int("min_variance", self.min_variance, 1)
         _num("forgetting", self.forgetting, 0.0, strict=True, hi=1.0)
         _num("push_window_s", self.push_window_s, 0.0, strict=False, hi=1e6)
+        if not isinstance(self.residual_signatures, (bool, np.bool_)):
+            raise DetectorInputError(
+                f"detector.residual_signatures: must be true or false, got {self.residual_signatures!r}")
         _num("sample_dt_s", self.sample_dt_s, 0.0, strict=True, hi=60.0)
 
     @classmethod

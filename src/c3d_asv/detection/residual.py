@@ -30,7 +30,13 @@ ridge regression; test whether recent data still follow it) but
    own RMS (measured ``gap`` samples late):
    :math:`S^\\pm_i \\leftarrow \\max(0, S^\\pm_i \\pm e_i/\\sigma_i - \\kappa)`, alarm at
    :math:`\\max S \\ge h`. The threshold :math:`h` sets the false-alarm rate; see
-   :func:`~c3d_asv.detection.calibrate`.
+   :func:`~c3d_asv.detection.calibrate`. For a vessel (``residual_signatures``, beyond the
+   paper) three more CUSUMs run on the innovations projected on fault signatures taken
+   from the reference model's own prediction: the port thruster's part, the starboard
+   one's, and the whole predicted change (a lost motor scales its part, a load the whole),
+   each filtered as the observer filters a model error. A motor loss under commands that
+   change sign moves a channel's innovation up and down; its projection on that motor's
+   part keeps one sign.
 
 Broken streams and outliers (sensor faults). The observer and the delay line assume that
 each update continues the previous one. An update whose ``nu_k`` is not the previous
@@ -132,7 +138,8 @@ class ResidualChangeDetector(PackedStateCopy):
         m = p.n_input
         poly = p.residual_features == "poly"
         dz = rk.n_state_features(n, poly) + p.residual_lags * q
-        layout, size = rk.residual_layout(n, m, q, p.residual_lags, p.input_delay_steps, p.gap, dz)
+        ms = self._n_signatures(n, m)
+        layout, size = rk.residual_layout(n, m, q, p.residual_lags, p.input_delay_steps, p.gap, dz, ms)
         self._fs = np.zeros(size)
         self._views = {}
         for name, (off, shape) in layout.items():
@@ -148,14 +155,18 @@ class ResidualChangeDetector(PackedStateCopy):
         cfg[rk.C_DZ] = dz
         for i, name in enumerate(rk._FIELDS):
             cfg[rk.I_OFF + i] = layout[name][0]
-        if p.residual_weights is not None and len(p.residual_weights) != n:
+        if p.residual_weights is not None and len(p.residual_weights) not in (n, n + ms):
             raise DetectorInputError(
-                f"detector.residual_weights: expected {n} values (regression state size), got {len(p.residual_weights)}"
+                f"detector.residual_weights: expected {n} values (regression state size)"
+                + (f" or {n + ms} (with the fault signatures)" if ms else "")
+                + f", got {len(p.residual_weights)}"
             )
-        weights = (1.0,) * n if p.residual_weights is None else p.residual_weights
+        weights = tuple(p.residual_weights) if p.residual_weights is not None else ()
+        weights = weights + (1.0,) * (n + ms - len(weights))
         self._cfg = np.array([p.residual_lam, p.observer_gain, p.residual_drift, p.residual_h,
-                              p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP, *weights,
-                              self._push_rate(n), p.sample_dt_s], dtype=np.float64)
+                              p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP, *weights[:n],
+                              self._push_rate(n), p.sample_dt_s, float(ms), *weights[n:]],
+                             dtype=np.float64)
         if p.state_scale is not None and len(p.state_scale) != n:
             raise DetectorInputError(
                 f"detector.state_scale: expected {n} values (regression state size), got {len(p.state_scale)}"
@@ -164,6 +175,28 @@ class ResidualChangeDetector(PackedStateCopy):
         self._out = self._views["out"]
         self._allocated = True
         self.reset()
+
+    def mute_signatures(self) -> None:
+        """Let the fault signatures' sums run without deciding (their weights set to 0).
+
+        For a stream whose steps between two velocity samples are filled in by interpolation
+        (a sensor slower than the updates): within a sensor period the filled-in steps do not
+        follow the commands, and the projections on the thrusters' parts take that for a
+        fault (on the simulator, a 2.5 Hz velocity at a 10 Hz loop alarmed 8 s into a run of
+        the unchanged vessel). The velocity channels decide as before.
+        """
+        if self._allocated:
+            n = self._n
+            ms = int(self._cfg[9 + n])
+            self._cfg[10 + n:10 + n + ms] = 0.0
+
+    def _n_signatures(self, n: int, m: int) -> int:
+        """Fault signatures of the decision: 3 (port input, starboard input, inertia) for a
+        vessel state (u, v, r) driven by two thrusters without ``lift`` or ``input_map``."""
+        p = self._params
+        if not p.residual_signatures or n != 3 or m != 2 or p.lift is not None or p.input_map is not None:
+            return 0
+        return 3
 
     def _push_rate(self, n: int) -> float:
         """1 / the push estimate's window in samples; 0 without a vessel state (u, v, r)."""
