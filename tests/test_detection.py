@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -505,6 +506,23 @@ def test_channel_weights_give_each_channel_its_own_threshold():
     assert not alarms[(1.0, 0.01, 1.0)]
 
 
+def _monitored(det, make):
+    """False alarms of ``det`` on six nominal streams ``make(n=3000, k_switch=None, seed=60..65)``
+    and its median delay on ten changed ones (seeds 70-79, change at update 400; 400 if missed)."""
+    false_alarms = 0
+    for s in range(60, 66):
+        d = det.copy()
+        d._restart_stream()
+        false_alarms += len(run(d, *make(n=3000, k_switch=None, seed=s)))
+    delays = []
+    for s in range(70, 80):
+        d = det.copy()
+        d._restart_stream()
+        hits = [k for k in run(d, *make(n=800, k_switch=400, seed=s)) if k >= 400]
+        delays.append(hits[0] - 400 if hits else 400)
+    return false_alarms, float(np.median(delays))
+
+
 def test_per_channel_calibration_lets_gusts_on_one_channel_not_blunt_the_others():
     streams = [_gusty(n=3000, k_switch=None, seed=s) for s in range(50, 58)]
     base = DetectorParams(tests=("residual",), residual_lags=1, residual_features="linear")
@@ -517,18 +535,7 @@ def test_per_channel_calibration_lets_gusts_on_one_channel_not_blunt_the_others(
     for name, p in (("one", one), ("per", per)):
         det = ResidualChangeDetector(p)
         det.prime(streams[:4])
-        false_alarms = 0
-        for s in range(60, 66):
-            d = det.copy()
-            d._restart_stream()
-            false_alarms += len(run(d, *_gusty(n=3000, k_switch=None, seed=s)))
-        delays = []
-        for s in range(70, 80):
-            d = det.copy()
-            d._restart_stream()
-            hits = [k for k in run(d, *_gusty(n=800, k_switch=400, seed=s)) if k >= 400]
-            delays.append(hits[0] - 400 if hits else 400)
-        results[name] = (false_alarms, float(np.median(delays)))
+        results[name] = _monitored(det, _gusty)
     # no more false alarms on new nominal streams (0.5 h, target 0.5 per hour), faster detection
     assert results["per"][0] <= max(1, results["one"][0])
     assert results["per"][1] < 0.7 * results["one"][1]
@@ -556,18 +563,7 @@ def test_fault_signatures_find_an_actuator_loss_sooner_at_the_same_false_alarm_r
         assert len(p.residual_weights) == (6 if sig else 3)  # one weight per channel of the decision
         det = ResidualChangeDetector(p)
         det.prime(streams[:4])
-        false_alarms = 0
-        for s in range(60, 66):
-            d = det.copy()
-            d._restart_stream()
-            false_alarms += len(run(d, *switched(n=3000, k_switch=None, noise=0.01, seed=s)))
-        delays = []
-        for s in range(70, 80):
-            d = det.copy()
-            d._restart_stream()
-            hits = [k for k in run(d, *switched(n=800, k_switch=400, noise=0.01, seed=s)) if k >= 400]
-            delays.append(hits[0] - 400 if hits else 400)
-        results[sig] = (false_alarms, float(np.median(delays)))
+        results[sig] = _monitored(det, functools.partial(switched, noise=0.01))
     # 0.5 h of new nominal data at a target of 0.5 per hour: no more false alarms, and the
     # actuator that lost half its effect is seen sooner (median 14 against 30.5 updates)
     assert results[True][0] <= max(1, results[False][0])
