@@ -29,7 +29,7 @@ _FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", 
 # cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting, 5 outlier sigma,
 #      6 outlier step (in RMS reference steps), 7.. 7+n channel weights of the decision,
 #      7+n 1 / length of the world-fixed push estimate's window in samples (0: off),
-#      8+n sample period, s, 9+n number of fault signatures (0 or 3), 10+n.. their weights
+#      8+n sample period, s, 9+n number of fault signatures (0 or N_SIGNATURES = 3), 10+n.. their weights
 # cus: the upper sums of the n state channels and the signatures, then the lower ones
 # out: 0 statistic (max weighted CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
 #      -1 not positive definite), 3.. 3+n standardised innovations
@@ -292,29 +292,30 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     _state_features(xhat, poly_s, zw)  # input part of zw is unchanged
     g = cfg[1]
     big = False
-    if ms > 0:
-        # the observer's response to a fault of the signature's direction: an innovation
-        # follows e_k+1 = (1 - g) e_k + d_k (its model error d), and so does the signature
-        qq = ints[C_Q]
-        per = qq // 2
-        for i in range(n):
-            s0 = 0.0
-            s1 = 0.0
-            for j in range(lags):
-                c0 = ns + j * qq
-                for c in range(per):
-                    s0 += theta[i, c0 + c] * zw[c0 + c]
-                    s1 += theta[i, c0 + per + c] * zw[c0 + per + c]
+    half = q // 2  # in each lag's block of input features the port thruster's come first
+    for i in range(n):
+        # the prediction by parts: state features, then each thruster's inputs
+        st = 0.0
+        for j in range(ns):
+            st += theta[i, j] * zw[j]
+        s0 = 0.0
+        s1 = 0.0
+        for j in range(lags):
+            c0 = ns + j * q
+            for c in range(q):
+                v = theta[i, c0 + c] * zw[c0 + c]
+                if c < half:
+                    s0 += v
+                else:
+                    s1 += v
+        tot = st + s0 + s1
+        if ms > 0:
+            # the observer's response to a fault of a signature's direction: an innovation
+            # follows e_k+1 = (1 - g) e_k + d_k (its model error d), and so does the signature
             sig[i] = (1.0 - g) * sig[i] + s0
             sig[n + i] = (1.0 - g) * sig[n + i] + s1
-    for i in range(n):
-        acc = xhat[i] + bias[i]
-        tot = 0.0
-        for j in range(dz):
-            tot += theta[i, j] * zw[j]
-        if ms > 2:
             sig[2 * n + i] = (1.0 - g) * sig[2 * n + i] + tot
-        acc += tot
+        acc = xhat[i] + bias[i] + tot
         e = x_next[i] / sx[i] - acc
         ew[i] = e
         xhat[i] = acc + g * e

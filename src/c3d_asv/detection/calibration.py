@@ -249,12 +249,10 @@ def record_statistics(params: DetectorParams, prime: Sequence[NominalStream],
             for k in range(T):
                 det.update(s.nu[k], s.a[k], s.nu[k + 1])
                 if vals is None:
-                    vals = np.full((T, det._views["cus"].shape[0] // 2) if per_channel else T, np.nan)
+                    vals = np.full((T, det.channel_statistics.size) if per_channel else T, np.nan)
                 if det.warmed_up:
                     if per_channel:
-                        cus = det._views["cus"]
-                        half = cus.shape[0] // 2
-                        vals[k] = np.maximum(cus[:half], cus[half:])
+                        vals[k] = det.channel_statistics
                     else:
                         vals[k] = det.statistic
             out["residual"].append(vals if vals is not None else np.full(T, np.nan))

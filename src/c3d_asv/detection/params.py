@@ -15,7 +15,11 @@ import numpy as np
 
 from c3d_asv.errors import DetectorInputError
 
-__all__ = ["DetectorParams", "RULES", "TESTS", "FEATURES"]
+__all__ = ["DetectorParams", "RULES", "TESTS", "FEATURES", "N_SIGNATURES"]
+
+#: Fault signatures of the residual test's decision for a vessel (``residual_signatures``):
+#: the port inputs' part, the starboard inputs' part, the whole predicted change.
+N_SIGNATURES = 3
 
 #: Decision rules of the window (paper) test, see :class:`DetectorParams`.
 RULES = ("cusum", "ratio")
@@ -285,7 +289,7 @@ class DetectorParams:
         object.__setattr__(self, "state_scale", _scale("state_scale", self.state_scale))
         object.__setattr__(self, "input_scale", _scale("input_scale", self.input_scale))
         object.__setattr__(self, "residual_weights", _scale("residual_weights", self.residual_weights))
-        n_w = (self.n_state,) + ((self.n_state + 3,) if self.residual_signatures else ())
+        n_w = (self.n_state,) + ((self.n_state + N_SIGNATURES,) if self.residual_signatures else ())
         if self.lift is None and self.residual_weights is not None and len(self.residual_weights) not in n_w:
             raise DetectorInputError(
                 f"detector.residual_weights: expected {' or '.join(map(str, n_w))} values, got {len(self.residual_weights)}"

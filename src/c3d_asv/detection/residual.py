@@ -67,7 +67,7 @@ import numpy as np
 from c3d_asv.detection import _residual_kernels as rk
 from c3d_asv.detection.parameter import _as_vector, check_vector
 from c3d_asv.detection._packed import PackedStateCopy
-from c3d_asv.detection.params import DetectorParams
+from c3d_asv.detection.params import N_SIGNATURES, DetectorParams
 from c3d_asv.errors import DegenerateDataError, DetectorInputError
 
 __all__ = ["ResidualChangeDetector", "OUTLIER_SIGMA", "OUTLIER_STEP"]
@@ -196,7 +196,7 @@ class ResidualChangeDetector(PackedStateCopy):
         p = self._params
         if not p.residual_signatures or n != 3 or m != 2 or p.lift is not None or p.input_map is not None:
             return 0
-        return 3
+        return N_SIGNATURES
 
     def _push_rate(self, n: int) -> float:
         """1 / the push estimate's window in samples; 0 without a vessel state (u, v, r)."""
@@ -379,6 +379,16 @@ class ResidualChangeDetector(PackedStateCopy):
     def drift_detected(self) -> bool:
         """Whether the last update raised an alarm."""
         return bool(self._out[1] > 0.5)
+
+    @property
+    def channel_statistics(self) -> np.ndarray:
+        """Each channel's CUSUM :math:`\\max(S^+_i, S^-_i)` without its weight: the state's
+        channels, then the fault signatures' (a copy; empty before the first update)."""
+        if not self._allocated:
+            return np.zeros(0)
+        cus = self._views["cus"]
+        half = cus.shape[0] // 2
+        return np.maximum(cus[:half], cus[half:])
 
     @property
     def statistic(self) -> float:
