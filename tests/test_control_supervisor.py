@@ -6,6 +6,7 @@ run on the simulator.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import replace
 
@@ -33,6 +34,7 @@ from c3d_asv.control.supervisor import (
     training_key,
     validate_in_simulation,
 )
+from c3d_asv.control.supervisor import _Job
 from c3d_asv.detection import DetectorParams
 from c3d_asv.errors import ScenarioError
 from c3d_asv.excitation import RandomWalkParams, RandomWalkSource
@@ -211,7 +213,8 @@ def test_factory_builds_every_controller(nominal):
 
 @pytest.mark.parametrize("field, value", [("excitation_s", 0.0), ("holdout_fraction", 0.9),
                                           ("excitation_mode", "sine"), ("rehearsal_s", ()),
-                                          ("deterministic", 1), ("accept_horizon", 0)])
+                                          ("deterministic", 1), ("accept_horizon", 0),
+                                          ("probation_s", -1.0), ("probation_margin", math.nan)])
 def test_supervisor_params_validation(field, value):
     with pytest.raises(ScenarioError, match=f"supervisor.{field}"):
         SupervisorParams(**{field: value})
@@ -492,3 +495,51 @@ def test_the_detectors_delay_candidates_reach_the_vessels_delay_at_any_loop_rate
         chosen[dt] = rep.params.input_delay_steps * dt
     assert 0.35 <= chosen[0.1] <= 0.65 and 0.35 <= chosen[0.05] <= 0.65
     assert chosen[0.05] > 6 * 0.05  # beyond what six periods reach at 20 Hz
+
+
+def _swap_in(ctl, fast, dkr, *, t):
+    """Swap ``fast`` in through the supervisor's own path for an accepted retrain."""
+    job = _Job(start_t=t, version=ctl.model_version + 1)
+    job.result.update(accepted=True, fast=fast, model=dkr)
+    ctl._finish_job(t, job)
+
+
+@pytest.mark.parametrize("input_gain, reverted", [(0.2, True), (1.0, False)])
+def test_probation_puts_the_old_model_back_if_the_new_one_predicts_the_vessel_worse(nominal, input_gain,
+                                                                                   reverted):
+    """A swapped-in model is on probation: on the simulator, a model that thinks the thrusters
+    five times weaker than they are (its LQR overdrives them) predicts the transitions since
+    the swap worse than the old model and is put back when the probation ends, with a
+    ``model_swap`` back to the nominal model; a model no worse than the old one stays."""
+    _, _, cache = nominal
+    model, data = nominal_model(vessel=wamv16(), training=NominalTraining(), cache_dir=cache)  # the default one
+    sup = replace(SupervisorParams(), detector=QUIET, probation_s=15.0, relearn_s=30.0)
+    ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=sup)
+    nominal_fast = ctl.cascade.inner.model
+    new = copy.copy(nominal_fast)   # the same lifting; the inputs' effect on it scaled
+    n = nominal_fast.r - 2 * nominal_fast.input_delay_steps   # rows of g(nu) (the rest: past inputs)
+    new._A, new._B = nominal_fast.A.copy(), nominal_fast.B.copy()
+    new._A[:n, n:] *= input_gain
+    new._B[:n] *= input_gain
+    sim = Simulator()
+    obs = sim.reset(seed=4)
+    ctl.reset(goal=(10.0, 5.0, 0.4))
+    for k in range(400):
+        if k == 100:
+            _swap_in(ctl, new, model, t=obs.t)
+            assert ctl.cascade.inner.model is new and ctl.model_version == 1
+        a = ctl.command(obs)
+        assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+        obs = sim.step(a)
+    ends = [e for e in ctl.events if e.kind.startswith("probation_")]
+    assert len(ends) == 1 and math.isclose(ends[0].t, 10.0 + 15.0, abs_tol=0.11), ends
+    d = ends[0].detail
+    assert d["samples"] >= 140
+    if reverted:
+        assert ends[0].kind == "probation_failed" and d["new_error"] > (1.0 + sup.probation_margin) * d["old_error"], d
+        assert ctl.cascade.inner.model is nominal_fast and ctl.model_version == 0
+        swaps = [e for e in ctl.events if e.kind == "model_swap"]
+        assert [e.detail["version"] for e in swaps] == ["retrain-1", "nominal"]
+    else:
+        assert ends[0].kind == "probation_passed", d
+        assert ctl.cascade.inner.model is new and ctl.model_version == 1

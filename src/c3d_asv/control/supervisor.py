@@ -43,6 +43,9 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   relative to them (a minute of data alone leaves the reference model unsure wherever the
   vessel later goes) and its own calibrated threshold (``residual_h_relearned``), and station
   keeping goes on with detection.
+- Probation (``probation_s``, beyond the paper): a swapped-in model is judged again on the
+  transitions recorded in its first ``probation_s`` under its own controller; if it predicts
+  them clearly worse than the model before it, that model is put back.
 
 Thresholds. The detector's thresholds are calibrated for a target false-alarm rate on
 nominal closed-loop runs of tuning seeds (:func:`calibrated_detector`, cached).
@@ -58,8 +61,10 @@ Every transition is an :class:`~c3d_asv.control.base.Event` with its time: ``det
 (detail: ``test``, ``statistic``), ``manual_trigger``, ``excitation_start``,
 ``excitation_end``, ``retrain_start``, ``retrain_done`` (``start_s``, ``end_s``, ``wall_s``,
 ``accepted``, ``reason``, ``old_error``, ``new_error``, ``candidates``), ``model_swap``
-(``version``), ``detector_reset`` (the relearned detector is active again; ``samples``), and
-the cascade's ``failsafe``/``resume``/``riccati_failed``.
+(``version``), ``probation_passed`` / ``probation_failed`` (``version``, ``samples``,
+``old_error``, ``new_error``; a failed one is followed by the ``model_swap`` back),
+``detector_reset`` (the relearned detector is active again; ``samples``), and the cascade's
+``failsafe``/``resume``/``riccati_failed``.
 
 The nominal model (Algorithm 1, lines 1-3) comes from :func:`nominal_model`: random-walk
 data of the nominal vessel, a DKR fitted to them, cached on disk under a hash of every
@@ -769,6 +774,23 @@ class SupervisorParams:
         alone, measured in an earlier version: changed tuning problems 1.871 -> 2.020, seeds
         1100-1131, launch-changed 1.646 -> 1.677, seeds 1000-1031.) Off by default; turn it on
         where thruster jolts matter more than that.
+    probation_s : float
+        After a model swap the new model is on probation for this long, s (0: off; beyond the
+        paper). The acceptance test and the validation in simulation judge a candidate on the
+        excitation's data and on the candidate itself; neither sees a controller that the
+        model's errors make go wrong on the real vessel, whose closed loop then leaves the
+        region the excitation covered (measured: a thruster bent by -22 deg in a 3 m/s wind,
+        where a refit that predicted the held-out data twice as well as the old model gave an
+        LQR that spun the vessel round for the rest of the run). At the end of the probation
+        (or of the relearning, if that is shorter) both models predict the transitions
+        recorded since the swap (the acceptance test's error, horizon ``accept_horizon``); if
+        the new model's error is above ``1 + probation_margin`` times the old one's, the old
+        model is put back (events ``probation_failed`` and ``model_swap``; the inner loop
+        restarts as at a swap), else ``probation_passed``. Either way the detector relearns
+        from the data of the changed vessel. The decision takes about 4 ms, once, inside that
+        control step.
+    probation_margin : float
+        See ``probation_s`` (>= 0; 20 s of closed-loop data give a noisy error).
     detector : DetectorParams or None
         Change point detector settings (``None``: defaults).
     """
@@ -792,11 +814,13 @@ class SupervisorParams:
     validate: bool = True
     excitation_mode: str = "dither"
     bumpless_transfer: bool = False
+    probation_s: float = 20.0
+    probation_margin: float = 0.5
     detector: Any = None
 
     def __post_init__(self) -> None:
         for name in ("excitation_s", "retrain_budget_s", "relearn_s", "accept_margin", "holdout_fraction",
-                     "dither_std", "detector_prior_weight"):
+                     "dither_std", "detector_prior_weight", "probation_s", "probation_margin"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ScenarioError(f"supervisor.{name}: must be a finite number >= 0, got {v!r}")
@@ -851,12 +875,16 @@ def _streams(data) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def _prediction_error(model, data, horizon: int) -> float:
-    """Mean normalised open-loop RMSE over horizons 1..horizon on ``data`` (inf if unusable)."""
+def _prediction_error(model, data, horizon: int, scale: np.ndarray | None = None) -> float:
+    """Mean normalised open-loop RMSE over horizons 1..horizon on ``data`` (inf if unusable).
+
+    Each velocity component is divided by ``scale`` (default: its standard deviation in
+    ``data``).
+    """
     from c3d_asv.koopman.metrics import multistep_predictions
 
     pred, true, valid = multistep_predictions(model, data, horizon=horizon)
-    std = np.std(data.nu, axis=0)
+    std = np.std(data.nu, axis=0) if scale is None else np.asarray(scale, dtype=float)
     std = np.where(std > 1e-9, std, 1.0)
     ok = valid[..., None] & np.isfinite(pred) & np.isfinite(true)
     if not ok.any():
@@ -1012,6 +1040,7 @@ class C3DSupervisor:
         self._held: list[tuple[float, np.ndarray, float]] = []  # held steps since the last fresh sample
         self._t = 0.0
         self._last_ignored_t = -math.inf
+        self._probation: dict[str, Any] | None = None  # the model before the last swap, while on probation
 
     def command(self, obs) -> np.ndarray:
         """One control period of Algorithm 1; ``(a_port, a_starboard)`` in [-1, 1], never NaN."""
@@ -1080,6 +1109,8 @@ class C3DSupervisor:
                 self._poll_job(t)
             a = self.cascade.command_checked(obs, problem)
             self._take_cascade_events()
+        if self._probation is not None and t >= self._probation["t0"] + self.params.probation_s - 1e-9:
+            self._end_probation(t)
         a0, a1 = float(a[0]), float(a[1])
         if not (math.isfinite(a0) and math.isfinite(a1)):
             a0 = a1 = 0.0
@@ -1195,6 +1226,7 @@ class C3DSupervisor:
                                             control_dt=self.control_dt)
         self.state = EXCITING
         self._relearning = False
+        self._probation = None   # a new retrain decides afresh
         self._exc_start = t
         self._clear_recording()
         self._event(t, "excitation_start", {"duration_s": self.params.excitation_s,
@@ -1407,11 +1439,13 @@ class C3DSupervisor:
         self._job = None
         if accepted:
             # the swap's event (or riccati_failed) follows retrain_done in the log
+            before = (self.cascade.inner.model, self._dkr, self._version)
             ok = self.cascade.set_model(res["fast"], t=t, version=f"retrain-{job.version}")
             if ok:
                 self._dkr = res["model"]
                 self._version = job.version
                 self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
+                self._begin_probation(t, *before)
             else:
                 accepted, reason = False, "no stabilising LQR"
         self._event(t, "retrain_done", {
@@ -1428,7 +1462,45 @@ class C3DSupervisor:
         if self.params.relearn_s <= 0.0:
             self._end_relearning()
 
+    # -- probation of a new model (SupervisorParams.probation_s) ---------------------------
+    def _begin_probation(self, t: float, fast, dkr, version: int) -> None:
+        """Put the model just swapped in on probation; ``fast, dkr, version``: the model before."""
+        self._probation = None
+        if self.params.probation_s > 0.0:
+            self._probation = {"t0": float(t), "fast": fast, "dkr": dkr, "version": int(version)}
+
+    def _end_probation(self, t: float) -> None:
+        """Keep the new model, or put the old one back if it predicts the data since the swap
+        better (``SupervisorParams.probation_s``)."""
+        pb, self._probation = self._probation, None
+        data = self._recorded_data()
+        h = self.params.accept_horizon
+        if pb is None or len(data) <= h:
+            return
+        # in the spread of the nominal (random-walk) data: station keeping leaves the sway of
+        # the data since the swap at the noise level, which the data's own spread would inflate
+        nominal = self._nominal_data
+        scale = np.std(nominal.nu, axis=0) if nominal is not None and len(nominal) else None
+        try:
+            old_err = _prediction_error(pb["fast"], data, h, scale)
+            new_err = _prediction_error(self.cascade.inner.model, data, h, scale)
+        except (C3DInputError, ArithmeticError, ValueError):
+            return  # data it cannot judge on: the new model stays
+        detail = {"version": self._version, "samples": len(data), "old_error": old_err, "new_error": new_err}
+        if not new_err > (1.0 + self.params.probation_margin) * old_err:
+            self._event(t, "probation_passed", detail)
+            return
+        self._event(t, "probation_failed", detail)
+        name = "nominal" if pb["version"] == 0 else f"retrain-{pb['version']}"
+        if self.cascade.set_model(pb["fast"], t=t, version=name):
+            self._dkr = pb["dkr"]
+            self._version = pb["version"]
+            self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
+        self._take_cascade_events()
+
     def _end_relearning(self) -> None:
+        if self._probation is not None:   # a relearning shorter than the probation ends it
+            self._end_probation(self._t)
         streams = [self._exc_data]
         recorded = self._recorded_data()
         if len(recorded):
