@@ -1046,69 +1046,13 @@ class C3DSupervisor:
         """One control period of Algorithm 1; ``(a_port, a_starboard)`` in [-1, 1], never NaN."""
         t = float(obs.t) if math.isfinite(float(obs.t)) else self._t
         self._t = t
-        problem = self.cascade.cascade_params.problem(obs)
-        valid = problem is None
-        nu = np.asarray(obs.nu, dtype=float) if valid else None
-        # a held velocity sample (its stamp did not advance: the first 0.5 s of a dropout, or a
-        # sensor slower than the loop) is not a new transition, nor is a value repeated bit for
-        # bit under a new stamp (a stuck driver; noisy measurements never repeat): the detector
-        # and the recorded data see a break there, not a vessel that stopped dead
-        advanced = valid and float(obs.velocity_stamp) > self._vel_stamp
-        fresh = advanced and (self._last_nu is None or not np.array_equal(nu, self._last_nu))
-        # a held sample between two fresh ones (a velocity sensor slower than the loop, or the
-        # first moments of a dropout): its step is filled in by interpolation once the next
-        # fresh sample arrives (one sensor period late); a dropout past the stale limit breaks
-        held = (valid and not advanced and self._prev is not None
-                and t > (self._held[-1][0] if self._held else self._prev[0]))
+        problem, nu, fresh, held = self._classify(obs, t)
         record = "fresh" if fresh else ("held" if held else "break")
-        if valid:
-            self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
-            self._last_nu = nu.copy()
-            if not self._rate_checked:
-                self._check_velocity_rate(t, advanced)
-
         if self.state == STATION_KEEPING:
-            if self._relearning:
-                if t >= self._relearn_until - 1e-9:
-                    self._end_relearning()
-            elif fresh and self._prev is not None:
-                for x, ax, ex, y in self._transitions_to(t, nu):
-                    try:
-                        self.detector.update(x, ax, y, ex)
-                    except C3DInputError:
-                        continue  # a malformed sample is skipped; the detector state is unchanged
-                    if self.detector.drift_detected:
-                        self._on_alarm(t)
-                        break
-            if self._pending_trigger is not None and self.state == STATION_KEEPING:
-                reason = self._pending_trigger
-                self._pending_trigger = None
-                self._event(t, "manual_trigger", {"reason": reason})
-                self._start_excitation(t)
-
+            self._watch(t, nu, fresh)
         if self.state == EXCITING and t - self._exc_start >= self.params.excitation_s - 1e-9:
-            if fresh:
-                self._record(t, nu, None)
-            self._event(t, "excitation_end", {"samples": self._n_recorded()})
-            self._exc_data = self._recorded_data()
-            self._start_retrain(t, self._exc_data)
-            self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
-            self.cascade.outer.reset()
-
-        if self.state == EXCITING:
-            if valid:
-                self.cascade.resume_if_failsafe(t)
-                self._take_cascade_events()
-                a = self._excite(obs, record=record)
-            else:                                # invalid data: zero thrust, a break in the record
-                a = self.cascade.command_checked(obs, problem)
-                self._take_cascade_events()
-                self._record_break()
-        else:
-            if self.state == RETRAINING:
-                self._poll_job(t)
-            a = self.cascade.command_checked(obs, problem)
-            self._take_cascade_events()
+            self._end_excitation(t, nu, fresh)
+        a = self._thrust(obs, t, problem, record)
         if self._probation is not None and t >= self._probation["t0"] + self.params.probation_s - 1e-9:
             self._end_probation(t)
         a0, a1 = float(a[0]), float(a[1])
@@ -1117,6 +1061,83 @@ class C3DSupervisor:
         a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
         if self._relearning:
             self._record_as(record, t, nu, a)
+        self._remember(t, nu, a, fresh=fresh, held=held)
+        return a
+
+    def _classify(self, obs, t: float) -> tuple[str | None, np.ndarray | None, bool, bool]:
+        """``(problem, nu, fresh, held)`` of a measurement (``problem`` None: valid data).
+
+        A held velocity sample (its stamp did not advance: the first 0.5 s of a dropout, or a
+        sensor slower than the loop) is not a new transition, nor is a value repeated bit for
+        bit under a new stamp (a stuck driver; noisy measurements never repeat): the detector
+        and the recorded data see a break there, not a vessel that stopped dead. A held sample
+        between two fresh ones (a velocity sensor slower than the loop, or the first moments
+        of a dropout) is ``held``: its step is filled in by interpolation once the next fresh
+        sample arrives (one sensor period late); a dropout past the stale limit breaks.
+        """
+        problem = self.cascade.cascade_params.problem(obs)
+        valid = problem is None
+        nu = np.asarray(obs.nu, dtype=float) if valid else None
+        advanced = valid and float(obs.velocity_stamp) > self._vel_stamp
+        fresh = advanced and (self._last_nu is None or not np.array_equal(nu, self._last_nu))
+        held = (valid and not advanced and self._prev is not None
+                and t > (self._held[-1][0] if self._held else self._prev[0]))
+        if valid:
+            self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
+            self._last_nu = nu.copy()
+            if not self._rate_checked:
+                self._check_velocity_rate(t, advanced)
+        return problem, nu, bool(fresh), bool(held)
+
+    def _watch(self, t: float, nu: np.ndarray | None, fresh: bool) -> None:
+        """Station keeping: end the relearning, or feed the detector; a manual trigger."""
+        if self._relearning:
+            if t >= self._relearn_until - 1e-9:
+                self._end_relearning()
+        elif fresh and self._prev is not None:
+            for x, ax, ex, y in self._transitions_to(t, nu):
+                try:
+                    self.detector.update(x, ax, y, ex)
+                except C3DInputError:
+                    continue  # a malformed sample is skipped; the detector state is unchanged
+                if self.detector.drift_detected:
+                    self._on_alarm(t)
+                    break
+        if self._pending_trigger is not None and self.state == STATION_KEEPING:
+            reason = self._pending_trigger
+            self._pending_trigger = None
+            self._event(t, "manual_trigger", {"reason": reason})
+            self._start_excitation(t)
+
+    def _end_excitation(self, t: float, nu: np.ndarray | None, fresh: bool) -> None:
+        """The excitation is over: start the retrain on its data; restart both loops."""
+        if fresh:
+            self._record(t, nu, None)
+        self._event(t, "excitation_end", {"samples": self._n_recorded()})
+        self._exc_data = self._recorded_data()
+        self._start_retrain(t, self._exc_data)
+        self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
+        self.cascade.outer.reset()
+
+    def _thrust(self, obs, t: float, problem: str | None, record: str) -> np.ndarray:
+        """This period's command of the current state (before the final clipping)."""
+        if self.state == EXCITING:
+            if problem is None:
+                self.cascade.resume_if_failsafe(t)
+                self._take_cascade_events()
+                return self._excite(obs, record=record)
+            a = self.cascade.command_checked(obs, problem)  # invalid data: zero thrust, a break
+            self._take_cascade_events()
+            self._record_break()
+            return a
+        if self.state == RETRAINING:
+            self._poll_job(t)
+        a = self.cascade.command_checked(obs, problem)
+        self._take_cascade_events()
+        return a
+
+    def _remember(self, t: float, nu: np.ndarray | None, a: np.ndarray, *, fresh: bool, held: bool) -> None:
+        """Keep the last fresh sample (and the held steps since) for the next transitions."""
         e = self.cascade.tracking_error if self.state == STATION_KEEPING else 0.0
         e = e if math.isfinite(e) else 0.0
         if fresh:
@@ -1125,7 +1146,6 @@ class C3DSupervisor:
             self._held.append((t, a, e))
         else:
             self._prev, self._held = None, []
-        return a
 
     def _transitions_to(self, t: float, nu: np.ndarray):
         """The one-period transitions ``(nu_k, a_k, e_k, nu_k+1)`` from the last fresh sample to
