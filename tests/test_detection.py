@@ -585,3 +585,25 @@ def test_muted_signatures_leave_the_decision_to_the_state_channels():
         alarms[name] = run(det, nu, a)
     assert alarms["with"] and 300 <= alarms["with"][0] < 400  # the signatures see the lost actuator
     assert alarms["muted"] == alarms["without"] and alarms["muted"] != alarms["with"]
+
+
+def test_a_diverged_observer_restarts_with_its_fault_signatures():
+    """An observer whose state has run away restarts from the measurement, its push estimate
+    and its signature filters at zero, as at a stream's start (the signatures filtered the
+    runaway prediction too, and would carry it into the decision)."""
+    train, a_train = switched(n=3000, k_switch=None, noise=0.01, seed=41)
+    nu, a = switched(n=200, k_switch=None, noise=0.01, seed=42)
+    det = ResidualChangeDetector(DetectorParams(residual_features="linear", residual_lags=1, residual_h=8.0,
+                                                tests=("residual",), sample_dt_s=1.0))
+    det.prime([(train, a_train)])
+    for k in range(100):
+        det.update(nu[k], a[k], nu[k + 1])
+    views = det._views
+    assert np.any(views["sig"] != 0.0)  # the filters carry the prediction's parts
+    views["xhat"][:] = 1e7              # the observer has run away
+    det.update(nu[100], a[100], nu[101])
+    assert np.all(views["sig"] == 0.0) and np.all(views["bias"] == 0.0)
+    assert np.allclose(views["xhat"] * det._views["sx"], nu[101])
+    # it then follows the stream again and raises no alarm on the nominal system
+    hits = [k for k in range(101, 200) if det.update(nu[k], a[k], nu[k + 1]).drift_detected]
+    assert not hits and np.all(np.isfinite(views["xhat"]))

@@ -331,6 +331,8 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         for i in range(n):
             xhat[i] = x_next[i] / sx[i]
             bias[i] = 0.0
+        for i in range(sig.shape[0]):  # the signatures filtered the diverged prediction too
+            sig[i] = 0.0
         ints[K_AGE] = 0
     ints[K_AGE] += 1
     if mode == 2:
