@@ -223,7 +223,8 @@ def test_problem_list_names_each_kind_of_trouble():
          "change_times_s": [2.0], "duration_s": 100.0, "detection_delay_s": None, "false_alarms": 1,
          "detection_times_s": [50.0], "retrains": [{"accepted": False, "reason": "worse fit"}],
          "events": [{"t": 1.0, "kind": "failsafe"}, {"t": 2.0, "kind": "riccati_failed"},
-                    {"t": 9.9, "kind": "slow_velocity_sensor"}],
+                    {"t": 9.9, "kind": "slow_velocity_sensor"},
+                    {"t": 60.0, "kind": "probation_failed", "detail": {"old_error": 0.25, "new_error": 0.45}}],
          "invalid_commands": 3},
         {"test": "a", "controller": "pid", "seed": 0, "reason": None, "change_times_s": [2.0],
          "duration_s": 100.0, "detection_delay_s": None, "false_alarms": 0, "retrains": [], "events": []},
@@ -231,7 +232,7 @@ def test_problem_list_names_each_kind_of_trouble():
     rows = run_problems(runs, [], detecting=("c3d",))
     assert {r["kind"] for r in rows} == {"not_scored", "invalid_commands", "false_alarm", "missed_detection",
                                          "retrain_rejected", "failsafe", "riccati_failed",
-                                         "slow_velocity_sensor"}
+                                         "slow_velocity_sensor", "model_put_back"}
     probs = [p["problem"] for p in rows]
     assert any("never within 2 m" in p for p in probs)
     assert any("3 invalid" in p for p in probs)
@@ -240,7 +241,8 @@ def test_problem_list_names_each_kind_of_trouble():
     assert any("retrain(s) rejected (worse fit)" in p for p in probs)
     assert any("failsafe" in p for p in probs) and any("riccati_failed" in p for p in probs)
     assert any("slow_velocity_sensor" in p for p in probs)
-    assert len(probs) == 8  # nothing listed for the pid run (it has no detector)
+    assert any("1 new model(s) put back after the probation (its prediction error 1.8x" in p for p in probs)
+    assert len(probs) == 9  # nothing listed for the pid run (it has no detector)
 
 
 def test_paper_improvement_claim_is_judged_on_the_papers_tests_only():

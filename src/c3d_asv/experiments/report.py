@@ -192,8 +192,8 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
 
     Exceptions; runs that were not scored or whose window was cut short (the metrics'
     ``reason``); invalid commands; false alarms; missed detections (detecting controllers,
-    a change during the run and no detection); rejected retrains; failed Riccati designs;
-    failsafe episodes; a velocity sensor slower than the control loop (C3D's detector and
+    a change during the run and no detection); rejected retrains; new models put back after
+    their probation; failed Riccati designs; failsafe episodes; a velocity sensor slower than the control loop (C3D's detector and
     relearning cannot work with it).
     """
     rows: list[dict[str, Any]] = []
@@ -218,6 +218,11 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
         if rejected:
             why = "; ".join(str(x.get("reason") or "rejected") for x in rejected)
             add(r, "retrain_rejected", f"{len(rejected)} retrain(s) rejected ({why})")
+        put_back = [e for e in r.get("events") or [] if e.get("kind") == "probation_failed"]
+        if put_back:
+            ratios = ", ".join(_ratio(e.get("detail") or {}) for e in put_back)
+            add(r, "model_put_back", f"{len(put_back)} new model(s) put back after the probation "
+                                     f"(its prediction error {ratios} the old model's)")
         kinds: dict[str, int] = {}
         for e in r.get("events") or []:
             if e.get("kind") in ("riccati_failed", "failsafe", "slow_velocity_sensor"):
@@ -226,6 +231,15 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
             add(r, kind, f"{n} {kind} event(s)")
     rows.sort(key=lambda x: (str(x["test"]), str(x["controller"]), int(x["seed"] or 0)))
     return rows
+
+
+def _ratio(detail: dict[str, Any]) -> str:
+    """``"1.8x"``: a probation's new over old prediction error (``"?"`` if unknown)."""
+    new, old = detail.get("new_error"), detail.get("old_error")
+    try:
+        return f"{float(new) / float(old):.1f}x"
+    except (TypeError, ValueError, ZeroDivisionError):
+        return "?"
 
 
 def _fmt_times(times) -> str:
