@@ -26,10 +26,13 @@ I_CFG_SIZE = 32
 _FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
            "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev", "xlast", "stepsq", "bias",
            "sig", "sd")
-# cfg: 0 lam, 1 observer gain, 2 cusum drift, 3 cusum h, 4 forgetting, 5 outlier sigma,
-#      6 outlier step (in RMS reference steps), 7.. 7+n channel weights of the decision,
-#      7+n 1 / length of the world-fixed push estimate's window in samples (0: off),
-#      8+n sample period, s, 9+n number of fault signatures (0 or N_SIGNATURES = 3), 10+n.. their weights
+# cfg (the float settings): ridge lambda, observer gain, CUSUM drift, CUSUM h, forgetting,
+# outlier sigma, outlier step (in RMS reference steps), then the n channel weights of the
+# decision from F_W, and after them (offsets from F_W + n) 1 / length of the world-fixed push
+# estimate's window in samples (0: off), the sample period (s), the number of fault signatures
+# (0 or N_SIGNATURES = 3) and their weights
+F_LAM, F_GAIN, F_DRIFT, F_H, F_FORGET, F_OUT_SIGMA, F_OUT_STEP, F_W = range(8)
+G_PUSH, G_DT, G_MS, G_SIG_W = range(4)
 # cus: the upper sums of the n state channels and the signatures, then the lower ones
 # out: 0 statistic (max weighted CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
 #      -1 not positive definite), 3.. 3+n standardised innovations
@@ -207,8 +210,8 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     xlast = fs[ints[o + 19]:ints[o + 19] + n]
     stepsq = fs[ints[o + 20]:ints[o + 20] + n]
     bias = fs[ints[o + 21]:ints[o + 21] + n]
-    gb = cfg[7 + n]  # 1 / window of the push estimate, samples (0: no estimate)
-    ms = int(cfg[9 + n])  # fault signatures (0 or 3: port input, starboard input, inertia)
+    gb = cfg[F_W + n + G_PUSH]  # 1 / window of the push estimate, samples (0: no estimate)
+    ms = int(cfg[F_W + n + G_MS])  # fault signatures (0 or 3: port input, starboard input, inertia)
     sig = fs[ints[o + 22]:ints[o + 22] + max(ms, 1) * n]
     sdv = fs[ints[o + 23]:ints[o + 23] + n]
     out[1] = 0.0
@@ -249,7 +252,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     _state_features(xw, poly_s, zw)
     for i in range(n):
         xw[i] = x_next[i] / sx[i] - x_k[i] / sx[i]
-    beta = cfg[4]
+    beta = cfg[F_FORGET]
     if mode == 1:
         _add_pair(szz, sxz, zw, xw, beta)
         ints[K_REF] += 1
@@ -270,7 +273,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         # 3. refit the reference model every R updates
         ints[K_SINCE] += 1
         if ints[K_REF] >= ints[C_MINREF] and (ints[K_THETA] == 0 or ints[K_SINCE] >= ints[C_R]):
-            if not ridge_theta(szz, sxz, cfg[0], chol, theta):
+            if not ridge_theta(szz, sxz, cfg[F_LAM], chol, theta):
                 out[2] = -1.0
                 return
             ints[K_THETA] = 1
@@ -290,7 +293,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         ints[K_OBS] = 1
         ints[K_AGE] = 0
     _state_features(xhat, poly_s, zw)  # input part of zw is unchanged
-    g = cfg[1]
+    g = cfg[F_GAIN]
     big = False
     half = q // 2  # in each lag's block of input features the port thruster's come first
     for i in range(n):
@@ -326,7 +329,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         # samples; an innovation carries about 1 / g of the push the observer did not predict
         age = float(ints[K_AGE] + 1)
         w = 1.0 / age if age * gb < 1.0 else gb
-        _update_bias(bias, ew, sx, x_next[2] * cfg[8 + n], g * w)
+        _update_bias(bias, ew, sx, x_next[2] * cfg[F_W + n + G_DT], g * w)
     if big:  # a diverging reference model: restart the observer from the measurement
         for i in range(n):
             xhat[i] = x_next[i] / sx[i]
@@ -360,7 +363,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     #    measured lag-one correlation rho (clipped to [0, 0.9]), so that correlated
     #    innovations do not make the sums wander further than white ones
     count = float(ints[K_VAR])
-    kappa = cfg[2]
+    kappa = cfg[F_DRIFT]
     biggest = 0.0
     for i in range(n):
         var = esum[i] / count
@@ -375,12 +378,12 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     # an isolated measurement outlier: a huge innovation and a one-step jump of the state far
     # beyond the reference steps (a changed plant changes accelerations, not velocities);
     # no alarm, the stream restarts. Not twice within ints[C_OUTLIM] updates.
-    if biggest > cfg[5] and ints[K_STEPN] >= 50 and ints[K_SINCEOUT] > ints[C_OUTLIM]:
+    if biggest > cfg[F_OUT_SIGMA] and ints[K_STEPN] >= 50 and ints[K_SINCEOUT] > ints[C_OUTLIM]:
         jump = False
         steps = float(ints[K_STEPN])
         for i in range(n):
             rms = math.sqrt(stepsq[i] / steps)
-            if abs(xw[i]) > cfg[6] * (rms if rms > 1e-12 else 1e-12):
+            if abs(xw[i]) > cfg[F_OUT_STEP] * (rms if rms > 1e-12 else 1e-12):
                 jump = True
         if jump:
             _restart(ints, cus)
@@ -398,7 +401,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     for i in range(hh):
         if i < n:
             r = out[3 + i]
-            w = cfg[7 + i]
+            w = cfg[F_W + i]
         else:
             # the innovations projected on a fault signature, in units of their own spread
             j = i - n
@@ -409,7 +412,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
                 num += sc * out[3 + c]
                 den += sc * sc
             r = num / math.sqrt(den) if den > 1e-24 else 0.0
-            w = cfg[10 + n + j]
+            w = cfg[F_W + n + G_SIG_W + j]
         up = cus[i] + r - kappa
         dn = cus[hh + i] - r - kappa
         up = up if up > 0.0 else 0.0
@@ -422,7 +425,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
             stat = w * dn
     out[0] = stat
     out[2] = 1.0
-    if stat >= cfg[3]:
+    if stat >= cfg[F_H]:
         out[1] = 1.0
         for i in range(2 * hh):
             cus[i] = 0.0
@@ -438,7 +441,7 @@ def residual_refit(fs: np.ndarray, ints: np.ndarray, cfg: np.ndarray) -> bool:
     sxz = fs[ints[o + 7]:ints[o + 7] + n * dz].reshape((n, dz))
     chol = fs[ints[o + 8]:ints[o + 8] + dz * dz].reshape((dz, dz))
     theta = fs[ints[o + 9]:ints[o + 9] + n * dz].reshape((n, dz))
-    if not ridge_theta(szz, sxz, cfg[0], chol, theta):
+    if not ridge_theta(szz, sxz, cfg[F_LAM], chol, theta):
         return False
     ints[K_THETA] = 1
     ints[K_SINCE] = 0

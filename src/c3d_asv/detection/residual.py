@@ -163,10 +163,12 @@ class ResidualChangeDetector(PackedStateCopy):
             )
         weights = tuple(p.residual_weights) if p.residual_weights is not None else ()
         weights = weights + (1.0,) * (n + ms - len(weights))
+        # in the order of rk.F_LAM .. rk.F_W (the weights) and then rk.G_PUSH .. rk.G_SIG_W
         self._cfg = np.array([p.residual_lam, p.observer_gain, p.residual_drift, p.residual_h,
                               p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP, *weights[:n],
                               self._push_rate(n), p.sample_dt_s, float(ms), *weights[n:]],
                              dtype=np.float64)
+        assert self._cfg.shape[0] == rk.F_W + n + rk.G_SIG_W + ms
         if p.state_scale is not None and len(p.state_scale) != n:
             raise DetectorInputError(
                 f"detector.state_scale: expected {n} values (regression state size), got {len(p.state_scale)}"
@@ -187,8 +189,9 @@ class ResidualChangeDetector(PackedStateCopy):
         """
         if self._allocated:
             n = self._n
-            ms = int(self._cfg[9 + n])
-            self._cfg[10 + n:10 + n + ms] = 0.0
+            ms = int(self._cfg[rk.F_W + n + rk.G_MS])
+            first = rk.F_W + n + rk.G_SIG_W
+            self._cfg[first:first + ms] = 0.0
 
     def _n_signatures(self, n: int, m: int) -> int:
         """Fault signatures of the decision: 3 (port input, starboard input, inertia) for a
