@@ -1079,7 +1079,7 @@ class C3DSupervisor:
         valid = problem is None
         nu = np.asarray(obs.nu, dtype=float) if valid else None
         advanced = valid and float(obs.velocity_stamp) > self._vel_stamp
-        fresh = advanced and (self._last_nu is None or not np.array_equal(nu, self._last_nu))
+        fresh = advanced and (self._last_nu is None or nu.tolist() != self._last_nu.tolist())
         held = (valid and not advanced and self._prev is not None
                 and t > (self._held[-1][0] if self._held else self._prev[0]))
         if valid:
