@@ -855,6 +855,16 @@ class SupervisorParams:
                                 f"got {self.excitation_mode!r}")
 
 
+@dataclass(frozen=True)
+class _Probation:
+    """A swapped-in model on probation: when it ends (s), and the model it replaced."""
+
+    ends_s: float
+    fast: Any
+    dkr: Any
+    version: int
+
+
 @dataclass
 class _Job:
     """One background retrain."""
@@ -1040,7 +1050,7 @@ class C3DSupervisor:
         self._held: list[tuple[float, np.ndarray, float]] = []  # held steps since the last fresh sample
         self._t = 0.0
         self._last_ignored_t = -math.inf
-        self._probation: dict[str, Any] | None = None  # the model before the last swap, while on probation
+        self._probation: _Probation | None = None
 
     def command(self, obs) -> np.ndarray:
         """One control period of Algorithm 1; ``(a_port, a_starboard)`` in [-1, 1], never NaN."""
@@ -1053,7 +1063,7 @@ class C3DSupervisor:
         if self.state == EXCITING and t - self._exc_start >= self.params.excitation_s - 1e-9:
             self._end_excitation(t, nu, fresh)
         a = self._thrust(obs, t, problem, record)
-        if self._probation is not None and t >= self._probation["t0"] + self.params.probation_s - 1e-9:
+        if self._probation is not None and t >= self._probation.ends_s - 1e-9:
             self._end_probation(t)
         a0, a1 = float(a[0]), float(a[1])
         if not (math.isfinite(a0) and math.isfinite(a1)):
@@ -1460,11 +1470,7 @@ class C3DSupervisor:
         if accepted:
             # the swap's event (or riccati_failed) follows retrain_done in the log
             before = (self.cascade.inner.model, self._dkr, self._version)
-            ok = self.cascade.set_model(res["fast"], t=t, version=f"retrain-{job.version}")
-            if ok:
-                self._dkr = res["model"]
-                self._version = job.version
-                self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
+            if self._use_model(t, res["fast"], res["model"], job.version):
                 self._begin_probation(t, *before)
             else:
                 accepted, reason = False, "no stabilising LQR"
@@ -1482,12 +1488,22 @@ class C3DSupervisor:
         if self.params.relearn_s <= 0.0:
             self._end_relearning()
 
+    def _use_model(self, t: float, fast, dkr, version: int) -> bool:
+        """Swap ``fast`` (of ``dkr``, model ``version``) into the cascade and restart its inner
+        loop; False (the model in use kept) if it has no stabilising LQR."""
+        name = "nominal" if version == 0 else f"retrain-{version}"
+        if not self.cascade.set_model(fast, t=t, version=name):
+            return False
+        self._dkr = dkr
+        self._version = version
+        self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
+        return True
+
     # -- probation of a new model (SupervisorParams.probation_s) ---------------------------
     def _begin_probation(self, t: float, fast, dkr, version: int) -> None:
         """Put the model just swapped in on probation; ``fast, dkr, version``: the model before."""
-        self._probation = None
-        if self.params.probation_s > 0.0:
-            self._probation = {"t0": float(t), "fast": fast, "dkr": dkr, "version": int(version)}
+        span = self.params.probation_s
+        self._probation = _Probation(float(t) + span, fast, dkr, int(version)) if span > 0.0 else None
 
     def _end_probation(self, t: float) -> None:
         """Keep the new model, or put the old one back if it predicts the data since the swap
@@ -1502,7 +1518,7 @@ class C3DSupervisor:
         nominal = self._nominal_data
         scale = np.std(nominal.nu, axis=0) if nominal is not None and len(nominal) else None
         try:
-            old_err = _prediction_error(pb["fast"], data, h, scale)
+            old_err = _prediction_error(pb.fast, data, h, scale)
             new_err = _prediction_error(self.cascade.inner.model, data, h, scale)
         except (C3DInputError, ArithmeticError, ValueError):
             return  # data it cannot judge on: the new model stays
@@ -1511,11 +1527,7 @@ class C3DSupervisor:
             self._event(t, "probation_passed", detail)
             return
         self._event(t, "probation_failed", detail)
-        name = "nominal" if pb["version"] == 0 else f"retrain-{pb['version']}"
-        if self.cascade.set_model(pb["fast"], t=t, version=name):
-            self._dkr = pb["dkr"]
-            self._version = pb["version"]
-            self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
+        self._use_model(t, pb.fast, pb.dkr, pb.version)
         self._take_cascade_events()
 
     def _end_relearning(self) -> None:

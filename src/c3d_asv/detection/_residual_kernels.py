@@ -156,6 +156,18 @@ def _add_step(stepsq: np.ndarray, step: np.ndarray, ints: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
+def _restart_observer(xhat: np.ndarray, bias: np.ndarray, sig: np.ndarray, x: np.ndarray, sx: np.ndarray,
+                      ints: np.ndarray) -> None:
+    """Start the observer at the measurement ``x``: no push estimate, no filtered signature."""
+    for i in range(xhat.shape[0]):
+        xhat[i] = x[i] / sx[i]
+        bias[i] = 0.0
+    for i in range(sig.shape[0]):
+        sig[i] = 0.0
+    ints[K_AGE] = 0
+
+
+@numba.njit(cache=True, nogil=True)
 def _update_bias(bias: np.ndarray, e: np.ndarray, sx: np.ndarray, dpsi: float, gain: float) -> None:
     """World-fixed acceleration on (u, v): turn it into the next body frame, then correct.
 
@@ -285,13 +297,8 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         return
     # 4. low-gain observer on the reference model
     if ints[K_OBS] == 0:
-        for i in range(n):
-            xhat[i] = x_k[i] / sx[i]
-            bias[i] = 0.0
-        for i in range(sig.shape[0]):
-            sig[i] = 0.0
+        _restart_observer(xhat, bias, sig, x_k, sx, ints)
         ints[K_OBS] = 1
-        ints[K_AGE] = 0
     _state_features(xhat, poly_s, zw)  # input part of zw is unchanged
     g = cfg[F_GAIN]
     big = False
@@ -330,13 +337,9 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
         age = float(ints[K_AGE] + 1)
         w = 1.0 / age if age * gb < 1.0 else gb
         _update_bias(bias, ew, sx, x_next[2] * cfg[F_W + n + G_DT], g * w)
-    if big:  # a diverging reference model: restart the observer from the measurement
-        for i in range(n):
-            xhat[i] = x_next[i] / sx[i]
-            bias[i] = 0.0
-        for i in range(sig.shape[0]):  # the signatures filtered the diverged prediction too
-            sig[i] = 0.0
-        ints[K_AGE] = 0
+    if big:  # a diverging reference model: restart the observer (and the signatures, which
+        # filtered the diverged prediction too) from the measurement, as at a stream's start
+        _restart_observer(xhat, bias, sig, x_next, sx, ints)
     ints[K_AGE] += 1
     if mode == 2:
         if ints[K_AGE] > ints[K_SETTLE]:
