@@ -172,3 +172,24 @@ def test_velocity_lowpass_smooths_the_thrusters_in_closed_loop():
         assert res.metrics["mean_distance_error_m"] is not None and res.metrics["mean_distance_error_m"] < 1.5
     assert out[0.14]["command_step_mean"] < 0.75 * out[0.0]["command_step_mean"], \
         (out[0.14]["command_step_mean"], out[0.0]["command_step_mean"])
+
+
+def test_a_lifting_that_overflows_gives_the_failsafe_and_keeps_the_integrator():
+    class Overflowing(LinearLiftedModel):
+        def lift(self, nu):
+            z = np.asarray(nu, dtype=float).copy()
+            if z[0] > 2.0:  # a lifting that overflows on a fast sample
+                z[2] = np.inf
+            return z
+
+    base = _model()
+    ctl = CascadeController(model=Overflowing(A=base.A, B=base.B, C=base.C))
+    ctl.reset(goal=(20.0, 0.0, 0.0))
+    for k in range(5):
+        ctl.command(_obs(0.1 * k, nu=(0.5, 0.0, 0.0)))
+    kept = ctl.inner.integrator.tolist()
+    assert any(kept)
+    a = ctl.command(_obs(0.5, nu=(2.5, 0.0, 0.0)))
+    assert a.tolist() == [0.0, 0.0] and ctl.failsafe
+    assert [e.detail["reason"] for e in ctl.events] == ["non-finite lifted state"]
+    assert ctl.inner.integrator.tolist() == kept

@@ -275,3 +275,51 @@ def test_bumpless_restart_on_a_mapped_model_works_in_the_virtual_input():
                                last, atol=1e-9)
     with pytest.raises(C3DInputError, match="command"):
         lqr.reset(command=np.array([np.nan, 0.0]))
+
+
+@pytest.mark.parametrize("anti_windup", ["none", "conditional", "projected"])
+def test_compiled_lqr_step_gives_the_same_floats_as_the_numpy_path(ham_models, delayed, anti_windup):
+    """The compiled step (control/_kernels.py) against the numpy reference, bit for bit, on
+    models with the identity map, a learned map and a delay register, through saturation."""
+    rng = np.random.default_rng(3)
+    for model in (ham_models[0].to_fast(), ham_models[1].to_fast(), delayed[3].to_fast()):
+        for params in (KoopmanLQRParams(anti_windup=anti_windup, projection_after_steps=2),
+                       KoopmanLQRParams(anti_windup=anti_windup, r_rate=(0.0, 0.0), integrator_limit=0.5)):
+            fast = KoopmanLQR(model=model, params=params)
+            ref = KoopmanLQR(model=model, params=params)
+            ref._kernel = None
+            ref.set_model(model)  # the numpy path
+            assert fast._bundle[-1] is not None and ref._bundle[-1] is None
+            r = model.A.shape[0]
+            saturated = 0
+            for k in range(120):
+                z = rng.normal(0.0, 1.5, r)
+                nu_ref = rng.normal(0.0, 2.0, 2)
+                if k == 60:
+                    last = rng.uniform(-1.0, 1.0, 2)
+                    fast.reset(command=last)
+                    ref.reset(command=last)
+                a_fast = fast.step(nu=z[:3], nu_ref=nu_ref, z=z)
+                a_ref = ref.step(nu=z[:3], nu_ref=nu_ref, z=z)
+                assert a_fast.tolist() == a_ref.tolist()
+                assert fast.integrator.tolist() == ref.integrator.tolist()
+                assert fast.last_unsaturated.tolist() == ref.last_unsaturated.tolist()
+                saturated += bool(np.any(np.abs(a_fast) >= 1.0 - 1e-12))
+            assert saturated > 10  # the anti-windup branches were exercised
+
+
+def test_lqr_step_on_a_non_finite_lifted_state_returns_nan_and_changes_nothing(ham_models):
+    model = ham_models[1].to_fast()
+    for compiled in (True, False):
+        lqr = KoopmanLQR(model=model, params=KoopmanLQRParams())
+        if not compiled:
+            lqr._kernel = None
+            lqr.set_model(model)
+        r = model.A.shape[0]
+        for _ in range(5):
+            lqr.step(nu=np.zeros(3), nu_ref=np.array([0.5, 0.1]), z=np.full(r, 0.3))
+        before = (lqr.integrator.tolist(), lqr.last_unsaturated.tolist(), lqr._w_prev.tolist())
+        z = np.full(r, 0.3)
+        z[r - 1] = np.inf
+        assert np.all(np.isnan(lqr.step(nu=np.zeros(3), nu_ref=np.array([0.5, 0.1]), z=z)))
+        assert (lqr.integrator.tolist(), lqr.last_unsaturated.tolist(), lqr._w_prev.tolist()) == before

@@ -216,20 +216,19 @@ class CascadeController:
             return self._safe(obs, problem)
         self.resume_if_failsafe(t)
         nu = np.asarray(obs.nu, dtype=float)
-        eta = np.array(self.pose_filter.update(t=t, eta=obs.eta, nu=nu, pose_stamp=float(obs.pose_stamp)))
+        eta = self.pose_filter.update(t=t, eta=obs.eta, nu=nu, pose_stamp=float(obs.pose_stamp))
         self._before_step(obs)
-        u_ref, r_ref = self.outer.reference(eta=eta, nu=nu, goal=self.goal)
+        u_ref, r_ref = self.outer.reference(eta=eta, nu=nu.tolist(), goal=self.goal)
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
             return self._safe(obs, "non-finite reference (measurement out of range)")
         z = self._lift(self._smoothed(t, nu))
-        if not math.isfinite(float(np.sum(z))):
-            return self._safe(obs, "non-finite lifted state")
         inner_out = self.inner.step(nu=nu, nu_ref=np.array([u_ref, r_ref]), z=z)
-        a0, a1 = (float(v) for v in self._to_command(inner_out))
-        if not (math.isfinite(a0) and math.isfinite(a1)):  # cannot happen with finite inputs
-            a0 = a1 = 0.0
+        out = self._to_command(inner_out)
+        a0, a1 = out.tolist() if isinstance(out, np.ndarray) else (float(v) for v in out)
+        if not (math.isfinite(a0) and math.isfinite(a1)):  # the inner loop changed nothing
+            return self._safe(obs, "non-finite lifted state")
         a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
-        self.note_command(a)
+        self._note(a)
         self._after_command(nu=nu, inner_output=inner_out, command=a)
         u_err = float(nu[0]) - u_ref
         r_err = float(nu[2]) - r_ref
@@ -246,7 +245,10 @@ class CascadeController:
         supervisor's excitation) records it here, with ``replace_last`` if it overrides the
         command the cascade just returned.
         """
-        a = np.asarray(a, dtype=float).reshape(2)
+        self._note(np.asarray(a, dtype=float).reshape(2), replace_last=replace_last)
+
+    def _note(self, a: np.ndarray, *, replace_last: bool = False) -> None:
+        """:meth:`note_command` for a (2,) float array."""
         self._last_command = a.copy()
         if self._history.shape[0] == 0:
             return

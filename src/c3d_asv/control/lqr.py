@@ -406,7 +406,13 @@ class KoopmanLQR:
         self._conditional = params.anti_windup in ("conditional", "projected")
         self._projected = params.anti_windup == "projected"
         self._project_after = int(params.projection_after_steps)
-        self._sat_steps = [0, 0]  # control periods each channel has been saturated in a row
+        self._sat_steps = np.zeros(2, dtype=np.int64)  # periods each channel has been saturated in a row
+        self._mode = 2 if self._projected else (1 if self._conditional else 0)
+        try:
+            from c3d_asv.control._kernels import lqr_step
+        except ImportError:  # numba missing: the numpy path
+            lqr_step = None
+        self._kernel = lqr_step
         self.integrator = np.zeros(2)
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
@@ -439,8 +445,33 @@ class KoopmanLQR:
         else:
             inverse = None
             bounds = (self._lo, self._lo, self._hi, self._hi)
+        compiled = self._kernel_args(model, bounds, inverse, Kw) if self._kernel is not None else None
+        if compiled is not None:  # compile (or load the cached kernel) now, not in the loop
+            self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.zeros(r), np.zeros(2), np.zeros(2),
+                         np.zeros(2), compiled[1], np.zeros(2, dtype=np.int64), self._mode,
+                         self._project_after, self._limit, *compiled[2:])
         # one assignment: a concurrent reader sees either the old or the new bundle
-        self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse, Kw)
+        self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse, Kw, compiled)
+
+    @staticmethod
+    def _kernel_args(model, bounds, inverse, Kw):
+        """``(Kw, bounds, inverse code, knots, v0, v1)`` for the compiled step (see
+        :mod:`c3d_asv.control._kernels`), or None if the model's inverse map is not one the
+        kernel knows (the numpy path then runs)."""
+        from c3d_asv.koopman.fast import FastKoopman
+
+        kw = np.zeros((2, 2)) if Kw is None else Kw
+        b = np.array(bounds, dtype=float)
+        unit = np.array([-1.0, 1.0])
+        if inverse is None:
+            return kw, b, 0, unit, unit, unit
+        if not isinstance(model, FastKoopman):
+            return None
+        tables = model.input_map_tables
+        if tables is None:
+            return kw, b, 1, unit, unit, unit
+        knots, v0, v1 = tables
+        return kw, b, 2, knots, v0, v1
 
     @property
     def model(self) -> LiftedLinearModel:
@@ -474,7 +505,7 @@ class KoopmanLQR:
         self.last_unsaturated = np.zeros(2)
         self._w_prev = np.zeros(2)
         self._bumpless = None
-        self._sat_steps = [0, 0]
+        self._sat_steps = np.zeros(2, dtype=np.int64)
         if command is not None:
             a = np.asarray(command, dtype=float).reshape(-1)
             if a.shape != (2,) or not np.all(np.isfinite(a)):
@@ -502,15 +533,29 @@ class KoopmanLQR:
         -------
         numpy.ndarray (2,)
             Saturated command ``(a_port, a_starboard)`` (``model.input_inverse`` of the
-            saturated virtual input for a model with an input map).
+            saturated virtual input for a model with an input map); NaN if the lifted state
+            is not finite, and then the loop's state (integrator, previous input) is unchanged.
         """
-        model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse, Kw = self._bundle
+        model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse, Kw, compiled = self._bundle
         if z is None:
             z = model.lift(nu)
-        if self._bumpless is not None:
+        if self._bumpless is not None and np.all(np.isfinite(z)):
             self.integrator = self._bumpless_integrator(Ki, Kz, Kw, z, self._bumpless)
             self._bumpless = None
         i = self.integrator
+        if compiled is not None:
+            out = self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.asarray(z, dtype=float), i,
+                               self._w_prev, np.asarray(nu_ref, dtype=float), compiled[1], self._sat_steps,
+                               self._mode, self._project_after, self._limit, compiled[2], compiled[3],
+                               compiled[4], compiled[5])
+            if out[4] != out[4]:  # a non-finite lifted state: nothing changed
+                return out[0:2]
+            self._w_prev = out[6:8]
+            self.integrator = out[4:6]
+            self.last_unsaturated = out[2:4]
+            return out[0:2]
+        if not np.all(np.isfinite(z)):
+            return np.full(2, np.nan)
         a_raw = -(Ki @ i) - (Kz @ z)
         if Kw is not None:
             a_raw = a_raw - Kw @ self._w_prev

@@ -1032,7 +1032,7 @@ class C3DSupervisor:
         # the last fresh sample: (t, nu, the command sent then, its tracking error)
         self._prev: tuple[float, np.ndarray, np.ndarray, float] | None = None
         self._vel_stamp = -math.inf
-        self._last_nu: np.ndarray | None = None
+        self._last_nu: list[float] | None = None  # the last valid velocity sample
         self._rate_steps = self._rate_held = 0
         self._mute_signatures = False
         self._rate_checked = False
@@ -1089,12 +1089,13 @@ class C3DSupervisor:
         valid = problem is None
         nu = np.asarray(obs.nu, dtype=float) if valid else None
         advanced = valid and float(obs.velocity_stamp) > self._vel_stamp
-        fresh = advanced and (self._last_nu is None or nu.tolist() != self._last_nu.tolist())
+        listed = nu.tolist() if valid else None
+        fresh = advanced and (self._last_nu is None or listed != self._last_nu)
         held = (valid and not advanced and self._prev is not None
                 and t > (self._held[-1][0] if self._held else self._prev[0]))
         if valid:
             self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
-            self._last_nu = nu.copy()
+            self._last_nu = listed
             if not self._rate_checked:
                 self._check_velocity_rate(t, advanced)
         return problem, nu, bool(fresh), bool(held)

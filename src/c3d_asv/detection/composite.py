@@ -65,7 +65,7 @@ class CompositeDetector:
         self.tracking_test = TrackingErrorDetector(self._params) if "tracking" in tests else None
         self._alarm = False
         self._source = ""
-        self._last_next: np.ndarray | None = None
+        self._last_next: list[float] | None = None
 
     def update(self, nu_k, a_k, nu_next, tracking_error: float) -> "CompositeDetector":
         """Add one transition and one tracking error.
@@ -111,7 +111,7 @@ class CompositeDetector:
         self._alarm = bool(source)
         self._source = source
         if nu_next is not None:
-            self._last_next = np.array(nu_next, dtype=float)
+            self._last_next = np.asarray(nu_next, dtype=float).tolist()
         return self
 
     def _broken(self, nu_k) -> bool:
@@ -120,7 +120,7 @@ class CompositeDetector:
             return False
         try:
             # bit for bit (NaN never equal), as np.array_equal, at a tenth of its cost
-            return np.asarray(nu_k, dtype=float).tolist() != self._last_next.tolist()
+            return np.asarray(nu_k, dtype=float).tolist() != self._last_next
         except (TypeError, ValueError):
             return False
 
