@@ -1054,7 +1054,8 @@ class C3DSupervisor:
 
     def command(self, obs) -> np.ndarray:
         """One control period of Algorithm 1; ``(a_port, a_starboard)`` in [-1, 1], never NaN."""
-        t = float(obs.t) if math.isfinite(float(obs.t)) else self._t
+        t = float(obs.t)
+        t = t if math.isfinite(t) else self._t
         self._t = t
         problem, nu, fresh, held = self._classify(obs, t)
         record = "fresh" if fresh else ("held" if held else "break")
@@ -1088,13 +1089,14 @@ class C3DSupervisor:
         problem = self.cascade.cascade_params.problem(obs)
         valid = problem is None
         nu = np.asarray(obs.nu, dtype=float) if valid else None
-        advanced = valid and float(obs.velocity_stamp) > self._vel_stamp
+        stamp = float(obs.velocity_stamp) if valid else -math.inf
+        advanced = valid and stamp > self._vel_stamp
         listed = nu.tolist() if valid else None
         fresh = advanced and (self._last_nu is None or listed != self._last_nu)
         held = (valid and not advanced and self._prev is not None
                 and t > (self._held[-1][0] if self._held else self._prev[0]))
         if valid:
-            self._vel_stamp = max(self._vel_stamp, float(obs.velocity_stamp))
+            self._vel_stamp = max(self._vel_stamp, stamp)
             self._last_nu = listed
             if not self._rate_checked:
                 self._check_velocity_rate(t, advanced)

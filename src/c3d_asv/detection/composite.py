@@ -105,7 +105,7 @@ class CompositeDetector:
         if self.tracking_test is not None:
             if broken:  # errors before a gap in the stream are no reference for those after it
                 self.tracking_test.reset()
-            self.tracking_test.update(None, None, None, e)
+            self.tracking_test._add(e)
             if self.tracking_test.drift_detected and not source:
                 source = "tracking"
         self._alarm = bool(source)

@@ -78,7 +78,10 @@ class TrackingErrorDetector:
         TrackingErrorDetector
             ``self``.
         """
-        e = check_scalar("tracking_error", tracking_error)
+        return self._add(check_scalar("tracking_error", tracking_error))
+
+    def _add(self, e: float) -> "TrackingErrorDetector":
+        """:meth:`update` for an error already checked (a finite float >= 0)."""
         n2 = self._params.n2
         size = 2 * n2
         k = self._count

@@ -156,6 +156,14 @@ class FastKoopman(PredictorMixin):
         """``(w_min, w_max)``, (2,) each: the virtual inputs of commands -1 and +1."""
         return (-np.ones(2), np.ones(2)) if self._imap is None else self._imap.bounds
 
+    @property
+    def input_map_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(knots, v_port, v_starboard)`` of the monotone input map (copies), or None for
+        the identity (eq. (3)); for compiled code that evaluates :meth:`input_inverse`."""
+        if self._imap is None:
+            return None
+        return self._knots.copy(), self._v0.copy(), self._v1.copy()
+
     def _inputs(self, a: np.ndarray) -> np.ndarray:
         return a if self._imap is None else self._imap(a)
 
@@ -195,9 +203,7 @@ class FastKoopman(PredictorMixin):
         nu = np.asarray(nu, dtype=float)
         past = np.asarray(past_actions, dtype=float)
         if nu.shape == (3,) and past.shape == (self._delay, 2) and self._kernel is not None:
-            return self._kernel_hist(nu, past, self._wf, self._bf, self._woff, self._boff, self._dims,
-                                     self._act_code, self._inv, self._n_state, self._r, self._knots,
-                                     self._v0, self._v1, self._imap is not None, self._delay)
+            return self._kernel_hist(nu, past, *self._hist_args)
         g = self._lift1(nu) if nu.shape == (3,) else self._lift_batch(nu)
         return append_history(g, past, self._delay, self._inputs)
 
@@ -234,6 +240,9 @@ class FastKoopman(PredictorMixin):
             return
         self._kernel = lift_packed
         self._kernel_hist = lift_history_packed
+        self._hist_args = (self._wf, self._bf, self._woff, self._boff, self._dims, self._act_code, self._inv,
+                           self._n_state, self._r, self._knots, self._v0, self._v1, self._imap is not None,
+                           self._delay)
         if self._delay:
             self.lift_with_history(np.zeros(3), np.zeros((self._delay, 2)))
         else:
