@@ -8,6 +8,10 @@ two give the same floats. The numpy path stays the reference and the fallback.
 Anti-windup codes: 0 none, 1 conditional, 2 projected. Inverse codes: 0 none (the command is
 the virtual input), 1 clip to [-1, 1] (identity input map), 2 piecewise-linear tables
 ``knots`` / ``v0``, ``v1`` (the monotone input map, inverted as ``numpy.interp(w, v, knots)``).
+
+:func:`lift_lqr_step` lifts the velocity first (the compiled lifting of
+:class:`~c3d_asv.koopman.fast.FastKoopman`, with its command history) and then takes the
+step, in one call: the same floats as lifting and stepping one after the other.
 """
 
 from __future__ import annotations
@@ -15,9 +19,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from c3d_asv.koopman._kernels import _interp
+from c3d_asv.koopman._kernels import _fill_history, _fill_lift, _interp
 
-__all__ = ["lqr_step"]
+__all__ = ["lqr_step", "lift_lqr_step"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -42,10 +46,11 @@ def _inverse(w, code, knots, v0, v1, j):
 
 
 @numba.njit(cache=True, nogil=True)
-def lqr_step(Ki, Kz, Kw, has_kw, CiC, z, i, w_prev, nu_ref, bounds, sat_steps, mode, project_after,
+def lqr_step(Ki, Kz, Kw, has_kw, CiC, z, state, nu_ref, bounds, sat_steps, mode, project_after,
              limit, inv_code, knots, v0, v1):
-    """One period; returns ``(command, a_raw, integrator, w)`` packed as an (8,) array (``w``:
-    the saturated virtual input, the next period's previous input).
+    """One period from the loop's ``state`` (8,), returning the next one: ``(command, a_raw,
+    integrator, w)``, ``w`` the saturated virtual input (the next period's previous input);
+    the step reads the integrator ``state[4:6]`` and the previous input ``state[6:8]``.
 
     ``sat_steps`` (int64 (2,)) is advanced in place; nothing else is changed. A non-finite
     lifted state ``z`` returns NaN everywhere and changes nothing.
@@ -56,6 +61,8 @@ def lqr_step(Ki, Kz, Kw, has_kw, CiC, z, i, w_prev, nu_ref, bounds, sat_steps, m
             out[:] = np.nan
             return out
     lo0, lo1, hi0, hi1 = bounds[0], bounds[1], bounds[2], bounds[3]
+    i = state[4:6]
+    w_prev = state[6:8]
     a_raw = -np.dot(Ki, i) - np.dot(Kz, z)
     if has_kw:
         a_raw = a_raw - np.dot(Kw, w_prev)
@@ -98,3 +105,16 @@ def lqr_step(Ki, Kz, Kw, has_kw, CiC, z, i, w_prev, nu_ref, bounds, sat_steps, m
     out[6] = s0
     out[7] = s1
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def lift_lqr_step(nu, past, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim, knots, v0, v1, use_map,
+                  delay, Ki, Kz, Kw, has_kw, CiC, state, nu_ref, bounds, sat_steps, mode, project_after, limit,
+                  inv_code):
+    """:func:`lqr_step` on ``z = [g(nu), h(past[-1]), ..., h(past[0])]`` (the arguments up to
+    ``delay`` are those of ``lift_history_packed``; the input map's tables serve the inverse)."""
+    z = np.empty(out_dim)
+    _fill_lift(z, nu, w, b, w_off, b_off, dims, act, inv_scale, n_state)
+    _fill_history(z, past, knots, v0, v1, use_map, delay)
+    return lqr_step(Ki, Kz, Kw, has_kw, CiC, z, state, nu_ref, bounds, sat_steps, mode, project_after, limit,
+                    inv_code, knots, v0, v1)

@@ -177,7 +177,7 @@ class CascadeController:
         self.pose_filter = PoseFilter(params=cascade.pose_filter)
         self.goal = (0.0, 0.0, 0.0)
         self._failsafe = False
-        self._status: dict[str, Any] = {}
+        self._status: dict[str, Any] | tuple = {}  # a dict, or the last period's values (status())
         self._last_t = 0.0
         self.reset(goal=self.goal)
         self.events = []
@@ -199,7 +199,7 @@ class CascadeController:
         self._tracking_error = 0.0
         k = int(getattr(self.inner.model, "input_delay_steps", 0) or 0)
         self._history = np.zeros((k, 2))  # the last k commands sent, oldest first
-        self._last_command = np.zeros(2)
+        self._last_command = [0.0, 0.0]
         self._status = {"u_ref": 0.0, "r_ref": 0.0, "u_err": 0.0, "r_err": 0.0,
                         "tracking_error": 0.0, "mode": "idle", "d_g": float("nan")}
 
@@ -214,15 +214,15 @@ class CascadeController:
             self._last_t = t
         if problem is not None:
             return self._safe(obs, problem)
-        self.resume_if_failsafe(t)
+        if self._failsafe:
+            self.resume_if_failsafe(t)
         nu = np.asarray(obs.nu, dtype=float)
         eta = self.pose_filter.update(t=t, eta=obs.eta, nu=nu, pose_stamp=float(obs.pose_stamp))
         self._before_step(obs)
         u_ref, r_ref = self.outer.reference(eta=eta, nu=nu.tolist(), goal=self.goal)
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
             return self._safe(obs, "non-finite reference (measurement out of range)")
-        z = self._lift(self._smoothed(t, nu))
-        inner_out = self.inner.step(nu=nu, nu_ref=np.array([u_ref, r_ref]), z=z)
+        inner_out = self.inner.step(nu=self._smoothed(t, nu), nu_ref=np.array([u_ref, r_ref]), past=self._past())
         out = self._to_command(inner_out)
         a0, a1 = out.tolist() if isinstance(out, np.ndarray) else (float(v) for v in out)
         if not (math.isfinite(a0) and math.isfinite(a1)):  # the inner loop changed nothing
@@ -233,9 +233,8 @@ class CascadeController:
         u_err = float(nu[0]) - u_ref
         r_err = float(nu[2]) - r_ref
         self._tracking_error = math.hypot(u_err, r_err)
-        self._status = {"u_ref": u_ref, "r_ref": r_ref, "u_err": u_err, "r_err": r_err,
-                        "tracking_error": self._tracking_error, "mode": self.outer.mode,
-                        "d_g": float(self.outer.last.get("d_g", float("nan")))}
+        # the status dict is made when asked for (status()), not every period
+        self._status = (u_ref, r_ref, u_err, r_err, self._tracking_error, self.outer.mode, self.outer.last)
         return a
 
     def note_command(self, a, *, replace_last: bool = False) -> None:
@@ -249,7 +248,7 @@ class CascadeController:
 
     def _note(self, a: np.ndarray, *, replace_last: bool = False) -> None:
         """:meth:`note_command` for a (2,) float array."""
-        self._last_command = a.copy()
+        self._last_command = a.tolist()
         if self._history.shape[0] == 0:
             return
         if not replace_last:
@@ -262,13 +261,19 @@ class CascadeController:
         return self._lift(np.asarray(nu, dtype=float))
 
     def _lift(self, nu: np.ndarray) -> np.ndarray:
+        past = self._past()
         model = self.inner.model
-        k = int(getattr(model, "input_delay_steps", 0) or 0)
+        return model.lift(nu) if past is None else model.lift_with_history(nu, past)
+
+    def _past(self) -> np.ndarray | None:
+        """The commands the model in use carries in its lifted state, oldest first (None if it
+        carries none)."""
+        k = int(getattr(self.inner.model, "input_delay_steps", 0) or 0)
         if k == 0:
-            return model.lift(nu)
+            return None
         if self._history.shape[0] != k:
             self._resize_history(k)
-        return model.lift_with_history(nu, self._history)
+        return self._history
 
     def _resize_history(self, k: int) -> None:
         old = self._history
@@ -319,7 +324,12 @@ class CascadeController:
     def status(self) -> dict[str, Any]:
         """``u_ref`` (m/s), ``r_ref`` (rad/s), ``u_err``, ``r_err``, ``tracking_error``, ``mode``,
         ``d_g`` (m)."""
-        return dict(self._status)
+        s = self._status
+        if isinstance(s, dict):
+            return dict(s)
+        u_ref, r_ref, u_err, r_err, tracking, mode, last = s
+        return {"u_ref": u_ref, "r_ref": r_ref, "u_err": u_err, "r_err": r_err, "tracking_error": tracking,
+                "mode": mode, "d_g": float(last.get("d_g", float("nan")))}
 
     # -- model management -----------------------------------------------------------------
     def set_model(self, model: LiftedLinearModel, *, t: float | None = None, version: str | None = None) -> bool:
@@ -360,7 +370,7 @@ class CascadeController:
             self._event(self._last_t, FAILSAFE, {"reason": problem})
         self.note_command(a)
         self._after_command(nu=np.full(3, np.nan), inner_output=a, command=a)
-        self._status = {**self._status, "u_ref": 0.0, "r_ref": 0.0, "mode": FAILSAFE}
+        self._status = {**self.status(), "u_ref": 0.0, "r_ref": 0.0, "mode": FAILSAFE}
         return a
 
     def _event(self, t: float, kind: str, detail: dict) -> None:

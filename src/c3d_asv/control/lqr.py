@@ -409,13 +409,13 @@ class KoopmanLQR:
         self._sat_steps = np.zeros(2, dtype=np.int64)  # periods each channel has been saturated in a row
         self._mode = 2 if self._projected else (1 if self._conditional else 0)
         try:
-            from c3d_asv.control._kernels import lqr_step
+            from c3d_asv.control._kernels import lift_lqr_step, lqr_step
         except ImportError:  # numba missing: the numpy path
-            lqr_step = None
+            lqr_step = lift_lqr_step = None
         self._kernel = lqr_step
-        self.integrator = np.zeros(2)
-        self.last_unsaturated = np.zeros(2)
-        self._w_prev = np.zeros(2)
+        self._fused = lift_lqr_step
+        # the loop's state: (command (2), unsaturated input (2), integrator (2), previous input (2))
+        self._s = np.zeros(8)
         self._bumpless: np.ndarray | None = None
         self._bundle: tuple | None = None
         self.set_model(model)
@@ -446,32 +446,38 @@ class KoopmanLQR:
             inverse = None
             bounds = (self._lo, self._lo, self._hi, self._hi)
         compiled = self._kernel_args(model, bounds, inverse, Kw) if self._kernel is not None else None
-        if compiled is not None:  # compile (or load the cached kernel) now, not in the loop
-            self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.zeros(r), np.zeros(2), np.zeros(2),
-                         np.zeros(2), compiled[1], np.zeros(2, dtype=np.int64), self._mode,
-                         self._project_after, self._limit, *compiled[2:])
+        if compiled is not None:  # compile (or load the cached kernels) now, not in the loop
+            self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.zeros(r), np.zeros(8), np.zeros(2),
+                         compiled[1], np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit,
+                         *compiled[2:6])
+            if compiled[6] is not None:
+                self._fused(np.zeros(3), np.zeros((compiled[6][-1], 2)), *compiled[6], Ki, Kz, compiled[0],
+                            Kw is not None, CiC, np.zeros(8), np.zeros(2), compiled[1],
+                            np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit, compiled[2])
         # one assignment: a concurrent reader sees either the old or the new bundle
         self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse, Kw, compiled)
 
     @staticmethod
     def _kernel_args(model, bounds, inverse, Kw):
-        """``(Kw, bounds, inverse code, knots, v0, v1)`` for the compiled step (see
-        :mod:`c3d_asv.control._kernels`), or None if the model's inverse map is not one the
-        kernel knows (the numpy path then runs)."""
+        """``(Kw, bounds, inverse code, knots, v0, v1, lifting)`` for the compiled step (see
+        :mod:`c3d_asv.control._kernels`; ``lifting``: the model's compiled lifting arguments for
+        :func:`~c3d_asv.control._kernels.lift_lqr_step`, or None), or None if the model's
+        inverse map is not one the kernel knows (the numpy path then runs)."""
         from c3d_asv.koopman.fast import FastKoopman
 
         kw = np.zeros((2, 2)) if Kw is None else Kw
         b = np.array(bounds, dtype=float)
         unit = np.array([-1.0, 1.0])
         if inverse is None:
-            return kw, b, 0, unit, unit, unit
+            return kw, b, 0, unit, unit, unit, None
         if not isinstance(model, FastKoopman):
             return None
+        lifting = model.lift_kernel_arguments
         tables = model.input_map_tables
         if tables is None:
-            return kw, b, 1, unit, unit, unit
+            return kw, b, 1, unit, unit, unit, lifting
         knots, v0, v1 = tables
-        return kw, b, 2, knots, v0, v1
+        return kw, b, 2, knots, v0, v1, lifting
 
     @property
     def model(self) -> LiftedLinearModel:
@@ -489,6 +495,39 @@ class KoopmanLQR:
         """Riccati solution."""
         return self._bundle[2]
 
+    @property
+    def integrator(self) -> np.ndarray:
+        """The integrator state :math:`i_k` (2,), (m/s, rad/s) x periods."""
+        return self._s[4:6]
+
+    @integrator.setter
+    def integrator(self, value: np.ndarray) -> None:
+        self._set_state(4, value)
+
+    @property
+    def last_unsaturated(self) -> np.ndarray:
+        """The last step's input before saturation (2,) (virtual input for a model with an input map)."""
+        return self._s[2:4]
+
+    @last_unsaturated.setter
+    def last_unsaturated(self, value: np.ndarray) -> None:
+        self._set_state(2, value)
+
+    @property
+    def _w_prev(self) -> np.ndarray:
+        """The previous (saturated virtual) input of the command-rate term (2,)."""
+        return self._s[6:8]
+
+    @_w_prev.setter
+    def _w_prev(self, value: np.ndarray) -> None:
+        self._set_state(6, value)
+
+    def _set_state(self, at: int, value: np.ndarray) -> None:
+        # a new array: values read before (views of the old one) do not change
+        s = self._s.copy()
+        s[at:at + 2] = np.asarray(value, dtype=float).reshape(2)
+        self._s = s
+
     def reset(self, *, command: np.ndarray | None = None) -> None:
         """Restart the loop: zero the integrator (``i_0 = 0``) and the remembered previous input.
 
@@ -501,9 +540,7 @@ class KoopmanLQR:
             the command-rate weight is this command: the restart does not jump the thrusters.
             ``None``: the integrator starts at zero, the paper's :math:`i_0 = 0`.
         """
-        self.integrator = np.zeros(2)
-        self.last_unsaturated = np.zeros(2)
-        self._w_prev = np.zeros(2)
+        self._s = np.zeros(8)
         self._bumpless = None
         self._sat_steps = np.zeros(2, dtype=np.int64)
         if command is not None:
@@ -517,7 +554,8 @@ class KoopmanLQR:
             self._bumpless = w
 
     # -- control ------------------------------------------------------------------------
-    def step(self, *, nu: np.ndarray, nu_ref: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
+    def step(self, *, nu: np.ndarray, nu_ref: np.ndarray, z: np.ndarray | None = None,
+             past: np.ndarray | None = None) -> np.ndarray:
         """One control period: command from the current state, then integrator update.
 
         Parameters
@@ -527,7 +565,12 @@ class KoopmanLQR:
         nu_ref : numpy.ndarray (2,)
             Reference ``(u_ref, r_ref)``, m/s and rad/s.
         z : numpy.ndarray (r,), optional
-            Lifted state if already computed (``model.lift(nu)`` otherwise).
+            Lifted state if already computed; otherwise ``model.lift(nu)``, or
+            ``model.lift_with_history(nu, past)`` if ``past`` is given (lifted in the same
+            compiled call as the step for a :class:`~c3d_asv.koopman.fast.FastKoopman`).
+        past : numpy.ndarray (k, 2), optional
+            The last ``k = model.input_delay_steps`` commands in time order, for a model that
+            carries past commands in its lifted state (used only when ``z`` is None).
 
         Returns
         -------
@@ -537,31 +580,34 @@ class KoopmanLQR:
             is not finite, and then the loop's state (integrator, previous input) is unchanged.
         """
         model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse, Kw, compiled = self._bundle
+        if z is None and compiled is not None and compiled[6] is not None and self._bumpless is None:
+            lifting = compiled[6]
+            nu = np.asarray(nu, dtype=float)
+            past = np.zeros((0, 2)) if past is None else np.asarray(past, dtype=float)
+            if nu.shape == (3,) and past.shape == (lifting[-1], 2):
+                out = self._fused(nu, past, *lifting, Ki, Kz, compiled[0], Kw is not None, CiC, self._s,
+                                  np.asarray(nu_ref, dtype=float), compiled[1], self._sat_steps,
+                                  self._mode, self._project_after, self._limit, compiled[2])
+                return self._took(out)
         if z is None:
-            z = model.lift(nu)
+            z = model.lift(nu) if past is None else model.lift_with_history(nu, past)
         if self._bumpless is not None and np.all(np.isfinite(z)):
             self.integrator = self._bumpless_integrator(Ki, Kz, Kw, z, self._bumpless)
             self._bumpless = None
-        i = self.integrator
         if compiled is not None:
-            out = self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.asarray(z, dtype=float), i,
-                               self._w_prev, np.asarray(nu_ref, dtype=float), compiled[1], self._sat_steps,
+            out = self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.asarray(z, dtype=float), self._s,
+                               np.asarray(nu_ref, dtype=float), compiled[1], self._sat_steps,
                                self._mode, self._project_after, self._limit, compiled[2], compiled[3],
                                compiled[4], compiled[5])
-            if out[4] != out[4]:  # a non-finite lifted state: nothing changed
-                return out[0:2]
-            self._w_prev = out[6:8]
-            self.integrator = out[4:6]
-            self.last_unsaturated = out[2:4]
-            return out[0:2]
+            return self._took(out)
         if not np.all(np.isfinite(z)):
             return np.full(2, np.nan)
+        i = self.integrator
         a_raw = -(Ki @ i) - (Kz @ z)
         if Kw is not None:
             a_raw = a_raw - Kw @ self._w_prev
         r0, r1 = float(a_raw[0]), float(a_raw[1])
         a = np.array([min(max(r0, lo0), hi0), min(max(r1, lo1), hi1)])
-        self._w_prev = a
         e = CiC @ z - nu_ref
         sat0 = r0 > hi0 or r0 < lo0
         sat1 = r1 > hi1 or r1 < lo1
@@ -576,9 +622,15 @@ class KoopmanLQR:
                 e = np.zeros(2)
             elif v0 or v1:
                 e = self._without_push(e, Ki[0 if v0 else 1], self._sat_steps[0 if v0 else 1])
-        self.integrator = self._clamped(i + e)
-        self.last_unsaturated = a_raw
-        return a if inverse is None else np.asarray(inverse(a), dtype=float)
+        command = a if inverse is None else np.asarray(inverse(a), dtype=float)
+        self._s = np.concatenate([command.reshape(2), a_raw, self._clamped(i + e), a])
+        return command
+
+    def _took(self, out: np.ndarray) -> np.ndarray:
+        """The command of a compiled step's output, whose state it keeps (see ``lqr_step``)."""
+        if out[4] == out[4]:  # (NaN: a non-finite lifted state, nothing changed)
+            self._s = out
+        return out[0:2]
 
     def _without_push(self, e: np.ndarray, row: np.ndarray, saturated_steps: int) -> np.ndarray:
         """The integrator increment ``e`` without what pushes a saturated channel further (its

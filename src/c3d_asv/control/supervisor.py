@@ -1066,7 +1066,7 @@ class C3DSupervisor:
         a = self._thrust(obs, t, problem, record)
         if self._probation is not None and t >= self._probation.ends_s - 1e-9:
             self._end_probation(t)
-        a0, a1 = float(a[0]), float(a[1])
+        a0, a1 = a.tolist() if isinstance(a, np.ndarray) and a.shape == (2,) else (float(a[0]), float(a[1]))
         if not (math.isfinite(a0) and math.isfinite(a1)):
             a0 = a1 = 0.0
         a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
@@ -1164,6 +1164,8 @@ class C3DSupervisor:
         """The one-period transitions ``(nu_k, a_k, e_k, nu_k+1)`` from the last fresh sample to
         ``nu`` at ``t``, the held steps between them filled in by linear interpolation in time."""
         t_prev, nu_prev, a_prev, e_prev = self._prev
+        if not self._held:
+            return ((nu_prev, a_prev, e_prev, nu),)
         out, x, ax, ex = [], nu_prev, a_prev, e_prev
         for tj, aj, ej in self._held:
             y = _interpolated(t_prev, nu_prev, t, nu, tj)

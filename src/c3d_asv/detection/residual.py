@@ -264,8 +264,12 @@ class ResidualChangeDetector(PackedStateCopy):
         s_k = _as_vector("nu_k", nu_k, p.n_state)
         a = _as_vector("a_k", a_k, p.n_input)
         s_n = _as_vector("nu_next", nu_next, p.n_state)
-        custom = p.lift is not None or p.input_map is not None
-        if custom:
+        if p.lift is None and p.input_map is None and self._allocated:  # the plain state and inputs
+            self._ints[rk.C_MODE] = mode
+            rk.residual_update(s_k, a, s_n, self._phi_dummy, False, self._fs, self._ints, self._cfg)
+            self._check_status(s_k, a, s_n)
+            return
+        if p.lift is not None or p.input_map is not None:
             for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
                 check_vector(name, v, v.shape[0])
         if p.lift is not None:
@@ -286,6 +290,10 @@ class ResidualChangeDetector(PackedStateCopy):
             raise DetectorInputError("lift/input_map: output size changed between calls")
         self._ints[rk.C_MODE] = mode
         rk.residual_update(s_k, a, s_n, phi, use_phi, self._fs, self._ints, self._cfg)
+        self._check_status(s_k, a, s_n)
+
+    def _check_status(self, s_k: np.ndarray, a: np.ndarray, s_n: np.ndarray) -> None:
+        """Raise the error the kernel reported, if any (-2: non-finite data; -1: degenerate Gram)."""
         status = self._out[2]
         if status < 0.0:
             if status == -2.0:

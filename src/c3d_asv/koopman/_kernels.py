@@ -80,13 +80,9 @@ def _interp(x, xp, fp):
 
 
 @numba.njit(cache=True, nogil=True)
-def lift_history_packed(nu, past, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim,
-                        knots, v0, v1, use_map, delay):
-    """``[g(nu), h(past[-1]), ..., h(past[0])]``: the lifting followed by the mapped past
-    commands, most recent first (``past`` is (delay, 2) in time order)."""
-    out = np.empty(out_dim)
-    _fill_lift(out, nu, w, b, w_off, b_off, dims, act, inv_scale, n_state)
-    base = out_dim - 2 * delay
+def _fill_history(out, past, knots, v0, v1, use_map, delay):
+    """Write ``h(past[-1]), ..., h(past[0])`` into the last ``2 * delay`` slots of ``out``."""
+    base = out.shape[0] - 2 * delay
     for j in range(delay):
         a0 = past[delay - 1 - j, 0]
         a1 = past[delay - 1 - j, 1]
@@ -96,4 +92,14 @@ def lift_history_packed(nu, past, w, b, w_off, b_off, dims, act, inv_scale, n_st
         else:
             out[base + 2 * j] = a0
             out[base + 2 * j + 1] = a1
+
+
+@numba.njit(cache=True, nogil=True)
+def lift_history_packed(nu, past, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim,
+                        knots, v0, v1, use_map, delay):
+    """``[g(nu), h(past[-1]), ..., h(past[0])]``: the lifting followed by the mapped past
+    commands, most recent first (``past`` is (delay, 2) in time order)."""
+    out = np.empty(out_dim)
+    _fill_lift(out, nu, w, b, w_off, b_off, dims, act, inv_scale, n_state)
+    _fill_history(out, past, knots, v0, v1, use_map, delay)
     return out

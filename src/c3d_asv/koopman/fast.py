@@ -157,6 +157,13 @@ class FastKoopman(PredictorMixin):
         return (-np.ones(2), np.ones(2)) if self._imap is None else self._imap.bounds
 
     @property
+    def lift_kernel_arguments(self) -> tuple | None:
+        """The constant arguments of the compiled lifting with history (``lift_history_packed``
+        after ``nu`` and the past commands), or None without the compiler; for compiled code
+        that lifts and then uses the lifted state in the same call."""
+        return self._hist_args if self._kernel is not None else None
+
+    @property
     def input_map_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``(knots, v_port, v_starboard)`` of the monotone input map (copies), or None for
         the identity (eq. (3)); for compiled code that evaluates :meth:`input_inverse`."""
@@ -234,6 +241,7 @@ class FastKoopman(PredictorMixin):
         else:
             self._knots, self._v0, self._v1 = np.array([-1.0, 1.0]), np.array([-1.0, 1.0]), np.array([-1.0, 1.0])
         self._kernel = None
+        self._hist_args = None
         try:
             from c3d_asv.koopman._kernels import lift_history_packed, lift_packed
         except ImportError:  # numba missing: numpy path
