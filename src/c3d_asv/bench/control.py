@@ -1,8 +1,9 @@
 """``c3d bench control``: the cost of one full C3D control step.
 
 One step of :class:`~c3d_asv.control.supervisor.C3DSupervisor` in station keeping: measurement
-check, detector update (composite change point detector), outer loop, lifting (numpy deep
-Koopman), LQR with integrator and anti-windup. The vessel is the nominal simulator (its own
+check, detector update (composite change point detector), outer loop, lifting (deep
+Koopman) and LQR with integrator and anti-windup (one compiled call in the loop; the parts
+below time the lifting and the LQR step apart). The vessel is the nominal simulator (its own
 step is not timed); the nominal model and the calibrated detector come from the cache (built
 on first use). ``max_retrains=0`` keeps the supervisor in station keeping, so every timed
 step does the same work. Times are wall-clock per step on one core, microseconds.
