@@ -104,7 +104,7 @@ class ParameterChangeDetector(PackedStateCopy):
         self._rule = _RULE_CODE[self._params.rule]
         self._allocated_dim = -1
         self._out = np.array([np.nan, np.nan, 0.0, 0.0, 0.0])
-        self._lift_cache_key: np.ndarray | None = None
+        self._lift_cache_key: list[float] | None = None  # the last lifted sample, bit for bit
         self._lift_cache_val: np.ndarray | None = None
         self.reset()
 
@@ -156,7 +156,7 @@ class ParameterChangeDetector(PackedStateCopy):
     # ------------------------------------------------------------------ lifting
     def _lift(self, nu: np.ndarray) -> np.ndarray:
         key = self._lift_cache_key
-        if key is not None and np.array_equal(key, nu):
+        if key is not None and nu.tolist() == key:  # (NaN never equal)
             return self._lift_cache_val  # type: ignore[return-value]
         raw = self._params.lift(nu.copy())  # type: ignore[misc]
         g = np.asarray(raw, dtype=np.float64).reshape(-1)
@@ -203,7 +203,7 @@ class ParameterChangeDetector(PackedStateCopy):
                 check_vector(name, v, v.shape[0])
             g_k = self._lift(s_k)
             g_n = self._lift(s_n)
-            self._lift_cache_key = s_n.copy()
+            self._lift_cache_key = s_n.tolist()
             self._lift_cache_val = g_n
             s_k, s_n = g_k, g_n
         _kernels.param_update(s_k, a, s_n, self._fs, self._ints, self._cfg)

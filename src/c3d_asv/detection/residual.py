@@ -124,7 +124,7 @@ class ResidualChangeDetector(PackedStateCopy):
             raise DetectorInputError(f"params: expected DetectorParams, got {type(params).__name__}")
         self._allocated = False
         self._out = np.array([0.0, 0.0, 0.0])
-        self._lift_key: np.ndarray | None = None
+        self._lift_key: list[float] | None = None  # the last lifted sample, bit for bit
         self._lift_val: np.ndarray | None = None
         self._phi_dummy = np.zeros(1)
         self._n_updates = 0
@@ -245,7 +245,7 @@ class ResidualChangeDetector(PackedStateCopy):
 
     # ------------------------------------------------------------------ helpers
     def _lift(self, nu: np.ndarray) -> np.ndarray:
-        if self._lift_key is not None and np.array_equal(self._lift_key, nu):
+        if self._lift_key is not None and nu.tolist() == self._lift_key:  # (NaN never equal)
             return self._lift_val  # type: ignore[return-value]
         g = np.asarray(self._params.lift(nu.copy()), dtype=np.float64).reshape(-1)  # type: ignore[misc]
         if g.size == 0 or not np.all(np.isfinite(g)):
@@ -275,7 +275,7 @@ class ResidualChangeDetector(PackedStateCopy):
         if p.lift is not None:
             g_k = self._lift(s_k)
             g_n = self._lift(s_n)
-            self._lift_key, self._lift_val = s_n.copy(), g_n
+            self._lift_key, self._lift_val = s_n.tolist(), g_n
             s_k, s_n = g_k, g_n
         if p.input_map is not None:
             phi = self._phi(a)
