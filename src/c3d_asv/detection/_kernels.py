@@ -137,10 +137,14 @@ def batch_theta(z_cols: np.ndarray, x_cols: np.ndarray, lam: float) -> np.ndarra
 # Layout of the packed state (offsets into one float64 vector), see ``state_layout``.
 _FIELDS = ("sx", "su", "ubuf", "zbuf", "xbuf", "szz_ref", "sxz_ref", "szz_test", "sxz_test",
            "chol", "theta_ref", "theta_test", "pbuf", "acc", "zw", "xw", "out")
-# ints: 0 n, 1 m, 2 n_win, 3 delay, 4 rule, 5 persistence, 6 history, 7 w, 8 buffer length,
-#       9 pairs pushed, 10 inputs seen, 11 p values seen, 12 run length, 13.. offsets
+# ints: the sizes and settings (state size, inputs, window length N1 - 1, input delay, rule
+#       code, persistence, p values needed before an alarm, moving-average length W, buffer
+#       length), then the counters (pairs pushed, inputs seen, p values seen, run length),
+#       then the offsets of the packed state's fields from I_OFF
+C_N, C_M, C_WIN, C_DELAY, C_RULE, C_PERSIST, C_HISTORY, C_W, C_LENGTH = range(9)
 I_PAIRS, I_INPUTS, I_PCOUNT, I_RUN, I_OFF = 9, 10, 11, 12, 13
-# cfg: 0 lam, 1 c1, 2 cusum drift, 3 cusum h
+# cfg: ridge lambda, ratio threshold c1, CUSUM drift, CUSUM threshold h
+F_LAM, F_C1, F_DRIFT, F_H = range(4)
 # acc: 0 sum of p buffer, 1 Kahan compensation, 2 CUSUM
 # out: 0 p, 1 ratio, 2 cusum/run length, 3 alarm, 4 status (1 warm, 0 not warm, -1 not PD,
 #      -2 non-finite input)
@@ -184,13 +188,13 @@ def param_update(s_k: np.ndarray, a_k: np.ndarray, s_next: np.ndarray, fs: np.nd
     [p, ratio, cusum or run length, alarm (0/1), status]. Inputs are checked first; on a
     non-finite value nothing but ``out[4] = -2`` is written.
     """
-    n = ints[0]
-    m = ints[1]
-    n_win = ints[2]
-    delay = ints[3]
-    rule = ints[4]
-    w = ints[7]
-    length = ints[8]
+    n = ints[C_N]
+    m = ints[C_M]
+    n_win = ints[C_WIN]
+    delay = ints[C_DELAY]
+    rule = ints[C_RULE]
+    w = ints[C_W]
+    length = ints[C_LENGTH]
     d = n + m
     o = I_OFF
     out = fs[ints[o + 16]:ints[o + 16] + 5]
@@ -235,7 +239,7 @@ def param_update(s_k: np.ndarray, a_k: np.ndarray, s_next: np.ndarray, fs: np.nd
     for i in range(m):
         zw[n + i] = ubuf[old, i]
     p = window_step(zbuf, xbuf, ints[I_PAIRS:I_PAIRS + 1], szz_ref, sxz_ref, szz_test, sxz_test,
-                    zw, xw, n_win, cfg[0], chol, theta_ref, theta_test)
+                    zw, xw, n_win, cfg[F_LAM], chol, theta_ref, theta_test)
     if p < 0.0:
         out[0] = math.nan
         out[1] = math.nan
@@ -264,29 +268,29 @@ def param_update(s_k: np.ndarray, a_k: np.ndarray, s_next: np.ndarray, fs: np.nd
     ratio = p / mean if mean > 0.0 else 1.0
     out[0] = p
     out[1] = ratio
-    warm = ints[I_PCOUNT] >= ints[6]
+    warm = ints[I_PCOUNT] >= ints[C_HISTORY]
     out[4] = 1.0 if warm else 0.0
     if not warm:
         return
     if rule == 0:
         if ratio > 0.0:
-            s = acc[2] + math.log(ratio) - cfg[2]
+            s = acc[2] + math.log(ratio) - cfg[F_DRIFT]
         else:
             s = 0.0
         if s < 0.0:
             s = 0.0
         out[2] = s
-        if s >= cfg[3]:
+        if s >= cfg[F_H]:
             out[3] = 1.0
             acc[2] = 0.0
         else:
             acc[2] = s
     else:
-        if ratio >= cfg[1]:
+        if ratio >= cfg[F_C1]:
             ints[I_RUN] += 1
         else:
             ints[I_RUN] = 0
         out[2] = float(ints[I_RUN])
-        if ints[I_RUN] >= ints[5]:
+        if ints[I_RUN] >= ints[C_PERSIST]:
             out[3] = 1.0
             ints[I_RUN] = 0

@@ -120,11 +120,15 @@ class ParameterChangeDetector(PackedStateCopy):
             views[name] = self._fs[off:off + count].reshape(shape)
         self._views = views
         self._ints = np.zeros(_kernels.I_OFF + len(_kernels._FIELDS), dtype=np.int64)
-        self._ints[:9] = (n, m, p.n1 - 1, p.input_delay_steps, self._rule, p.persistence,
-                          p.history_needed, p.w, 2 * (p.n1 - 1) + 2)
+        k = _kernels
+        for slot, value in ((k.C_N, n), (k.C_M, m), (k.C_WIN, p.n1 - 1), (k.C_DELAY, p.input_delay_steps),
+                            (k.C_RULE, self._rule), (k.C_PERSIST, p.persistence), (k.C_HISTORY, p.history_needed),
+                            (k.C_W, p.w), (k.C_LENGTH, 2 * (p.n1 - 1) + 2)):
+            self._ints[slot] = value
         for i, name in enumerate(_kernels._FIELDS):
             self._ints[_kernels.I_OFF + i] = layout[name][0]
-        self._cfg = np.array([p.lam, p.c1, p.cusum_drift, p.cusum_h], dtype=np.float64)
+        self._cfg = np.zeros(4)
+        self._cfg[[k.F_LAM, k.F_C1, k.F_DRIFT, k.F_H]] = (p.lam, p.c1, p.cusum_drift, p.cusum_h)
         if p.state_scale is not None and len(p.state_scale) != n:
             raise DetectorInputError(
                 f"detector.state_scale: expected {n} values (regression state size), "
