@@ -34,9 +34,8 @@ from c3d_asv.control.supervisor import (
     training_key,
     validate_in_simulation,
 )
-from c3d_asv.control.supervisor import _Job
 from c3d_asv.detection import DetectorParams
-from c3d_asv.errors import ScenarioError
+from c3d_asv.errors import C3DInputError, ScenarioError
 from c3d_asv.excitation import RandomWalkParams, RandomWalkSource
 from c3d_asv.koopman import DKRParams
 from c3d_asv.vessel import MotorEfficiency, Simulator, wamv16
@@ -497,13 +496,6 @@ def test_the_detectors_delay_candidates_reach_the_vessels_delay_at_any_loop_rate
     assert chosen[0.05] > 6 * 0.05  # beyond what six periods reach at 20 Hz
 
 
-def _swap_in(ctl, fast, dkr, *, t):
-    """Swap ``fast`` in through the supervisor's own path for an accepted retrain."""
-    job = _Job(start_t=t, version=ctl.model_version + 1)
-    job.result.update(accepted=True, fast=fast, model=dkr)
-    ctl._finish_job(t, job)
-
-
 @pytest.mark.parametrize("input_gain, reverted", [(0.2, True), (1.0, False)])
 def test_probation_puts_the_old_model_back_if_the_new_one_predicts_the_vessel_worse(nominal, input_gain,
                                                                                    reverted):
@@ -516,18 +508,20 @@ def test_probation_puts_the_old_model_back_if_the_new_one_predicts_the_vessel_wo
     sup = replace(SupervisorParams(), detector=QUIET, probation_s=15.0, relearn_s=30.0)
     ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=sup)
     nominal_fast = ctl.cascade.inner.model
-    new = copy.copy(nominal_fast)   # the same lifting; the inputs' effect on it scaled
+    wrong = copy.deepcopy(model)   # the same lifting; the inputs' effect on it scaled
     n = nominal_fast.r - 2 * nominal_fast.input_delay_steps   # rows of g(nu) (the rest: past inputs)
-    new._A, new._B = nominal_fast.A.copy(), nominal_fast.B.copy()
-    new._A[:n, n:] *= input_gain
-    new._B[:n] *= input_gain
+    wrong._A[:n, n:] *= input_gain
+    wrong._B[:n] *= input_gain
     sim = Simulator()
     obs = sim.reset(seed=4)
     ctl.reset(goal=(10.0, 5.0, 0.4))
     for k in range(400):
         if k == 100:
-            _swap_in(ctl, new, model, t=obs.t)
-            assert ctl.cascade.inner.model is new and ctl.model_version == 1
+            assert ctl.install_model(wrong, reason="test")
+            new = ctl.cascade.inner.model
+            assert new is not nominal_fast and ctl.model_version == 1 and ctl.model is wrong
+            np.testing.assert_allclose(new.B[:n], input_gain * nominal_fast.B[:n])
+            assert [e.kind for e in ctl.events[-2:]] == ["model_installed", "model_swap"]
         a = ctl.command(obs)
         assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
         obs = sim.step(a)
@@ -543,3 +537,20 @@ def test_probation_puts_the_old_model_back_if_the_new_one_predicts_the_vessel_wo
     else:
         assert ends[0].kind == "probation_passed", d
         assert ctl.cascade.inner.model is new and ctl.model_version == 1
+
+
+def test_install_model_refuses_while_relearning_is_under_way_and_anything_but_a_fitted_model(nominal):
+    model, data, _ = nominal
+    ctl = C3DSupervisor(model=model, nominal_data=data,
+                        supervisor=replace(SupervisorParams(), detector=QUIET, max_retrains=1))
+    sim = Simulator()
+    obs = sim.reset(seed=2)
+    ctl.reset(goal=(10.0, 5.0, 0.4))
+    with pytest.raises(C3DInputError, match="fitted DeepKoopman"):
+        ctl.install_model(ctl.cascade.inner.model)   # the loop's copy cannot be retrained from
+    ctl.trigger_retrain(reason="test")
+    obs = sim.step(ctl.command(obs))
+    assert ctl.state == EXCITING
+    with pytest.raises(C3DInputError, match="only while station keeping"):
+        ctl.install_model(model)
+    assert ctl.model_version == 0 and not any(e.kind == "model_installed" for e in ctl.events)

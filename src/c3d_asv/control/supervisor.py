@@ -1186,6 +1186,63 @@ class C3DSupervisor:
         s["detector_active"] = float(self.state == STATION_KEEPING and not self._relearning)
         return s
 
+    def install_model(self, model, *, t: float | None = None, reason: str = "installed") -> bool:
+        """Swap in a deep Koopman model made elsewhere while running (e.g. one trained from the
+        vessel's own logs with ``c3d train``), as an accepted retrain would be.
+
+        The inner loop restarts on it (bumpless if ``bumpless_transfer``); it is on probation
+        (``probation_s``: put back if it predicts the transitions since the swap worse than the
+        model it replaced) and the detector relearns its reference over ``relearn_s``. Events
+        ``model_installed`` and ``model_swap`` (or ``riccati_failed``). Call between control
+        periods, while station keeping; later retrains warm-start from it.
+
+        Parameters
+        ----------
+        model : DeepKoopman
+            A fitted model (its :meth:`~c3d_asv.koopman.DeepKoopman.to_fast` copy runs in the loop).
+        t : float, optional
+            Time of the swap, s (default: the last control period's).
+        reason : str
+            Recorded with the event.
+
+        Returns
+        -------
+        bool
+            True if swapped in; False if its LQR has no stabilising solution (the model in use
+            is kept).
+
+        Raises
+        ------
+        C3DInputError
+            While exciting or retraining (that retrain decides), or ``model`` is not a fitted
+            deep Koopman model.
+        """
+        if self.state != STATION_KEEPING or self._job is not None:
+            raise C3DInputError(f"install_model: only while station keeping (now {self.state})")
+        if not (callable(getattr(model, "to_fast", None)) and callable(getattr(model, "retrain", None))):
+            raise C3DInputError(f"install_model: expected a fitted DeepKoopman, got {type(model).__name__}")
+        try:
+            fast = model.to_fast()
+        except RuntimeError as exc:  # not fitted
+            raise C3DInputError(f"install_model: {exc}") from None
+        t = self._t if t is None else float(t)
+        before = (self.cascade.inner.model, self._dkr, self._version)
+        if not self._use_model(t, fast, model, self._version + 1):
+            self._take_cascade_events()
+            return False
+        self._event(t, "model_installed", {"version": self._version, "reason": str(reason)})
+        self._take_cascade_events()
+        self._begin_probation(t, *before)
+        # as after a retrain: the detector relearns the vessel with the new model in the loop
+        self._prev, self._held = None, []
+        self._exc_data = None
+        self._relearning = True
+        self._relearn_until = t + self.params.relearn_s
+        self._clear_recording()
+        if self.params.relearn_s <= 0.0:
+            self._end_relearning()
+        return True
+
     def trigger_retrain(self, *, reason: str = "manual") -> None:
         """Ask for a retrain at the next step (the paper's manual trigger in the lake tests)."""
         self._pending_trigger = str(reason)
