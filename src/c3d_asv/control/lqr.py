@@ -53,6 +53,11 @@ Choices (documented here because the paper leaves them open):
   stage cost gains :math:`(w_k - w_{k-1})^T R_\\Delta (w_k - w_{k-1})`, i.e. the cross term
   :math:`2\\tilde z^T S w` with :math:`S = [0; 0; -R_\\Delta]` of the Riccati equation. The
   previous input is the saturated virtual input the loop itself commanded last.
+- *Compiled step.* With numba (a dependency) one control period is one compiled call
+  (:mod:`c3d_asv.control._kernels`; for a :class:`~c3d_asv.koopman.fast.FastKoopman` given
+  no lifted state, the lifting too); it does the same arithmetic as the numpy code of
+  :meth:`KoopmanLQR.step`, which stays the reference and the fallback, and gives the same
+  floats (a test compares them bit for bit).
 - *Stabilising solution.* A solution is accepted only if it is finite and the closed loop
   :math:`\\tilde A - \\tilde B K` has spectral radius below ``1 - stability_margin``;
   otherwise :class:`~c3d_asv.errors.RiccatiError` is raised and the controller keeps its
