@@ -48,17 +48,19 @@ def _inverse(w, code, knots, v0, v1, j):
 @numba.njit(cache=True, nogil=True)
 def lqr_step(Ki, Kz, Kw, has_kw, CiC, z, state, nu_ref, bounds, sat_steps, mode, project_after,
              limit, inv_code, knots, v0, v1):
-    """One period from the loop's ``state`` (8,), returning the next one: ``(command, a_raw,
-    integrator, w)``, ``w`` the saturated virtual input (the next period's previous input);
-    the step reads the integrator ``state[4:6]`` and the previous input ``state[6:8]``.
+    """One period from the loop's ``state`` (at least 8 values), returning the next one (9):
+    ``(command, a_raw, integrator, w, 1)``, ``w`` the saturated virtual input (the next
+    period's previous input); the step reads the integrator ``state[4:6]`` and the previous
+    input ``state[6:8]``.
 
     ``sat_steps`` (int64 (2,)) is advanced in place; nothing else is changed. A non-finite
-    lifted state ``z`` returns NaN everywhere and changes nothing.
+    lifted state ``z`` returns NaN in the first 8 values and 0 in the last, and changes nothing.
     """
-    out = np.empty(8)
+    out = np.empty(9)
     for j in range(z.shape[0]):
         if not np.isfinite(z[j]):
-            out[:] = np.nan
+            out[:8] = np.nan
+            out[8] = 0.0
             return out
     lo0, lo1, hi0, hi1 = bounds[0], bounds[1], bounds[2], bounds[3]
     i = state[4:6]
@@ -104,6 +106,7 @@ def lqr_step(Ki, Kz, Kw, has_kw, CiC, z, state, nu_ref, bounds, sat_steps, mode,
     out[5] = n1
     out[6] = s0
     out[7] = s1
+    out[8] = 1.0
     return out
 
 

@@ -419,8 +419,9 @@ class KoopmanLQR:
             lqr_step = lift_lqr_step = None
         self._kernel = lqr_step
         self._fused = lift_lqr_step
-        # the loop's state: (command (2), unsaturated input (2), integrator (2), previous input (2))
-        self._s = np.zeros(8)
+        # the loop's state: command (2), unsaturated input (2), integrator (2), previous input (2),
+        # then 1 (the compiled step's output, see _kernels.lqr_step)
+        self._s = np.zeros(9)
         self._bumpless: np.ndarray | None = None
         self._bundle: tuple | None = None
         self.set_model(model)
@@ -452,12 +453,12 @@ class KoopmanLQR:
             bounds = (self._lo, self._lo, self._hi, self._hi)
         compiled = self._kernel_args(model, bounds, inverse, Kw) if self._kernel is not None else None
         if compiled is not None:  # compile (or load the cached kernels) now, not in the loop
-            self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.zeros(r), np.zeros(8), np.zeros(2),
+            self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.zeros(r), np.zeros(9), np.zeros(2),
                          compiled[1], np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit,
                          *compiled[2:6])
             if compiled[6] is not None:
                 self._fused(np.zeros(3), np.zeros((compiled[6][-1], 2)), *compiled[6], Ki, Kz, compiled[0],
-                            Kw is not None, CiC, np.zeros(8), np.zeros(2), compiled[1],
+                            Kw is not None, CiC, np.zeros(9), np.zeros(2), compiled[1],
                             np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit, compiled[2])
         # one assignment: a concurrent reader sees either the old or the new bundle
         self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse, Kw, compiled)
@@ -545,7 +546,7 @@ class KoopmanLQR:
             the command-rate weight is this command: the restart does not jump the thrusters.
             ``None``: the integrator starts at zero, the paper's :math:`i_0 = 0`.
         """
-        self._s = np.zeros(8)
+        self._s = np.zeros(9)
         self._bumpless = None
         self._sat_steps = np.zeros(2, dtype=np.int64)
         if command is not None:
@@ -628,12 +629,12 @@ class KoopmanLQR:
             elif v0 or v1:
                 e = self._without_push(e, Ki[0 if v0 else 1], self._sat_steps[0 if v0 else 1])
         command = a if inverse is None else np.asarray(inverse(a), dtype=float)
-        self._s = np.concatenate([command.reshape(2), a_raw, self._clamped(i + e), a])
+        self._s = np.concatenate([command.reshape(2), a_raw, self._clamped(i + e), a, [1.0]])
         return command
 
     def _took(self, out: np.ndarray) -> np.ndarray:
         """The command of a compiled step's output, whose state it keeps (see ``lqr_step``)."""
-        if out[4] == out[4]:  # (NaN: a non-finite lifted state, nothing changed)
+        if out[8] == 1.0:  # (0: a non-finite lifted state, nothing changed)
             self._s = out
         return out[0:2]
 
