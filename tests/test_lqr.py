@@ -383,3 +383,23 @@ def test_bumpless_restart_continues_the_last_command_and_still_tracks():
         plant.step(lqr.step(nu=plant.nu(), nu_ref=ref))
     np.testing.assert_allclose(C_I @ plant.nu(), ref, atol=1e-4)
 
+
+
+def test_the_compiled_lqr_on_a_plain_model_does_not_load_the_koopman_package():
+    """A linear model (or the oracle's) in the LQR loads only the controller's kernel: torch,
+    which the Koopman package imports, stays out of the process."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from c3d_asv.control.lqr import KoopmanLQR, LinearLiftedModel\n"
+            "m = LinearLiftedModel(A=np.diag([0.9, 0.8, 0.85]), B=np.array([[0.1, 0.1], [0, 0], [-0.05, 0.05]]),"
+            " C=np.eye(3))\n"
+            "lqr = KoopmanLQR(model=m)\n"
+            "assert lqr._bundle[-1] is not None  # the compiled step is in use\n"
+            "a = [lqr.step(nu=np.zeros(3), nu_ref=np.array([0.5, 0.0])) for _ in range(3)][-1]\n"
+            "assert a[0] > 0 and a[1] > 0\n"
+            "print('torch' in sys.modules, 'c3d_asv.koopman' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "False"]

@@ -9,9 +9,7 @@ Anti-windup codes: 0 none, 1 conditional, 2 projected. Inverse codes: 0 none (th
 the virtual input), 1 clip to [-1, 1] (identity input map), 2 piecewise-linear tables
 ``knots`` / ``v0``, ``v1`` (the monotone input map, inverted as ``numpy.interp(w, v, knots)``).
 
-:func:`lift_lqr_step` lifts the velocity first (the compiled lifting of
-:class:`~c3d_asv.koopman.fast.FastKoopman`, with its command history) and then takes the
-step, in one call: the same floats as lifting and stepping one after the other.
+This module imports no other layer (``c3d_asv.control._fused`` adds the lifting).
 """
 
 from __future__ import annotations
@@ -19,9 +17,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from c3d_asv.koopman._kernels import _fill_history, _fill_lift, _interp
+from c3d_asv._compiled import interp_scalar as _interp
 
-__all__ = ["lqr_step", "lift_lqr_step"]
+__all__ = ["lqr_step"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -109,15 +107,3 @@ def lqr_step(Ki, Kz, Kw, has_kw, CiC, z, state, nu_ref, bounds, sat_steps, mode,
     out[8] = 1.0
     return out
 
-
-@numba.njit(cache=True, nogil=True)
-def lift_lqr_step(nu, past, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim, knots, v0, v1, use_map,
-                  delay, Ki, Kz, Kw, has_kw, CiC, state, nu_ref, bounds, sat_steps, mode, project_after, limit,
-                  inv_code):
-    """:func:`lqr_step` on ``z = [g(nu), h(past[-1]), ..., h(past[0])]`` (the arguments up to
-    ``delay`` are those of ``lift_history_packed``; the input map's tables serve the inverse)."""
-    z = np.empty(out_dim)
-    _fill_lift(z, nu, w, b, w_off, b_off, dims, act, inv_scale, n_state)
-    _fill_history(z, past, knots, v0, v1, use_map, delay)
-    return lqr_step(Ki, Kz, Kw, has_kw, CiC, z, state, nu_ref, bounds, sat_steps, mode, project_after, limit,
-                    inv_code, knots, v0, v1)

@@ -55,7 +55,7 @@ Choices (documented here because the paper leaves them open):
   previous input is the saturated virtual input the loop itself commanded last.
 - *Compiled step.* With numba (a dependency) one control period is one compiled call
   (:mod:`c3d_asv.control._kernels`; for a :class:`~c3d_asv.koopman.fast.FastKoopman` given
-  no lifted state, the lifting too); it does the same arithmetic as the numpy code of
+  no lifted state, the lifting too, :mod:`c3d_asv.control._fused`); it does the same arithmetic as the numpy code of
   :meth:`KoopmanLQR.step`, which stays the reference and the fallback, and gives the same
   floats (a test compares them bit for bit).
 - *Stabilising solution.* A solution is accepted only if it is finite and the closed loop
@@ -67,6 +67,7 @@ Choices (documented here because the paper leaves them open):
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -414,11 +415,11 @@ class KoopmanLQR:
         self._sat_steps = np.zeros(2, dtype=np.int64)  # periods each channel has been saturated in a row
         self._mode = 2 if self._projected else (1 if self._conditional else 0)
         try:
-            from c3d_asv.control._kernels import lift_lqr_step, lqr_step
+            from c3d_asv.control._kernels import lqr_step
         except ImportError:  # numba missing: the numpy path
-            lqr_step = lift_lqr_step = None
+            lqr_step = None
         self._kernel = lqr_step
-        self._fused = lift_lqr_step
+        self._fused = None  # lift_lqr_step, loaded with the first FastKoopman model
         # the loop's state: command (2), unsaturated input (2), integrator (2), previous input (2),
         # then 1 (the compiled step's output, see _kernels.lqr_step)
         self._s = np.zeros(9)
@@ -457,6 +458,9 @@ class KoopmanLQR:
                          compiled[1], np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit,
                          *compiled[2:6])
             if compiled[6] is not None:
+                if self._fused is None:
+                    from c3d_asv.control._fused import lift_lqr_step
+                    self._fused = lift_lqr_step
                 self._fused(np.zeros(3), np.zeros((compiled[6][-1], 2)), *compiled[6], Ki, Kz, compiled[0],
                             Kw is not None, CiC, np.zeros(9), np.zeros(2), compiled[1],
                             np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit, compiled[2])
@@ -467,16 +471,17 @@ class KoopmanLQR:
     def _kernel_args(model, bounds, inverse, Kw):
         """``(Kw, bounds, inverse code, knots, v0, v1, lifting)`` for the compiled step (see
         :mod:`c3d_asv.control._kernels`; ``lifting``: the model's compiled lifting arguments for
-        :func:`~c3d_asv.control._kernels.lift_lqr_step`, or None), or None if the model's
+        :func:`~c3d_asv.control._fused.lift_lqr_step`, or None), or None if the model's
         inverse map is not one the kernel knows (the numpy path then runs)."""
-        from c3d_asv.koopman.fast import FastKoopman
-
         kw = np.zeros((2, 2)) if Kw is None else Kw
         b = np.array(bounds, dtype=float)
         unit = np.array([-1.0, 1.0])
         if inverse is None:
             return kw, b, 0, unit, unit, unit, None
-        if not isinstance(model, FastKoopman):
+        # (a FastKoopman exists only once its module is loaded: no import of the Koopman
+        # package, and so of torch, for other models)
+        fast = sys.modules.get("c3d_asv.koopman.fast")
+        if fast is None or not isinstance(model, fast.FastKoopman):
             return None
         lifting = model.lift_kernel_arguments
         tables = model.input_map_tables

@@ -15,6 +15,8 @@ import math
 import numba
 import numpy as np
 
+from c3d_asv._compiled import interp_scalar as _interp
+
 __all__ = ["lift_packed", "lift_history_packed"]
 
 
@@ -64,19 +66,6 @@ def lift_packed(nu, w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim):
     out = np.empty(out_dim)
     _fill_lift(out, nu, w, b, w_off, b_off, dims, act, inv_scale, n_state)
     return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _interp(x, xp, fp):
-    """``numpy.interp(x, xp, fp)`` for one value (``xp`` strictly increasing)."""
-    n = xp.shape[0]
-    if x <= xp[0]:
-        return fp[0]
-    if x >= xp[n - 1]:
-        return fp[n - 1]
-    j = np.searchsorted(xp, x, side="right") - 1
-    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-    return slope * (x - xp[j]) + fp[j]
 
 
 @numba.njit(cache=True, nogil=True)
