@@ -289,6 +289,54 @@ def test_core_controller_errors_fail_safe_and_retrain_requests():
     assert core2.events[-1].detail["supported"] is False
 
 
+def test_core_model_requests_load_the_file_and_install_it_or_say_why(tmp_path):
+    """A model file named on the model topic is loaded and handed to ``install_model``; a file
+    that does not load, a controller that refuses (busy retraining) or cannot take a model
+    leaves it as it was, and the status says why."""
+    from c3d_asv.excitation import RandomWalk
+    from c3d_asv.koopman import DeepKoopman, DKRParams, collect
+    from c3d_asv.koopman.toys import HammersteinToy
+
+    plant = HammersteinToy()
+    data = collect(plant, RandomWalk().generate(n_steps=300, control_dt=plant.control_dt, seed=0), seed=0)
+    model = DeepKoopman(DKRParams(hidden=(8,), n_lift=2, epochs=20, patience=10, seed=0)).fit(data)
+    path = model.save(tmp_path / "boat.pt")
+
+    class Installer(_Recorder):
+        busy = False
+
+        def __init__(self):
+            super().__init__()
+            self.installed = []
+
+        def install_model(self, model, *, reason):
+            if self.busy:
+                raise C3DInputError("install_model: only while station keeping (now EXCITING)")
+            self.installed.append(model)
+            self.events.append(Event(0.0, "model_installed", {"reason": reason}))
+            return True
+
+    ctl = Installer()
+    core = BackseatCore(controller=ctl, config=BackseatConfig(goal=(0.0, 0.0, 0.0)))
+    assert core.request_model(str(path), now=1.0)
+    assert len(ctl.installed) == 1 and np.array_equal(ctl.installed[0].A, model.A)
+    st = core.status(now=1.0)
+    assert st["last_model_request"]["installed"] is True and st["event_counts"] == {"model_installed": 1}
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    assert not core.request_model(str(bad), now=2.0) and len(ctl.installed) == 1
+    assert "not a model file" in core.status(now=2.0)["last_model_request"]["reason"]
+    assert not core.request_model(str(tmp_path / "missing.pt"), now=2.5)
+    assert "no such model file" in core.last_model_request["reason"]
+    ctl.busy = True
+    assert not core.request_model(str(path), now=3.0) and len(ctl.installed) == 1
+    assert "station keeping" in core.last_model_request["reason"]
+    assert [e.detail["installed"] for e in core.events if e.kind == "model_request"] == [True, False, False, False]
+    plain = BackseatCore(controller=_Recorder(), config=BackseatConfig(goal=(0.0, 0.0, 0.0)))
+    assert not plain.request_model(str(path), now=0.0)
+    assert plain.last_model_request["reason"] == "the controller cannot install a model"
+
+
 def test_core_rejects_non_controllers_and_bad_configs():
     with pytest.raises(C3DInputError, match="not a Controller"):
         BackseatCore(controller=object(), config=BackseatConfig())

@@ -27,6 +27,13 @@ Goal. The first goal calls ``controller.reset(goal=...)``; a later, different go
 Manual retrain. A message on the retrain topic calls ``controller.trigger_retrain(reason=...)``
 when the controller has that method (the C3D supervisor); otherwise it is logged and ignored.
 
+New model. A message on the model topic (the path of a model file on the node's computer, e.g.
+from ``c3d train`` on the vessel's logs) loads the file (:func:`~c3d_asv.koopman.load_model`:
+no code runs from it) and calls ``controller.install_model(model)`` between two control
+periods (the C3D supervisor: see :meth:`~c3d_asv.control.supervisor.C3DSupervisor.install_model`).
+A file that does not load, a controller that cannot take a model or one busy retraining leaves
+everything as it was; the status says why (``last_model_request``).
+
 Status (JSON; published at ``status_rate_hz`` and at once on every fail-safe, resume, goal,
 retrain request and controller event): ``t``, ``controller``, ``mode``, ``failsafe`` (bool), ``failsafe_reason``,
 ``supervisor_state``, ``detector_statistic``, ``model_version`` (from the controller's
@@ -122,6 +129,7 @@ class BackseatCore:
         self.command = np.zeros(2)
         self.commands_computed = 0
         self.retrain_requests = 0
+        self.last_model_request: dict[str, Any] | None = None
         self.status_dirty = True
         self._latest: tuple[float, np.ndarray, np.ndarray] | None = None
         self._controller_events = 0
@@ -170,6 +178,38 @@ class BackseatCore:
                 self._watch_controller_events()
             self._event(now, "retrain_request", {"reason": reason, "supported": supported})
             return supported
+
+    def request_model(self, path: str, *, now: float) -> bool:
+        """Load the model file at ``path`` and install it in the controller (``install_model``).
+
+        Returns False, and says why in the event ``model_request`` and the status, when the
+        controller has no ``install_model``, the file does not load, or the controller refuses
+        it (while retraining; a model without a stabilising LQR): the model in use stays.
+        """
+        path = str(path)
+        install = getattr(self.controller, "install_model", None)
+        ok, why = False, None
+        if not callable(install):
+            why = "the controller cannot install a model"
+        else:
+            from c3d_asv.koopman import load_model
+
+            try:
+                model = load_model(path)  # outside the lock: the control loop keeps its rate
+            except (C3DInputError, OSError) as exc:
+                why = f"{type(exc).__name__}: {exc}"
+            else:
+                with self._lock:  # between two control periods
+                    try:
+                        ok = bool(install(model, reason=f"model file {path}"))
+                        why = None if ok else "the model has no stabilising LQR"
+                    except C3DInputError as exc:
+                        why = str(exc)
+                    self._watch_controller_events()
+        with self._lock:
+            self.last_model_request = {"t": float(now), "path": path, "installed": ok, "reason": why}
+            self._event(now, "model_request", {"path": path, "installed": ok, "reason": why})
+        return ok
 
     # ------------------------------------------------------------------ outputs
     def check(self, *, now: float) -> str | None:
@@ -249,6 +289,7 @@ class BackseatCore:
                 states_rejected=dict(self.gate.rejected),
                 commands_computed=self.commands_computed,
                 retrain_requests=self.retrain_requests,
+                last_model_request=self.last_model_request,
                 error=self.error,
                 event_counts=dict(Counter(e.kind for e in getattr(self.controller, "events", []))),
                 last_events=self._last_events(),
@@ -462,6 +503,12 @@ def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeo
             rospy.logwarn(f"c3d backseat: controller {controller.name!r} cannot retrain; request ignored")
         publish_status(now)
 
+    def on_model(msg) -> None:
+        now = clock.now()
+        if not core.request_model(msg.data, now=now):
+            rospy.logwarn(f"c3d backseat: model {msg.data!r} not installed: {core.last_model_request['reason']}")
+        publish_status(now)
+
     def on_control(_event) -> None:
         now = clock.now()
         publish(core.tick(now=now), now)
@@ -519,6 +566,7 @@ def run_backseat(controller: Controller, config: BackseatConfig, *, master_timeo
         state_topics = f"{topics.gps_fix} + {topics.gps_vel} + {topics.imu}"
     rospy.Subscriber(topics.goal, PoseStamped, on_goal, queue_size=10)
     rospy.Subscriber(topics.retrain, Empty, on_retrain, queue_size=10)
+    rospy.Subscriber(topics.model, String, on_model, queue_size=2)
     timers = [rospy.Timer(rospy.Duration(1.0 / config.watchdog_hz), on_watchdog),
               rospy.Timer(rospy.Duration(1.0 / config.status_rate_hz), on_status)]
     if config.mode == "timer":

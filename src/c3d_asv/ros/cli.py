@@ -36,6 +36,7 @@ def _topic_args(p: argparse.ArgumentParser, *, which: tuple[str, ...]) -> None:
         "right_cmd": "starboard thrust command, std_msgs/Float32",
         "goal": "goal, geometry_msgs/PoseStamped (local ENU)",
         "retrain": "manual retrain trigger, std_msgs/Empty",
+        "model": "model file to install, std_msgs/String (its path on the node's computer)",
         "status": "status, std_msgs/String JSON",
         "truth": "true state, nav_msgs/Odometry",
         "gps_fix": "GPS fix, sensor_msgs/NavSatFix",
@@ -180,7 +181,8 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     b.add_argument("--sim-time", action="store_true", help="use /clock (sets /use_sim_time)")
     b.add_argument("--node-name", default="c3d_backseat")
     b.add_argument("--master-timeout", type=positive_float, default=10.0, help="wait for the master, s")
-    _topic_args(b, which=("odom", "left_cmd", "right_cmd", "goal", "retrain", "status", "gps_fix", "gps_vel", "imu"))
+    _topic_args(b, which=("odom", "left_cmd", "right_cmd", "goal", "retrain", "model", "status", "gps_fix", "gps_vel",
+                                "imu"))
     b.set_defaults(func=_backseat)
 
     f = nodes.add_parser("frontseat", help="run the simulator behind VRX's topics")

@@ -10,6 +10,7 @@ topic                                   type                          role
 ``/wamv/thrusters/right_thrust_cmd``    std_msgs/Float32, [-1, 1]     starboard thruster (out)
 ``/c3d/goal``                           geometry_msgs/PoseStamped     station-keeping goal (in)
 ``/c3d/retrain``                        std_msgs/Empty                manual retrain (in)
+``/c3d/model``                          std_msgs/String (a path)      model to install (in)
 ``/c3d/status``                         std_msgs/String (JSON)        backseat status (out)
 ``/c3d/truth``                          nav_msgs/Odometry             simulator truth (frontseat)
 ``/clock``                              rosgraph_msgs/Clock           simulated time (frontseat)
@@ -53,6 +54,7 @@ class Topics:
     right_cmd: str = "/wamv/thrusters/right_thrust_cmd"
     goal: str = "/c3d/goal"
     retrain: str = "/c3d/retrain"
+    model: str = "/c3d/model"
     status: str = "/c3d/status"
     truth: str = "/c3d/truth"
     gps_fix: str = "/wamv/sensors/gps/gps/fix"
@@ -60,8 +62,8 @@ class Topics:
     imu: str = "/wamv/sensors/imu/imu/data"
 
     def __post_init__(self) -> None:
-        for name in ("odom", "left_cmd", "right_cmd", "goal", "retrain", "status", "truth", "gps_fix", "gps_vel",
-                     "imu"):
+        for name in ("odom", "left_cmd", "right_cmd", "goal", "retrain", "model", "status", "truth", "gps_fix",
+                     "gps_vel", "imu"):
             value = getattr(self, name)
             if not isinstance(value, str) or not value or " " in value:
                 raise C3DInputError(f"topic {name}: must be a non-empty name without spaces, got {value!r}")
