@@ -99,6 +99,12 @@ class VersionedOracle:
         self.version += 1
         self.events.append(Event(self._t, "model_swap", {"version": self.version}))
 
+    def install_model(self, model, *, reason: str) -> bool:
+        """Records the model it is given (the oracle keeps its own)."""
+        self.events.append(Event(self._t, "model_installed", {"reason": reason, "kind": type(model).__name__,
+                                                              "lifted_dim": int(model.A.shape[0])}))
+        return True
+
 
 # ---------------------------------------------------------------------------------- harness
 
@@ -128,9 +134,12 @@ def _read_bag(path: Path) -> dict:
 
 def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str, mode: str,
                retrain_at_s: float | None = None, until_event: str | None = None,
+               model_paths: tuple[str, ...] = (),
                backseat_scenario: str = "nominal", speed: float | None = SPEED,
                backseat_args: tuple[str, ...] = (), frontseat_args: tuple[str, ...] = ()) -> dict:
     """Run master, recorder, backseat, frontseat (and the retrain button); return log, bag, pids.
+
+    ``model_paths``: published on ``/c3d/model`` one after the other, from 0.5 s after the retrain.
 
     With ``until_event`` the run ends (SIGINT to the frontseat) as soon as the backseat's status
     counts that controller event, at the latest after ``duration_s`` simulated seconds.
@@ -174,14 +183,20 @@ def _run_stack(work: Path, *, scenario: str, duration_s: float, controller: str,
                     stamps.append(msg.header.stamp.to_sec())
                 rospy.init_node("retrain_button")
                 pub = rospy.Publisher("/c3d/retrain", Empty, queue_size=1)
+                model_pub = rospy.Publisher("/c3d/model", String, queue_size=5)
+                model_paths = {list(model_paths)!r}
                 rospy.Subscriber("/c3d/status", String, on_status)
                 rospy.Subscriber("{TOPICS['odom']}", Odometry, on_state)
                 deadline = time.monotonic() + 90
-                while pub.get_num_connections() < 1 and time.monotonic() < deadline:
+                while (pub.get_num_connections() < 1 or (model_paths and model_pub.get_num_connections() < 1)) \\
+                        and time.monotonic() < deadline:
                     time.sleep(0.02)
                 while not (stamps and stamps[-1] - stamps[0] >= {retrain_at_s} - 1e-6) and time.monotonic() < deadline:
                     time.sleep(0.005)  # the frontseat's time: from its first state
                 pub.publish(Empty())
+                for path in model_paths:
+                    time.sleep(0.5)
+                    model_pub.publish(String(path))
                 if {until_event!r}:
                     done.wait(timeout=90)
                 time.sleep(0.5)
@@ -250,8 +265,22 @@ def failsafe_run(tmp_path_factory):
     """)
     path = work / "nominal_faults.toml"
     path.write_text(text)
-    return _run_stack(work / "run", scenario=str(path), duration_s=FAILSAFE_S, speed=None,
-                      controller="test_ros_nodes:VersionedOracle", mode="timer", retrain_at_s=RETRAIN_AT_S)
+    model = _small_model_file(work / "boat.pt")
+    run = _run_stack(work / "run", scenario=str(path), duration_s=FAILSAFE_S, speed=None,
+                     controller="test_ros_nodes:VersionedOracle", mode="timer", retrain_at_s=RETRAIN_AT_S,
+                     model_paths=(str(work / "missing.pt"), str(model)))
+    return {**run, "model_file": str(model)}
+
+
+def _small_model_file(path: Path) -> Path:
+    """A small deep Koopman model of a toy plant, saved (what ``c3d train`` writes)."""
+    from c3d_asv.excitation import RandomWalk
+    from c3d_asv.koopman import DeepKoopman, DKRParams, collect
+    from c3d_asv.koopman.toys import HammersteinToy
+
+    plant = HammersteinToy()
+    data = collect(plant, RandomWalk().generate(n_steps=300, control_dt=plant.control_dt, seed=0), seed=0)
+    return DeepKoopman(DKRParams(hidden=(8,), n_lift=2, epochs=20, patience=10, seed=0)).fit(data).save(path)
 
 
 @pytest.fixture(scope="module")
@@ -462,6 +491,23 @@ def test_manual_retrain_over_ros_swaps_the_model(failsafe_run):
     assert {s["model_version"] for s in after} == {2}
     assert after[-1]["retrain_requests"] == 1
     assert after[-1]["event_counts"].get("model_swap") == 1
+
+
+def test_a_model_file_named_over_ros_is_installed_and_a_missing_one_refused(failsafe_run):
+    """``/c3d/model``: a path that names no file changes nothing and the status says why; the
+    model file after it is loaded in the backseat and handed to the controller's ``install_model``."""
+    msgs = failsafe_run["messages"]
+    status = [json.loads(m.data) for _, m in msgs[TOPICS["status"]]]
+    requests = [s["last_model_request"] for s in status if s["last_model_request"] is not None]
+    assert requests, "no model request reached the backseat"
+    refused = [r for r in requests if not r["installed"]]
+    assert refused and refused[0]["path"].endswith("missing.pt") and "no such model file" in refused[0]["reason"]
+    final = status[-1]
+    assert final["last_model_request"] == {**final["last_model_request"], "installed": True,
+                                           "path": failsafe_run["model_file"], "reason": None}
+    assert final["event_counts"].get("model_installed") == 1
+    detail = final["last_events"]["model_installed"]["detail"]
+    assert detail["kind"] == "DeepKoopman" and detail["lifted_dim"] > 3
 
 
 def test_manual_retrain_over_ros_swaps_the_c3d_model(c3d_run):
