@@ -179,6 +179,10 @@ class CascadeController:
         self._failsafe = False
         self._status: dict[str, Any] | tuple = {}  # a dict, or the last period's values (status())
         self._last_t = 0.0
+        # whether a subclass (the oracle) hooks into the step; the base class's hooks do nothing
+        self._hooked = any(getattr(type(self), name) is not getattr(CascadeController, name)
+                           for name in ("_before_step", "_to_command", "_after_command"))
+        self._delay_of: tuple[object, int] = (None, 0)  # (model, its input_delay_steps)
         self.reset(goal=self.goal)
         self.events = []
 
@@ -218,18 +222,20 @@ class CascadeController:
             self.resume_if_failsafe(t)
         nu = np.asarray(obs.nu, dtype=float)
         eta = self.pose_filter.update(t=t, eta=obs.eta, nu=nu, pose_stamp=float(obs.pose_stamp))
-        self._before_step(obs)
+        if self._hooked:
+            self._before_step(obs)
         u_ref, r_ref = self.outer.reference(eta=eta, nu=nu.tolist(), goal=self.goal)
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
             return self._safe(obs, "non-finite reference (measurement out of range)")
         inner_out = self.inner.step(nu=self._smoothed(t, nu), nu_ref=np.array([u_ref, r_ref]), past=self._past())
-        out = self._to_command(inner_out)
+        out = self._to_command(inner_out) if self._hooked else inner_out
         a0, a1 = out.tolist() if isinstance(out, np.ndarray) else (float(v) for v in out)
         if not (math.isfinite(a0) and math.isfinite(a1)):  # the inner loop changed nothing
             return self._safe(obs, "non-finite lifted state")
         a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
         self._note(a)
-        self._after_command(nu=nu, inner_output=inner_out, command=a)
+        if self._hooked:
+            self._after_command(nu=nu, inner_output=inner_out, command=a)
         u_err = float(nu[0]) - u_ref
         r_err = float(nu[2]) - r_ref
         self._tracking_error = math.hypot(u_err, r_err)
@@ -268,7 +274,11 @@ class CascadeController:
     def _past(self) -> np.ndarray | None:
         """The commands the model in use carries in its lifted state, oldest first (None if it
         carries none)."""
-        k = int(getattr(self.inner.model, "input_delay_steps", 0) or 0)
+        model = self.inner.model
+        known, k = self._delay_of
+        if model is not known:
+            k = int(getattr(model, "input_delay_steps", 0) or 0)
+            self._delay_of = (model, k)
         if k == 0:
             return None
         if self._history.shape[0] != k:

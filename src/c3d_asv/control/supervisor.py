@@ -1066,10 +1066,14 @@ class C3DSupervisor:
         a = self._thrust(obs, t, problem, record)
         if self._probation is not None and t >= self._probation.ends_s - 1e-9:
             self._end_probation(t)
-        a0, a1 = a.tolist() if isinstance(a, np.ndarray) and a.shape == (2,) else (float(a[0]), float(a[1]))
-        if not (math.isfinite(a0) and math.isfinite(a1)):
-            a0 = a1 = 0.0
-        a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
+        plain = isinstance(a, np.ndarray) and a.shape == (2,) and a.dtype == np.float64
+        a0, a1 = a.tolist() if plain else (float(a[0]), float(a[1]))
+        if not (-1.0 <= a0 <= 1.0 and -1.0 <= a1 <= 1.0):  # (NaN too)
+            if not (math.isfinite(a0) and math.isfinite(a1)):
+                a0 = a1 = 0.0
+            a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
+        elif not plain:
+            a = np.array([a0, a1])
         if self._relearning:
             self._record_as(record, t, nu, a)
         self._remember(t, nu, a, fresh=fresh, held=held)
@@ -1146,7 +1150,8 @@ class C3DSupervisor:
         if self.state == RETRAINING:
             self._poll_job(t)
         a = self.cascade.command_checked(obs, problem)
-        self._take_cascade_events()
+        if self.cascade.events:
+            self._take_cascade_events()
         return a
 
     def _remember(self, t: float, nu: np.ndarray | None, a: np.ndarray, *, fresh: bool, held: bool) -> None:

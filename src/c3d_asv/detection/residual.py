@@ -267,7 +267,8 @@ class ResidualChangeDetector(PackedStateCopy):
         if p.lift is None and p.input_map is None and self._allocated:  # the plain state and inputs
             self._ints[rk.C_MODE] = mode
             rk.residual_update(s_k, a, s_n, self._phi_dummy, False, self._fs, self._ints, self._cfg)
-            self._check_status(s_k, a, s_n)
+            if self._out[2] < 0.0:
+                self._check_status(s_k, a, s_n)
             return
         if p.lift is not None or p.input_map is not None:
             for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
