@@ -370,6 +370,21 @@ def solve_gain(*, A, B, C, params: KoopmanLQRParams) -> tuple[np.ndarray, np.nda
     return K, P
 
 
+def _state_slot(at: int, doc: str) -> property:
+    """A (2,) view of :class:`KoopmanLQR`'s state vector at ``at``; setting it makes a new vector
+    (values read before, views of the old one, do not change)."""
+
+    def get(self) -> np.ndarray:
+        return self._s[at:at + 2]
+
+    def put(self, value: np.ndarray) -> None:
+        s = self._s.copy()
+        s[at:at + 2] = np.asarray(value, dtype=float).reshape(2)
+        self._s = s
+
+    return property(get, put, doc=doc)
+
+
 class KoopmanLQR:
     """The inner loop: LQR with integrator on a lifted linear model.
 
@@ -506,38 +521,10 @@ class KoopmanLQR:
         """Riccati solution."""
         return self._bundle[2]
 
-    @property
-    def integrator(self) -> np.ndarray:
-        """The integrator state :math:`i_k` (2,), (m/s, rad/s) x periods."""
-        return self._s[4:6]
-
-    @integrator.setter
-    def integrator(self, value: np.ndarray) -> None:
-        self._set_state(4, value)
-
-    @property
-    def last_unsaturated(self) -> np.ndarray:
-        """The last step's input before saturation (2,) (virtual input for a model with an input map)."""
-        return self._s[2:4]
-
-    @last_unsaturated.setter
-    def last_unsaturated(self, value: np.ndarray) -> None:
-        self._set_state(2, value)
-
-    @property
-    def _w_prev(self) -> np.ndarray:
-        """The previous (saturated virtual) input of the command-rate term (2,)."""
-        return self._s[6:8]
-
-    @_w_prev.setter
-    def _w_prev(self, value: np.ndarray) -> None:
-        self._set_state(6, value)
-
-    def _set_state(self, at: int, value: np.ndarray) -> None:
-        # a new array: values read before (views of the old one) do not change
-        s = self._s.copy()
-        s[at:at + 2] = np.asarray(value, dtype=float).reshape(2)
-        self._s = s
+    integrator = _state_slot(4, "The integrator state :math:`i_k` (2,), (m/s, rad/s) x periods.")
+    last_unsaturated = _state_slot(2, "The last step's input before saturation (2,) (the virtual input for a model "
+                                      "with an input map).")
+    _w_prev = _state_slot(6, "The previous (saturated virtual) input of the command-rate term (2,).")
 
     def reset(self, *, command: np.ndarray | None = None) -> None:
         """Restart the loop: zero the integrator (``i_0 = 0``) and the remembered previous input.

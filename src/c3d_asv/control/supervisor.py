@@ -1231,21 +1231,14 @@ class C3DSupervisor:
         except RuntimeError as exc:  # not fitted
             raise C3DInputError(f"install_model: {exc}") from None
         t = self._t if t is None else float(t)
-        before = (self.cascade.inner.model, self._dkr, self._version)
-        if not self._use_model(t, fast, model, self._version + 1):
+        if not self._swap_in(t, fast, model, self._version + 1):
             self._take_cascade_events()
             return False
         self._event(t, "model_installed", {"version": self._version, "reason": str(reason)})
         self._take_cascade_events()
-        self._begin_probation(t, *before)
         # as after a retrain: the detector relearns the vessel with the new model in the loop
-        self._prev, self._held = None, []
         self._exc_data = None
-        self._relearning = True
-        self._relearn_until = t + self.params.relearn_s
-        self._clear_recording()
-        if self.params.relearn_s <= 0.0:
-            self._end_relearning()
+        self._start_relearning(t)
         return True
 
     def trigger_retrain(self, *, reason: str = "manual") -> None:
@@ -1536,10 +1529,7 @@ class C3DSupervisor:
         self._job = None
         if accepted:
             # the swap's event (or riccati_failed) follows retrain_done in the log
-            before = (self.cascade.inner.model, self._dkr, self._version)
-            if self._use_model(t, res["fast"], res["model"], job.version):
-                self._begin_probation(t, *before)
-            else:
+            if not self._swap_in(t, res["fast"], res["model"], job.version):
                 accepted, reason = False, "no stabilising LQR"
         self._event(t, "retrain_done", {
             "start_s": job.start_t, "end_s": t, "wall_s": wall, "accepted": accepted, "reason": reason,
@@ -1547,13 +1537,27 @@ class C3DSupervisor:
             "candidates": res.get("candidates", [])})
         self._take_cascade_events()
         self.state = STATION_KEEPING
-        self._prev, self._held = None, []
         # accepted or not, the vessel is now described by the new data: the detector relearns
+        self._start_relearning(t)
+
+    def _start_relearning(self, t: float) -> None:
+        """Station keeping goes on while the detector relearns the vessel (``relearn_s``) from
+        the transitions recorded from now on."""
+        self._prev, self._held = None, []
         self._relearning = True
         self._relearn_until = t + self.params.relearn_s
         self._clear_recording()
         if self.params.relearn_s <= 0.0:
             self._end_relearning()
+
+    def _swap_in(self, t: float, fast, dkr, version: int) -> bool:
+        """:meth:`_use_model` for a new model, which then is on probation; False if it has no
+        stabilising LQR (the model in use kept, no probation)."""
+        before = (self.cascade.inner.model, self._dkr, self._version)
+        if not self._use_model(t, fast, dkr, version):
+            return False
+        self._begin_probation(t, *before)
+        return True
 
     def _use_model(self, t: float, fast, dkr, version: int) -> bool:
         """Swap ``fast`` (of ``dkr``, model ``version``) into the cascade and restart its inner

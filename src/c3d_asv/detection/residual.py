@@ -264,26 +264,10 @@ class ResidualChangeDetector(PackedStateCopy):
         s_k = _as_vector("nu_k", nu_k, p.n_state)
         a = _as_vector("a_k", a_k, p.n_input)
         s_n = _as_vector("nu_next", nu_next, p.n_state)
-        if p.lift is None and p.input_map is None and self._allocated:  # the plain state and inputs
-            self._ints[rk.C_MODE] = mode
-            rk.residual_update(s_k, a, s_n, self._phi_dummy, False, self._fs, self._ints, self._cfg)
-            if self._out[2] < 0.0:
-                self._check_status(s_k, a, s_n)
-            return
-        if p.lift is not None or p.input_map is not None:
-            for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
-                check_vector(name, v, v.shape[0])
-        if p.lift is not None:
-            g_k = self._lift(s_k)
-            g_n = self._lift(s_n)
-            self._lift_key, self._lift_val = s_n.tolist(), g_n
-            s_k, s_n = g_k, g_n
-        if p.input_map is not None:
-            phi = self._phi(a)
-            use_phi = True
+        if p.lift is None and p.input_map is None:  # the plain state and inputs
+            phi, use_phi = self._phi_dummy, False
         else:
-            phi = self._phi_dummy
-            use_phi = False
+            s_k, s_n, phi, use_phi = self._custom_features(s_k, a, s_n)
         if not self._allocated:
             q = phi.size if use_phi else rk.n_input_features(p.n_input, p.residual_features == "poly")
             self._allocate(s_k.size, q)
@@ -291,18 +275,29 @@ class ResidualChangeDetector(PackedStateCopy):
             raise DetectorInputError("lift/input_map: output size changed between calls")
         self._ints[rk.C_MODE] = mode
         rk.residual_update(s_k, a, s_n, phi, use_phi, self._fs, self._ints, self._cfg)
-        self._check_status(s_k, a, s_n)
+        if self._out[2] < 0.0:
+            self._raise_kernel_error(s_k, a, s_n)
 
-    def _check_status(self, s_k: np.ndarray, a: np.ndarray, s_n: np.ndarray) -> None:
-        """Raise the error the kernel reported, if any (-2: non-finite data; -1: degenerate Gram)."""
-        status = self._out[2]
-        if status < 0.0:
-            if status == -2.0:
-                for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
-                    check_vector(name, v, v.shape[0])
-            raise DegenerateDataError(
-                "detector: reference Gram matrix is not positive definite; increase residual_lam"
-            )
+    def _custom_features(self, s_k: np.ndarray, a: np.ndarray, s_n: np.ndarray):
+        """``(g_k, g_n, phi, use_phi)`` of a detector with its own ``lift`` / ``input_map``."""
+        p = self._params
+        for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
+            check_vector(name, v, v.shape[0])
+        if p.lift is not None:
+            g_k = self._lift(s_k)
+            g_n = self._lift(s_n)
+            self._lift_key, self._lift_val = s_n.tolist(), g_n
+            s_k, s_n = g_k, g_n
+        if p.input_map is not None:
+            return s_k, s_n, self._phi(a), True
+        return s_k, s_n, self._phi_dummy, False
+
+    def _raise_kernel_error(self, s_k: np.ndarray, a: np.ndarray, s_n: np.ndarray) -> None:
+        """Raise the error the kernel reported (status -2: non-finite data; -1: degenerate Gram)."""
+        if self._out[2] == -2.0:
+            for name, v in (("nu_k", s_k), ("a_k", a), ("nu_next", s_n)):
+                check_vector(name, v, v.shape[0])
+        raise DegenerateDataError("detector: reference Gram matrix is not positive definite; increase residual_lam")
 
     # ------------------------------------------------------------------ public
     def update(self, nu_k, a_k, nu_next, tracking_error: float = 0.0) -> "ResidualChangeDetector":
