@@ -173,19 +173,19 @@ def test_calibration_table_sets_where_the_detector_is_calibrated(tmp_path, monke
     seen = []   # the settings the factory is asked to build c3d with (no training here)
     monkeypatch.setattr(factory, "make_controller",
                         lambda name, *, settings, **_: seen.append(settings) or PIDController())
-    plain, operating = tmp_path / "plain.toml", tmp_path / "operating.toml"
+    plain, tuning = tmp_path / "plain.toml", tmp_path / "tuning.toml"
     plain.write_text(GOOD)
-    operating.write_text(GOOD + "[controller.calibration]\nweather = \"operating\"\nn_runs = 4\n"
-                         + "[controller.cascade]\nvelocity_lowpass_s = 0.2\n")
-    scn = load_scenario(operating)
+    tuning.write_text(GOOD + "[controller.calibration]\nweather = \"tuning\"\nn_runs = 4\n"
+                      + "[controller.cascade]\nvelocity_lowpass_s = 0.2\n")
+    scn = load_scenario(tuning)
     plant = scn.make_plant()
     build_controller("c3d", scenario=scn, plant=plant, seed=0)
-    build_controller("c3d", scenario=scn, plant=plant, seed=0, detector_weather="tuning")
+    build_controller("c3d", scenario=scn, plant=plant, seed=0, detector_weather="operating")
     build_controller("c3d", scenario=load_scenario(plain), plant=plant, seed=0)
     resolve_controller("c3d", plant=plant, settings=scn.controller_settings())
     resolve_controller("c3d", plant=plant, settings=scn.controller_settings(), velocity_lowpass_s=0.0)
     assert [(s.calibration.weather, s.calibration.n_runs) for s in seen] == [
-        ("operating", 4), ("tuning", 4), ("tuning", 10), ("operating", 4), ("operating", 4)]
+        ("tuning", 4), ("operating", 4), ("operating", 10), ("tuning", 4), ("tuning", 4)]
     # the backseat keeps the file's cascade settings unless its option is given
     assert [s.cascade.velocity_lowpass_s for s in seen[3:]] == [0.2, 0.0]
 

@@ -25,6 +25,7 @@ from c3d_asv.control.supervisor import (
     training_key,
 )
 from c3d_asv.errors import ScenarioError
+from c3d_asv.vessel import Environment
 
 __all__ = ["ControllerSettings", "CONTROLLER_NAMES", "OVERRIDABLE_PARTS", "make_controller"]
 
@@ -225,6 +226,8 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
     if sup.detector is None and settings.calibration.enabled:
         key = training_key(vessel=vessel, training=settings.nominal, control_dt=control_dt, physics_dt=physics_dt)
         environment = getattr(plant, "environment", None) if settings.calibration.weather == "operating" else None
+        if not isinstance(environment, Environment):
+            environment = None   # a plant that does not say its weather (a real boat): the tuning problems'
         det = calibrated_detector(model=model, nominal_data=data, calibration=settings.calibration,
                                   outer=settings.outer, lqr=settings.lqr, vessel=vessel, control_dt=control_dt,
                                   physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key,

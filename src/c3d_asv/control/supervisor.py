@@ -310,8 +310,8 @@ class DetectorCalibration:
         4 of 4 runs; with the candidates reaching 0.6 s it was seen within 1.15 s (1.13 s at
         10 Hz, where the candidates are the same six periods as before).
     weather : {"tuning", "operating"}
-        The weather of the monitored runs. ``"tuning"`` (default): the tuning problems'
-        breezes of 0-4 m/s from random directions, the same for every vessel. ``"operating"``:
+        The weather of the monitored runs. ``"tuning"``: the tuning problems' breezes of
+        0-4 m/s from random directions, the same for every vessel. ``"operating"`` (default):
         the environment of the plant the controller is built for
         (:func:`~c3d_asv.control.tuning.calibration_case`: its wind range, gusts, waves and
         current, from random directions), so that weather harsher than the tuning problems is
@@ -321,7 +321,18 @@ class DetectorCalibration:
         (threshold 706 against 8.2). In the study's lake tests (gusts 0.5 m/s, chop) it gave
         a nominal threshold of 13.0 against 8.2 and no fewer false alarms after the retrains
         (24 against 19 in 20 runs): those come from the nominal prior of the relearned
-        detector describing the trimmed vessel badly, not from the weather.
+        detector describing the trimmed vessel badly, not from the weather. The default since
+        the residual test carries a push estimate (seeds 0-9, ``c3d``): on the eleven held-out
+        files (``benchmarks/held_out``) 19 -> 8 false alarms in 110 runs (the 6 of a 0.15 m/s
+        cross current at 5 s, where the vessel speeds up and the push of the current through
+        the quadratic damping grows, the 3 of a gusty 3 m/s wind, the 1 of waves; the 8 left
+        are ``long_transit``'s second alarms on arrival, after its one retrain) and
+        13.61 -> 13.40 m summed, the cross current's motor loss seen in 10 of 10 runs (4);
+        in the study only ``real_motor`` changes (the others' weather is inside the tuning
+        problems' or they raise no alarm either way): 0.51 -> 0.43 m, but its motor loss is
+        seen during the first transit in 5 of 10 runs instead of 8 (the others 31-34 s late,
+        near the goal), a mean delay of 17.5 s against 9.1. A plant without an
+        ``environment`` (a real boat) gets ``"tuning"``.
     prime_runs : int
         Closed-loop runs of the nominal cascade (on tuning problems after the monitored ones)
         whose transitions join the random-walk data in the residual test's reference (0: the
@@ -357,7 +368,7 @@ class DetectorCalibration:
     run_s: float = 150.0
     first_seed: int = 1000
     max_delay_s: float = 0.6
-    weather: str = "tuning"
+    weather: str = "operating"
     prime_runs: int = 0
     per_channel: bool = True
 

@@ -108,7 +108,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--detector-weather", choices=("tuning", "operating"), default=None,
                    help="c3d: calibrate the change detector in the tuning problems' breezes or in the "
                         "scenario's own wind, gusts, waves and current (default: the scenario file's "
-                        "[controller.calibration] weather, else tuning)")
+                        "[controller.calibration] weather, else operating)")
     p.add_argument("--velocity-lowpass", type=nonnegative_float, default=0.0, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
                         "back, s (default 0: off; about 0.14 halves how much the thruster commands change "

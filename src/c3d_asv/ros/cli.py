@@ -154,7 +154,7 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     b.add_argument("--detector-weather", choices=("tuning", "operating"), default=None,
                    help="c3d: calibrate the change detector in the tuning problems' breezes or in "
                         "--scenario's own wind, gusts, waves and current (default: --scenario's "
-                        "[controller.calibration] weather, else tuning)")
+                        "[controller.calibration] weather, else operating)")
     b.add_argument("--velocity-lowpass", type=nonnegative_float, default=None, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
                         "back, s (0: off; default: --scenario's [controller.cascade] setting, else 0)")
