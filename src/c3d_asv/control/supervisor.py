@@ -332,7 +332,8 @@ class DetectorCalibration:
         problems' or they raise no alarm either way): 0.51 -> 0.43 m, but its motor loss is
         seen during the first transit in 5 of 10 runs instead of 8 (the others 31-34 s late,
         near the goal), a mean delay of 17.5 s against 9.1. A plant without an
-        ``environment`` (a real boat) gets ``"tuning"``.
+        ``environment`` gets the tuning problems, and so does a calm one (the ROS backseat's
+        stand-in simulator without ``--scenario``: its calm water is inside their breezes).
     prime_runs : int
         Closed-loop runs of the nominal cascade (on tuning problems after the monitored ones)
         whose transitions join the random-walk data in the residual test's reference (0: the
