@@ -329,6 +329,30 @@ def test_detector_calibrated_in_the_operating_weather_raises_no_alarm_in_a_gale(
         DetectorCalibration(weather="storm")
 
 
+def test_detector_is_calibrated_in_the_plants_own_weather_by_default(nominal, monkeypatch):
+    """By default ``c3d`` calibrates its detector in the weather of the plant it is built for;
+    a plant whose ``environment`` is not an :class:`Environment` (one that does not say its
+    weather) and ``weather="tuning"`` get the tuning problems (``environment=None``)."""
+    import types
+
+    import c3d_asv.control.factory as factory
+    from c3d_asv.vessel import Environment, Wind
+
+    _, _, cache = nominal
+    seen = []
+    monkeypatch.setattr(factory, "calibrated_detector",
+                        lambda **kw: seen.append(kw["environment"]) or DetectorParams())
+    windy = Simulator(environment=Environment(wind=Wind(speed_mps=6.0, direction_deg=30.0)))
+    odd = types.SimpleNamespace(control_dt=0.1, physics_dt=0.01, base_params=wamv16(), environment="a north wind")
+    for plant, weather in ((windy, None), (odd, None), (windy, "tuning")):
+        settings = ControllerSettings(nominal=SMALL)
+        if weather is not None:
+            settings = settings.with_options(detector_weather=weather)
+        assert isinstance(make_controller("c3d", plant=plant, settings=settings, cache_dir=cache), C3DSupervisor)
+    assert DetectorCalibration().weather == "operating"
+    assert seen == [windy.environment, None, None]
+
+
 def test_reset_gives_a_fresh_detector_equal_to_a_newly_primed_one(nominal):
     """``reset`` reuses the detector primed with the nominal data once (no priming per run):
     every run starts from its own copy, which behaves exactly as a newly primed detector, and
