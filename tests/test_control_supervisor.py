@@ -353,6 +353,84 @@ def test_detector_is_calibrated_in_the_plants_own_weather_by_default(nominal, mo
     assert seen == [windy.environment, None, None]
 
 
+def _nominal_logs(scenario, *, runs: int, steps: int):
+    """Logs of the boat's own nominal operation in ``scenario``'s weather: C3D nominal on the
+    tuning problems' goals (seeds 1000 on), as ``c3d collect --from-bag`` would give them."""
+    from c3d_asv.control.tuning import tuning_case
+    from c3d_asv.koopman import TransitionSet
+
+    sets = []
+    for i in range(runs):
+        case = tuning_case(1000 + i)
+        sim = Simulator(environment=scenario.environment)
+        ctl = make_controller("c3d-nominal", plant=sim, settings=ControllerSettings())
+        obs = sim.reset(seed=1000 + i, initial_pose=case.initial_pose)
+        ctl.reset(goal=case.goal)
+        t, nu, a = [obs.t], [obs.nu.copy()], []
+        for _ in range(steps):
+            a.append(ctl.command(obs))
+            obs = sim.step(a[-1])
+            t.append(obs.t)
+            nu.append(obs.nu.copy())
+        sets.append(TransitionSet.from_trajectory(t=np.array(t), nu=np.array(nu), a=np.array(a), episode=i))
+    return TransitionSet.concat(sets)
+
+
+def test_detector_calibrated_on_logs_of_the_boat_in_a_current_sees_the_change_not_the_current(
+        nominal, tmp_path):
+    """A boat that does not state its weather gets a detector calibrated in the tuning
+    breezes; in a 0.15 m/s cross current it takes the current for a change as the boat speeds
+    up (an alarm within 10 s). With ``DetectorCalibration.logs`` (8 min of the boat's own
+    nominal operation there) it raises no false alarm and still sees the motor loss of 60 s
+    within 5 s (closed loop on the simulator, default nominal model)."""
+    from pathlib import Path
+
+    from c3d_asv.experiments.run import run_scenario
+    from c3d_asv.experiments.scenario import load_scenario
+
+    _, _, cache = nominal
+    scenario = load_scenario(Path(__file__).parents[1] / "benchmarks" / "held_out" / "cross_current_motor.toml")
+    logs = tmp_path / "logs.npz"
+    _nominal_logs(scenario, runs=4, steps=1200).save(logs)
+    out = {}
+    for name, path in (("breezes", ""), ("logs", str(logs))):
+        settings = ControllerSettings(calibration=DetectorCalibration(weather="tuning", logs=path))
+        plant = scenario.make_plant()
+        ctl = make_controller("c3d", plant=plant, settings=settings, cache_dir=cache)
+        out[name] = run_scenario(scenario, ctl, seed=1, duration_s=80.0, plant=plant).metrics
+    assert out["breezes"]["false_alarms"] >= 1 and out["breezes"]["detection_times_s"][0] < 10.0, out["breezes"]
+    assert out["logs"]["false_alarms"] == 0, out["logs"]["detection_times_s"]
+    assert out["logs"]["detection_times_s"] and 60.0 < out["logs"]["detection_times_s"][0] < 65.0
+
+
+def test_logs_that_cannot_calibrate_the_detector_are_refused_in_one_line(nominal, tmp_path):
+    """A missing or unreadable file, another sample period or stretches shorter than 90 s: a
+    ScenarioError naming ``calibration.logs``, before any run."""
+    from c3d_asv.control.supervisor import log_calibrated_detector
+    from c3d_asv.koopman import TransitionSet
+
+    _, data, _ = nominal
+    rng = np.random.default_rng(0)
+
+    def logs(n, *, dt=0.1):
+        nu = np.cumsum(0.01 * rng.normal(size=(n + 1, 3)), axis=0)
+        return TransitionSet.from_trajectory(t=np.arange(n + 1) * dt, nu=nu, a=rng.uniform(-1, 1, size=(n, 2)))
+
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip file")
+    cases = [(tmp_path / "missing.npz", "no such data file"), (bad, "not a readable"),
+             (logs(2000, dt=0.2), "sample period 0.2 s is not the control period 0.1 s"),
+             (logs(800), "no contiguous stretch of at least 90 s")]
+    for given, why in cases:
+        with pytest.raises(ScenarioError, match="calibration.logs") as err:
+            log_calibrated_detector(DetectorParams(), logs=given, nominal_data=data)
+        assert why in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(ScenarioError, match="calibration.logs"):
+        DetectorCalibration(logs=3)
+    params, used = log_calibrated_detector(DetectorParams(), logs=logs(1200), nominal_data=data)
+    assert len(used) == 1200 and params.residual_h > 0 and len(params.residual_weights) == 6
+
+
 def test_reset_gives_a_fresh_detector_equal_to_a_newly_primed_one(nominal):
     """``reset`` reuses the detector primed with the nominal data once (no priming per run):
     every run starts from its own copy, which behaves exactly as a newly primed detector, and

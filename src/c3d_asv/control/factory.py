@@ -21,6 +21,7 @@ from c3d_asv.control.supervisor import (
     SupervisorParams,
     calibrated_detector,
     detector_prime_data,
+    log_calibrated_detector,
     nominal_model,
     training_key,
 )
@@ -233,10 +234,19 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
                                   physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key,
                                   relearn_prime_s=sup.excitation_s + sup.relearn_s,
                                   relearn_prior_weight=sup.detector_prior_weight, environment=environment)
-        sup = replace(sup, detector=det)
         extra = detector_prime_data(model=model, calibration=settings.calibration, outer=settings.outer,
                                     lqr=settings.lqr, vessel=vessel, control_dt=control_dt, physics_dt=physics_dt,
                                     cache_dir=cache_dir, cache_key=key, environment=environment)
+        if settings.calibration.logs:
+            det, logs = log_calibrated_detector(det, logs=settings.calibration.logs, nominal_data=data,
+                                                calibration=settings.calibration, vessel=vessel,
+                                                control_dt=control_dt)
+            if extra is not None:
+                from c3d_asv.koopman import TransitionSet
+
+                logs = TransitionSet.concat([extra, logs])
+            extra = logs
+        sup = replace(sup, detector=det)
     else:
         extra = None
     return C3DSupervisor(model=model, nominal_data=data, detector_data=extra, outer=settings.outer, lqr=settings.lqr,

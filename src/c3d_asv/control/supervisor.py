@@ -350,6 +350,18 @@ class DetectorCalibration:
         random problems as the monitored ones make the thresholds fit those problems, not
         other weather and goals. The study's delays went 2.25 / 2.10 / 0.81 s -> 2.44 / 2.17 /
         0.69 s and C3D's summed error 6.69 -> 6.82 m.
+    logs : str
+        A transition file (``.npz`` or ``.csv``, as ``c3d collect --from-bag`` writes it from a
+        bag) of the vessel's own *nominal* operation in its own waters, e.g. a few minutes of
+        station keeping recorded before a mission ("": none). The simulated runs describe the
+        vessel as its model and weather say; the logs describe it as it is. With logs, the
+        residual test's thresholds (``residual_h``, ``residual_weights``) are calibrated on
+        them instead (:func:`log_calibrated_detector`: every contiguous stretch of at least
+        90 s is monitored, for ``false_alarms_per_hour``); the other settings (the tracking
+        test, the input delay, the threshold of a detector relearned after a retrain) stay
+        those of the simulated calibration, and the logs join the supervisor's detector
+        reference. The file's sample period must be the control period. A path relative to
+        the working directory.
     per_channel : bool
         Give each channel of the residual test (surge, sway, yaw rate) the threshold of its own
         nominal behaviour (:func:`c3d_asv.detection.calibrate` with ``per_channel``; the
@@ -372,8 +384,11 @@ class DetectorCalibration:
     weather: str = "operating"
     prime_runs: int = 0
     per_channel: bool = True
+    logs: str = ""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.logs, str):
+            raise ScenarioError(f"calibration.logs: must be a file name (a string), got {self.logs!r}")
         for name in ("enabled", "per_channel"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"calibration.{name}: must be true or false")
@@ -491,7 +506,8 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     if cache_key is not None:
         payload = {"format": _CACHE_FORMAT, "model": cache_key, "base": _jsonable(_detector_fields(base)),
                    "code": source_digest(("control", "detection")),
-                   "calibration": _jsonable(calibration), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
+                   # the logs (log_calibrated_detector) act after this cache
+                   "calibration": _jsonable(replace(calibration, logs="")), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
                    "relearn": [relearn_prime_s, relearn_prior_weight],
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
                    # the monitored problems themselves, so the cache follows any change of them
@@ -559,6 +575,83 @@ def _closed_loop_runs(*, model, seeds, outer, lqr, vessel, control_dt: float, ph
             nus.append(np.asarray(obs.nu, dtype=float).copy())
         out.append((np.array(nus), np.array(acts), np.array(errs)))
     return out
+
+
+#: Shortest contiguous stretch of logs that :func:`log_calibrated_detector` monitors, s: one
+#: block of the block maxima (60 s) after the residual test's warm-up.
+MIN_LOG_STRETCH_S = 90.0
+
+
+def log_calibrated_detector(params, *, logs, nominal_data, calibration: DetectorCalibration = DetectorCalibration(),
+                            vessel=None, control_dt: float = 0.1):
+    """``params`` with the residual test's thresholds calibrated on logs of nominal operation.
+
+    Parameters
+    ----------
+    params : DetectorParams
+        The detector of the simulated calibration (:func:`calibrated_detector`); its other
+        settings are kept.
+    logs : path or TransitionSet
+        Transitions of the vessel's nominal operation (``DetectorCalibration.logs``).
+    nominal_data : TransitionSet
+        The nominal random-walk data, which primes the reference as in every run.
+    calibration : DetectorCalibration
+        Target rate, per-channel thresholds, input delays tried.
+    vessel : VesselParams, optional
+        For the input delays tried (:func:`delay_candidates`).
+    control_dt : float
+        Control period, s; the logs' sample period must equal it.
+
+    Returns
+    -------
+    params : DetectorParams
+        ``residual_h`` and ``residual_weights`` from the logs, the rest from ``params``.
+    data : TransitionSet
+        The logs (the supervisor adds them to its detector's reference).
+
+    Raises
+    ------
+    ScenarioError
+        One line naming ``calibration.logs``: the file does not load (or is not a transition
+        file of (u, v, r) and two thruster commands), its sample period is not the control
+        period, or no contiguous stretch lasts :data:`MIN_LOG_STRETCH_S` seconds.
+
+    Notes
+    -----
+    The residual test's reference is primed with the nominal data alone, and every contiguous
+    stretch of the logs of at least :data:`MIN_LOG_STRETCH_S` is monitored with the reference
+    still learning (shorter ones are skipped); :func:`c3d_asv.detection.calibrate` sets the
+    thresholds for ``calibration.false_alarms_per_hour`` from the block maxima (per channel with
+    ``calibration.per_channel``). The supervisor's detector then has the logs in its reference
+    as well, which makes its statistics smaller on such operation than the ones calibrated on:
+    the thresholds err on the side of fewer false alarms.
+    """
+    from c3d_asv.detection import NominalStream, calibrate
+    from c3d_asv.koopman import TransitionSet
+
+    where = "calibration.logs"
+    if isinstance(logs, TransitionSet):
+        data, name = logs, "the logs"
+    else:
+        name = str(logs)
+        try:
+            data = TransitionSet.load(logs)
+        except C3DInputError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+    dt = float(data.dt) if len(data) >= 2 else math.nan
+    if not math.isclose(dt, float(control_dt), rel_tol=1e-3):
+        raise ScenarioError(f"{where}: {name}: sample period {dt:g} s is not the control period "
+                            f"{float(control_dt):g} s")
+    shortest = int(math.ceil(MIN_LOG_STRETCH_S / float(control_dt) - 1e-9))
+    monitored = [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(data) if a.shape[0] >= shortest]
+    if not monitored:
+        raise ScenarioError(f"{where}: {name}: no contiguous stretch of at least {MIN_LOG_STRETCH_S:g} s "
+                            f"({shortest} samples) to calibrate on")
+    nominal = [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(nominal_data)]
+    fitted = calibrate(monitored, calibration.false_alarms_per_hour, base=params, prime_streams=nominal,
+                       delay_candidates=delay_candidates(calibration, vessel=vessel, control_dt=control_dt),
+                       per_channel=calibration.per_channel)
+    return replace(params, residual_h=fitted.residual_h, residual_weights=fitted.residual_weights), data
 
 
 def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCalibration(),

@@ -394,7 +394,7 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
         Unused: quick studies shorten the runs, not the controllers' settings.
     detector_weather : {"tuning", "operating"}, optional
         ``DetectorCalibration.weather`` of ``c3d`` (where its detector is calibrated); None:
-        the scenario file's ``[controller.calibration] weather``, else ``"tuning"``.
+        the scenario file's ``[controller.calibration] weather``, else ``"operating"``.
     velocity_lowpass_s : float
         ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off).
 
