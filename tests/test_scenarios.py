@@ -175,17 +175,19 @@ def test_calibration_table_sets_where_the_detector_is_calibrated(tmp_path, monke
                         lambda name, *, settings, **_: seen.append(settings) or PIDController())
     plain, tuning = tmp_path / "plain.toml", tmp_path / "tuning.toml"
     plain.write_text(GOOD)
-    tuning.write_text(GOOD + "[controller.calibration]\nweather = \"tuning\"\nn_runs = 4\n"
+    tuning.write_text(GOOD + "[controller.calibration]\nweather = \"tuning\"\nn_runs = 4\nlogs = \"a.npz\"\n"
                       + "[controller.cascade]\nvelocity_lowpass_s = 0.2\n")
     scn = load_scenario(tuning)
     plant = scn.make_plant()
     build_controller("c3d", scenario=scn, plant=plant, seed=0)
-    build_controller("c3d", scenario=scn, plant=plant, seed=0, detector_weather="operating")
+    build_controller("c3d", scenario=scn, plant=plant, seed=0, detector_weather="operating", detector_logs="b.npz")
     build_controller("c3d", scenario=load_scenario(plain), plant=plant, seed=0)
     resolve_controller("c3d", plant=plant, settings=scn.controller_settings())
-    resolve_controller("c3d", plant=plant, settings=scn.controller_settings(), velocity_lowpass_s=0.0)
-    assert [(s.calibration.weather, s.calibration.n_runs) for s in seen] == [
-        ("tuning", 4), ("operating", 4), ("operating", 10), ("tuning", 4), ("tuning", 4)]
+    resolve_controller("c3d", plant=plant, settings=scn.controller_settings(), velocity_lowpass_s=0.0,
+                       detector_logs="c.npz")
+    assert [(s.calibration.weather, s.calibration.n_runs, s.calibration.logs) for s in seen] == [
+        ("tuning", 4, "a.npz"), ("operating", 4, "b.npz"), ("operating", 10, ""), ("tuning", 4, "a.npz"),
+        ("tuning", 4, "c.npz")]
     # the backseat keeps the file's cascade settings unless its option is given
     assert [s.cascade.velocity_lowpass_s for s in seen[3:]] == [0.2, 0.0]
 

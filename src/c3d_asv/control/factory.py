@@ -116,7 +116,7 @@ class ControllerSettings:
                 raise ScenarioError(f"controller.{part}: {exc}") from None
         return out
 
-    def with_options(self, *, detector_weather: str | None = None,
+    def with_options(self, *, detector_weather: str | None = None, detector_logs: str | None = None,
                      velocity_lowpass_s: float | None = None) -> ControllerSettings:
         """These settings with the command-line options that were given (None: keep).
 
@@ -124,12 +124,16 @@ class ControllerSettings:
         ----------
         detector_weather : {"tuning", "operating"}, optional
             ``calibration.weather`` (``--detector-weather``).
+        detector_logs : str, optional
+            ``calibration.logs`` (``--detector-logs``).
         velocity_lowpass_s : float, optional
             ``cascade.velocity_lowpass_s``, s (``--velocity-lowpass``).
         """
         out = self
         if detector_weather is not None:
             out = replace(out, calibration=replace(out.calibration, weather=detector_weather))
+        if detector_logs is not None:
+            out = replace(out, calibration=replace(out.calibration, logs=str(detector_logs)))
         if velocity_lowpass_s is not None:
             out = replace(out, cascade=replace(out.cascade, velocity_lowpass_s=float(velocity_lowpass_s)))
         return out

@@ -38,15 +38,15 @@ def _run(args: argparse.Namespace) -> int:
     if ":" in args.controller:  # a user's own controller, MODULE:FUNCTION as for reproduce --add-controller
         from c3d_asv.experiments.study import resolve_factory
 
-        if args.detector_weather is not None or args.velocity_lowpass:
-            raise ScenarioError("--detector-weather and --velocity-lowpass: apply to the built-in controllers "
-                                "only; set them in your controller factory")
+        if args.detector_weather is not None or args.detector_logs is not None or args.velocity_lowpass:
+            raise ScenarioError("--detector-weather, --detector-logs and --velocity-lowpass: apply to the built-in "
+                                "controllers only; set them in your controller factory")
 
         controller = resolve_factory(args.controller)(args.controller.partition(":")[2], scenario=scenario,
                                                       plant=plant, seed=args.seed, quick=False)
     else:
         controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False,
-                                      detector_weather=args.detector_weather,
+                                      detector_weather=args.detector_weather, detector_logs=args.detector_logs,
                                       velocity_lowpass_s=args.velocity_lowpass)
     result = run_scenario(scenario, controller, seed=args.seed, duration_s=args.duration, plant=plant)
     out = write_run(result, out_dir=args.out, goal=scenario.goal)
@@ -109,6 +109,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="c3d: calibrate the change detector in the tuning problems' breezes or in the "
                         "scenario's own wind, gusts, waves and current (default: the scenario file's "
                         "[controller.calibration] weather, else operating)")
+    p.add_argument("--detector-logs", default=None, metavar="FILE",
+                   help="c3d: calibrate the residual test's thresholds on this transition file of the boat's "
+                        "nominal operation (.npz or .csv, e.g. from c3d collect --from-bag; default: the "
+                        "scenario file's [controller.calibration] logs, else none)")
     p.add_argument("--velocity-lowpass", type=nonnegative_float, default=0.0, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
                         "back, s (default 0: off; about 0.14 halves how much the thruster commands change "

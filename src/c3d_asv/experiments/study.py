@@ -377,7 +377,8 @@ def _factory_module(path: str):
 
 
 def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: bool = False,
-                     detector_weather: str | None = None, velocity_lowpass_s: float = 0.0):
+                     detector_weather: str | None = None, velocity_lowpass_s: float = 0.0,
+                     detector_logs: str | None = None):
     """The project's controllers by name, for a study run.
 
     Parameters
@@ -397,6 +398,9 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
         the scenario file's ``[controller.calibration] weather``, else ``"operating"``.
     velocity_lowpass_s : float
         ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off).
+    detector_logs : str, optional
+        ``DetectorCalibration.logs`` of ``c3d`` (a transition file of the boat's nominal
+        operation); None: the scenario file's ``[controller.calibration] logs``.
 
     Notes
     -----
@@ -410,7 +414,7 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     settings = scenario.controller_settings().with_options(velocity_lowpass_s=velocity_lowpass_s or None)
     if name == "c3d":
         settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed))
-                           ).with_options(detector_weather=detector_weather)
+                           ).with_options(detector_weather=detector_weather, detector_logs=detector_logs)
     return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
 
 

@@ -332,7 +332,8 @@ class BackseatCore:
 
 # ---------------------------------------------------------------------------------- controllers
 def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector_weather: str | None = None,
-                       velocity_lowpass_s: float | None = None, settings=None) -> Controller:
+                       velocity_lowpass_s: float | None = None, settings=None,
+                       detector_logs: str | None = None) -> Controller:
     """Build a controller from a name or from ``"package.module:callable"``.
 
     Parameters
@@ -355,6 +356,10 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
     velocity_lowpass_s : float, optional
         ``CascadeParams.velocity_lowpass_s`` of the cascade controllers, s (0: off; None: that
         of ``settings``).
+    detector_logs : str, optional
+        ``DetectorCalibration.logs`` of ``c3d``: a transition file of the boat's own nominal
+        operation, on which the residual test's thresholds are calibrated (None: that of
+        ``settings``).
     settings : ControllerSettings, optional
         Settings to start from (default: the defaults; the backseat passes those of its
         scenario file's ``[controller.*]`` tables).
@@ -387,7 +392,8 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
         if realtime and dataclasses.is_dataclass(getattr(settings, "supervisor", None)):
             settings = dataclasses.replace(settings,
                                            supervisor=dataclasses.replace(settings.supervisor, deterministic=False))
-        settings = settings.with_options(detector_weather=detector_weather, velocity_lowpass_s=velocity_lowpass_s)
+        settings = settings.with_options(detector_weather=detector_weather, detector_logs=detector_logs,
+                                         velocity_lowpass_s=velocity_lowpass_s)
         controller = make_controller(spec, plant=plant, settings=settings)
         _warm_up(controller, control_dt=float(getattr(plant, "control_dt", 0.1)))
     if not isinstance(controller, Controller):

@@ -93,7 +93,7 @@ def _backseat(args: argparse.Namespace) -> int:
         state_source=args.state_source, datum=tuple(args.datum) if args.datum is not None else None,
     )
     controller = resolve_controller(args.controller, plant=plant, realtime=True,
-                                    detector_weather=args.detector_weather,
+                                    detector_weather=args.detector_weather, detector_logs=args.detector_logs,
                                     velocity_lowpass_s=args.velocity_lowpass, settings=settings)
     return run_backseat(controller, config, master_timeout_s=args.master_timeout)
 
@@ -155,6 +155,10 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="c3d: calibrate the change detector in the tuning problems' breezes or in "
                         "--scenario's own wind, gusts, waves and current (default: --scenario's "
                         "[controller.calibration] weather, else operating)")
+    b.add_argument("--detector-logs", default=None, metavar="FILE",
+                   help="c3d: calibrate the residual test's thresholds on this transition file of the boat's "
+                        "nominal operation in its waters (.npz or .csv, from c3d collect --from-bag; default: "
+                        "--scenario's [controller.calibration] logs, else none)")
     b.add_argument("--velocity-lowpass", type=nonnegative_float, default=None, metavar="S",
                    help="cascade controllers: time constant of a low-pass on the velocity the inner loop feeds "
                         "back, s (0: off; default: --scenario's [controller.cascade] setting, else 0)")
