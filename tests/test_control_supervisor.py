@@ -427,8 +427,13 @@ def test_logs_that_cannot_calibrate_the_detector_are_refused_in_one_line(nominal
         assert why in str(err.value) and "\n" not in str(err.value)
     with pytest.raises(ScenarioError, match="calibration.logs"):
         DetectorCalibration(logs=3)
-    params, used = log_calibrated_detector(DetectorParams(), logs=logs(1200), nominal_data=data)
-    assert len(used) == 1200 and params.residual_h > 0 and len(params.residual_weights) == 6
+    # the logs can only raise a channel's threshold (residual_h / w_i) above the simulated one
+    sim = DetectorParams(residual_h=12.0, residual_weights=(1.0, 0.5, 2.0, 1.0, 1.0, 1e-4))  # the last at 120000
+    params, used = log_calibrated_detector(sim, logs=logs(1200), nominal_data=data)
+    assert len(used) == 1200 and len(params.residual_weights) == 6
+    before = [sim.residual_h / w for w in sim.residual_weights]
+    after = [params.residual_h / w for w in params.residual_weights]
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(after, before)) and after != before
 
 
 def test_reset_gives_a_fresh_detector_equal_to_a_newly_primed_one(nominal):

@@ -354,10 +354,12 @@ class DetectorCalibration:
         A transition file (``.npz`` or ``.csv``, as ``c3d collect --from-bag`` writes it from a
         bag) of the vessel's own *nominal* operation in its own waters, e.g. a few minutes of
         station keeping recorded before a mission ("": none). The simulated runs describe the
-        vessel as its model and weather say; the logs describe it as it is. With logs, the
-        residual test's thresholds (``residual_h``, ``residual_weights``) are calibrated on
-        them instead (:func:`log_calibrated_detector`: every contiguous stretch of at least
-        90 s is monitored, for ``false_alarms_per_hour``); the other settings (the tracking
+        vessel as its model and weather say; the logs describe it as it is. With logs, each
+        channel of the residual test gets the larger of its simulated threshold and the one
+        calibrated on the logs for ``false_alarms_per_hour`` (:func:`log_calibrated_detector`:
+        every contiguous stretch of at least 90 s is monitored): the logs show what the real
+        boat and water add, the simulated runs the manoeuvres a few minutes of logs may not
+        hold; the logs can only raise thresholds. The other settings (the tracking
         test, the input delay, the threshold of a detector relearned after a retrain) stay
         those of the simulated calibration, and the logs join the supervisor's detector
         reference. The file's sample period must be the control period. A path relative to
@@ -605,7 +607,8 @@ def log_calibrated_detector(params, *, logs, nominal_data, calibration: Detector
     Returns
     -------
     params : DetectorParams
-        ``residual_h`` and ``residual_weights`` from the logs, the rest from ``params``.
+        ``params`` with ``residual_h`` and ``residual_weights`` such that every channel's
+        threshold is the larger of ``params``'s and the one calibrated on the logs.
     data : TransitionSet
         The logs (the supervisor adds them to its detector's reference).
 
@@ -622,9 +625,10 @@ def log_calibrated_detector(params, *, logs, nominal_data, calibration: Detector
     stretch of the logs of at least :data:`MIN_LOG_STRETCH_S` is monitored with the reference
     still learning (shorter ones are skipped); :func:`c3d_asv.detection.calibrate` sets the
     thresholds for ``calibration.false_alarms_per_hour`` from the block maxima (per channel with
-    ``calibration.per_channel``). The supervisor's detector then has the logs in its reference
-    as well, which makes its statistics smaller on such operation than the ones calibrated on:
-    the thresholds err on the side of fewer false alarms.
+    ``calibration.per_channel``); each channel keeps the larger of that and its simulated
+    threshold. The supervisor's detector then has the logs in its reference as well, which
+    makes its statistics smaller on such operation than the ones calibrated on: the thresholds
+    err on the side of fewer false alarms.
     """
     from c3d_asv.detection import NominalStream, calibrate
     from c3d_asv.koopman import TransitionSet
@@ -651,7 +655,32 @@ def log_calibrated_detector(params, *, logs, nominal_data, calibration: Detector
     fitted = calibrate(monitored, calibration.false_alarms_per_hour, base=params, prime_streams=nominal,
                        delay_candidates=delay_candidates(calibration, vessel=vessel, control_dt=control_dt),
                        per_channel=calibration.per_channel)
-    return replace(params, residual_h=fitted.residual_h, residual_weights=fitted.residual_weights), data
+    h, weights = _larger_thresholds(params, fitted)
+    return replace(params, residual_h=h, residual_weights=weights), data
+
+
+def _larger_thresholds(a, b) -> tuple[float, tuple[float, ...] | None]:
+    """The residual test's ``(residual_h, residual_weights)`` whose threshold of every channel
+    (``residual_h / w_i``) is the larger of ``a``'s and ``b``'s; a channel without a finite
+    threshold on one side (no statistic there) takes the other's; ``a``'s own when no channel
+    has a finite one."""
+    wa, wb = a.residual_weights, b.residual_weights
+    n = len(wa) if wa is not None else (len(wb) if wb is not None else 1)
+
+    def per_channel(p) -> list[float]:
+        w = p.residual_weights if p.residual_weights is not None else (1.0,) * n
+        return [p.residual_h / wi if wi > 0 else math.inf for wi in w]
+
+    hs = []
+    for x, y in zip(per_channel(a), per_channel(b)):
+        finite = [v for v in (x, y) if math.isfinite(v)]
+        hs.append(max(finite) if finite else math.inf)
+    if not all(math.isfinite(v) and v > 0 for v in hs):
+        return a.residual_h, wa
+    h = max(hs)
+    if wa is None and wb is None:
+        return h, None
+    return h, tuple(h / v for v in hs)
 
 
 def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCalibration(),
