@@ -185,8 +185,10 @@ def test_calibration_table_sets_where_the_detector_is_calibrated(tmp_path, monke
     resolve_controller("c3d", plant=plant, settings=scn.controller_settings())
     resolve_controller("c3d", plant=plant, settings=scn.controller_settings(), velocity_lowpass_s=0.0,
                        detector_logs="c.npz")
+    # a file named in the scenario file lies next to it; one given on the command line is as given
+    near = str(tmp_path / "a.npz")
     assert [(s.calibration.weather, s.calibration.n_runs, s.calibration.logs) for s in seen] == [
-        ("tuning", 4, "a.npz"), ("operating", 4, "b.npz"), ("operating", 10, ""), ("tuning", 4, "a.npz"),
+        ("tuning", 4, near), ("operating", 4, "b.npz"), ("operating", 10, ""), ("tuning", 4, near),
         ("tuning", 4, "c.npz")]
     # the backseat keeps the file's cascade settings unless its option is given
     assert [s.cascade.velocity_lowpass_s for s in seen[3:]] == [0.2, 0.0]

@@ -362,8 +362,8 @@ class DetectorCalibration:
         hold; the logs can only raise thresholds. The other settings (the tracking
         test, the input delay, the threshold of a detector relearned after a retrain) stay
         those of the simulated calibration, and the logs join the supervisor's detector
-        reference. The file's sample period must be the control period. A path relative to
-        the working directory.
+        reference. The file's sample period must be the control period. A relative path named
+        in a scenario file is taken relative to that file (elsewhere, to the working directory).
     per_channel : bool
         Give each channel of the residual test (surge, sway, yaw rate) the threshold of its own
         nominal behaviour (:func:`c3d_asv.detection.calibrate` with ``per_channel``; the

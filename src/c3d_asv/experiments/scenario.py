@@ -272,13 +272,20 @@ class Scenario:
     def controller_settings(self, base=None):
         """``base`` (default: :class:`~c3d_asv.control.factory.ControllerSettings`) with the
         file's ``[controller.<part>]`` values (e.g. ``[controller.outer] u_max = 0.4`` for a
-        slower vessel, ``[controller.oracle_lqr] q = [2, 0, 40]``)."""
+        slower vessel, ``[controller.oracle_lqr] q = [2, 0, 40]``). A relative
+        ``[controller.calibration] logs`` file is taken relative to the scenario file."""
         from c3d_asv.control.factory import ControllerSettings
 
         settings = ControllerSettings() if base is None else base
         if not self.controller:
             return settings
-        return settings.with_overrides({part: dict(values) for part, values in self.controller})
+        settings = settings.with_overrides({part: dict(values) for part, values in self.controller})
+        logs = settings.calibration.logs
+        if logs and not Path(logs).is_absolute() and not self.source.startswith(("builtin:", "<")):
+            # a file named in a scenario file lies next to it
+            settings = replace(settings, calibration=replace(settings.calibration,
+                                                             logs=str(Path(self.source).parent / logs)))
+        return settings
 
     def make_plant(self, *, changes: bool = True, faults: bool = True):
         """Build the plant (the simulator, or the external class named by ``vessel.plant``).
