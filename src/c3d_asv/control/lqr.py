@@ -586,9 +586,7 @@ class KoopmanLQR:
                 out = self._fused(nu, past, *lifting, Ki, Kz, compiled[0], Kw is not None, CiC, self._s,
                                   np.asarray(nu_ref, dtype=float), compiled[1], self._sat_steps,
                                   self._mode, self._project_after, self._limit, compiled[2])
-                if out[8] == 1.0:  # (0: a non-finite lifted state, nothing changed)
-                    self._s = out
-                return out[0:2]
+                return self._took(out)
         if z is None:
             z = model.lift(nu) if past is None else model.lift_with_history(nu, past)
         if self._bumpless is not None and np.all(np.isfinite(z)):
