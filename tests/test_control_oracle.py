@@ -185,3 +185,33 @@ def test_projected_anti_windup_holds_station_better_with_a_dead_motor():
                     dist.append(np.hypot(sim.truth.eta[0] - goal[0], sim.truth.eta[1] - goal[1]))
             held[rule] = float(np.mean(dist))
         assert held["projected"] < 0.8 * held["conditional"], (seed, held)
+
+
+def test_upwind_hold_point_halves_the_drift_in_a_beam_wind():
+    """Closed loop on the simulator: a 2.5 m/s wind from abeam pushes the WAM-V, which holds the
+    goal heading with two stern thrusters, sideways at about 4 cm/s; the near mode holds only
+    the along-track distance, so the vessel drifts across the hysteresis band and re-approaches.
+    With the hold point upwind of the goal (the drift measured while it holds) every later
+    approach ends on the windward side and the drift carries the vessel across the goal."""
+    goal = (20.0, 0.0, 0.0)
+    for seed, wind_to in ((1, 80.0), (2, -90.0)):
+        held = {}
+        for tau in (0.0, 30.0):
+            sim = Simulator(environment=Environment(wind=Wind(speed_mps=2.5, direction_deg=wind_to)))
+            ctl = OracleController(plant=sim, outer=OuterLoopParams(upwind_time_s=tau))
+            obs = sim.reset(seed=seed, initial_pose=(0.0, 0.0, 0.0))
+            ctl.reset(goal=goal)
+            dist, lateral = [], []
+            for _ in range(2000):
+                obs = sim.step(ctl.command(obs))
+                x, y, _ = sim.truth.eta
+                d = np.hypot(x - goal[0], y - goal[1])
+                if dist or d < 2.0:
+                    dist.append(d)
+                    lateral.append(y)
+            assert dist, "never within 2 m"
+            held[tau] = (float(np.mean(dist)), float(np.mean(lateral[-1000:])))
+        assert held[30.0][0] < 0.75 * held[0.0][0], (seed, held)
+        # over the last 100 s the mean leeward offset (wind toward +y: the vessel drifts to +y)
+        # is at most half the plain loop's
+        assert np.sign(wind_to) * held[30.0][1] < 0.5 * np.sign(wind_to) * held[0.0][1], (seed, held)

@@ -516,3 +516,79 @@ def test_detour_brings_a_start_ahead_of_the_goal_in_along_the_goal_heading():
     close = (goal[0] + 3.0 * c, goal[1] + 3.0 * s_, goal[2] + math.pi)
     loop.reference(eta=close, nu=(0.0, 0.0, 0.0), goal=goal)
     assert loop.mode == "far" and not loop.last["detour"]
+
+
+def test_drift_estimate_and_upwind_hold_point():
+    from c3d_asv.control.outer import DriftHold
+
+    goal = (3.0, -2.0, math.radians(40.0))
+    hold = DriftHold(time_s=15.0, max_m=0.75)
+    assert hold.offset_m() == 0.0 and DriftHold.point(goal, 0.0) == pytest.approx(goal)
+    # samples while turning fast or far off the goal heading are ignored
+    for k in range(300):
+        hold.update(t=0.1 * k, psi=goal[2] + 1.0, nu=(0.2, 0.3, 0.0), goal=goal)
+        hold.update(t=0.1 * k + 0.05, psi=goal[2], nu=(0.2, 0.3, 0.2), goal=goal)
+    assert hold.drift_mps == 0.0
+    # a steady drift of 0.03 m/s to port at the goal heading: after 60 s (six time constants)
+    # the estimate is within 1 % of it, and the hold point lies 15 s x 0.03 m/s to starboard
+    hold.reset()
+    for k in range(601):
+        hold.update(t=100.0 + 0.1 * k, psi=goal[2] + 0.1, nu=(0.0, 0.03, 0.01), goal=goal)
+    assert hold.drift_mps == pytest.approx(0.03, rel=0.01)
+    assert hold.offset_m() == pytest.approx(-0.45, rel=0.01)
+    x, y, psi = DriftHold.point(goal, hold.offset_m())
+    lateral = -(x - goal[0]) * math.sin(goal[2]) + (y - goal[1]) * math.cos(goal[2])
+    along = (x - goal[0]) * math.cos(goal[2]) + (y - goal[1]) * math.sin(goal[2])
+    assert lateral == pytest.approx(hold.offset_m()) and along == pytest.approx(0.0, abs=1e-12) and psi == goal[2]
+    # a fast drift saturates at max_m; a time that does not advance adds nothing
+    for k in range(600):
+        hold.update(t=200.0 + 0.1 * k, psi=goal[2], nu=(0.0, -0.2, 0.0), goal=goal)
+    assert hold.offset_m() == pytest.approx(0.75)
+    before = hold.drift_mps
+    hold.update(t=200.0, psi=goal[2], nu=(0.0, 5.0, 0.0), goal=goal)
+    assert hold.drift_mps == before
+
+
+def test_upwind_hold_point_is_kept_while_near_and_follows_the_estimate_while_far():
+    goal = (0.0, 0.0, 0.0)
+    loop = LyapunovOuterLoop(params=OuterLoopParams(upwind_time_s=30.0))
+    # far behind the goal on the goal line, sliding to port at 0.04 m/s: on the approach the
+    # sway is skid, not drift, so no sample is taken and the hold point stays the goal
+    for k in range(200):
+        loop.reference(eta=(-10.0, 0.0, 0.0), nu=(0.5, 0.04, 0.0), goal=goal, t=0.1 * k)
+    assert loop.mode == FAR and loop.last["hold_offset_m"] == 0.0 and loop._drift.drift_mps == 0.0
+    # holding station at the goal and drifting to port at 0.04 m/s for 20 s: the estimate
+    # grows, but the hold point stays where the near mode began
+    for k in range(200):
+        loop.reference(eta=(0.0, 0.0, 0.0), nu=(0.0, 0.04, 0.0), goal=goal, t=20.0 + 0.1 * k)
+    assert loop.mode == NEAR and loop.last["hold_offset_m"] == 0.0
+    assert loop._drift.drift_mps == pytest.approx(0.04 * (1.0 - math.exp(-2.0)), rel=0.02)
+    # pushed out of the near band, the loop aims at the hold point upwind (to starboard, at
+    # most 0.75 m) from the step after the switch on; the far mode adds no samples
+    loop.reference(eta=(-3.0, 0.0, 0.0), nu=(0.5, 0.04, 0.0), goal=goal, t=40.0)
+    assert loop.mode == FAR and loop.last["hold_offset_m"] == 0.0
+    loop.reference(eta=(-3.0, 0.0, 0.0), nu=(0.5, 0.04, 0.0), goal=goal, t=40.05)
+    assert loop.mode == FAR and loop.last["hold_offset_m"] == pytest.approx(-0.75)
+    estimate = loop._drift.drift_mps
+    for k in range(50):
+        loop.reference(eta=(-3.0, 0.0, 0.0), nu=(0.5, 0.2, 0.0), goal=goal, t=40.1 + 0.1 * k)
+    assert loop._drift.drift_mps == estimate
+    # the switch distance is measured to the hold point: 1.2 m from it, 1.6 m from the goal
+    off = loop.last["hold_offset_m"]
+    loop.reference(eta=(-1.2 * math.cos(0.3), off + 1.2 * math.sin(0.3), 0.0), nu=(0.1, 0.0, 0.0), goal=goal, t=50.0)
+    assert loop.mode == NEAR
+    frozen = loop.last["hold_offset_m"]
+    # in the near mode the estimate changes (the drift stopped) but the hold point stays
+    for k in range(100):
+        loop.reference(eta=(0.0, frozen, 0.0), nu=(0.0, 0.0, 0.0), goal=goal, t=50.1 + 0.1 * k)
+    assert loop.mode == NEAR and loop.last["hold_offset_m"] == frozen
+    assert abs(loop._drift.offset_m()) < abs(frozen)
+    # without a time the loop is the plain one (no estimate)
+    plain = LyapunovOuterLoop(params=OuterLoopParams(upwind_time_s=30.0))
+    for _ in range(50):
+        plain.reference(eta=(0.0, 0.0, 0.0), nu=(0.0, 0.04, 0.0), goal=goal)
+    assert plain.last["hold_offset_m"] == 0.0
+    with pytest.raises(ScenarioError, match="outer.upwind_max_m"):
+        OuterLoopParams(upwind_max_m=-1.0)
+    with pytest.raises(ScenarioError, match="outer.upwind_time_s"):
+        OuterLoopParams(upwind_time_s=math.inf)

@@ -204,7 +204,7 @@ def test_a_one_hertz_gps_keeps_station_on_dead_reckoning(controller):
     base = rs.station_scenario(duration_s=60.0)
     slow = replace(base, sensors=replace(base.sensors, pose_rate_hz=1.0))
 
-    def run(scenario, dead_reckoning_s):
+    def run(scenario, dead_reckoning_s, seed=3):
         params = CascadeParams(dead_reckoning_s=dead_reckoning_s)
         if controller == "pid":
             ctl = make_controller("pid", plant=scenario.make_plant())
@@ -213,16 +213,18 @@ def test_a_one_hertz_gps_keeps_station_on_dead_reckoning(controller):
             model, _ = rs.small_nominal()
             from c3d_asv.control.cascade import CascadeController
             ctl = CascadeController(model=model.to_fast(), cascade=params)
-        res = run_scenario(scenario, ctl, seed=3)
+        res = run_scenario(scenario, ctl, seed=seed)
         d = np.hypot(res.true_eta[:, 0] - scenario.goal[0], res.true_eta[:, 1] - scenario.goal[1])
         zero = np.all(res.commands == 0.0, axis=1)
         return float(np.mean(d[res.t >= 20.0])), float(np.mean(zero)), res.metrics["events"]
 
-    d_fast, _, _ = run(base, 2.0)
+    # the hold error of one 60 s run varies by +-0.4 m from seed to seed: two seeds each
+    d_fast = np.mean([run(base, 2.0, seed)[0] for seed in (3, 4)])
     d_slow, zero_slow, events = run(slow, 2.0)
+    d_slow = np.mean([d_slow, run(slow, 2.0, 4)[0]])
     _, zero_held, events_held = run(slow, 0.5)
     assert not any(e["kind"] == "failsafe" for e in events) and zero_slow < 0.02
-    assert d_slow <= d_fast + 0.6
+    assert d_slow <= d_fast + 0.6, (d_slow, d_fast)
     assert zero_held > 0.3 and any(e["kind"] == "failsafe" for e in events_held)
 
 

@@ -224,7 +224,7 @@ class CascadeController:
         eta = self.pose_filter.update(t=t, eta=obs.eta, nu=nu, pose_stamp=float(obs.pose_stamp))
         if self._hooked:
             self._before_step(obs)
-        u_ref, r_ref = self.outer.reference(eta=eta, nu=nu.tolist(), goal=self.goal)
+        u_ref, r_ref = self.outer.reference(eta=eta, nu=nu.tolist(), goal=self.goal, t=t)
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
             return self._safe(obs, "non-finite reference (measurement out of range)")
         inner_out = self.inner.step(nu=self._smoothed(t, nu), nu_ref=np.array([u_ref, r_ref]), past=self._past())

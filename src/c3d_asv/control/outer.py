@@ -187,6 +187,37 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     11.42, PID 15.01 -> 13.92. The built-in tests never start ahead of their goals and do not
     change. Hence off for every controller, so that all keep the same guidance.
 
+12. *Upwind hold point* (``upwind_time_s`` > 0, default 30 s, with ``upwind_max_m`` = 0.75 m;
+    :class:`DriftHold`). Holding the goal heading with two stern thrusters, the vessel cannot
+    push sideways, so a beam wind, waves or a current make it drift abeam (about 4 cm/s in
+    the built-in tests' 2 m/s breeze) until it leaves the near band and re-approaches; each
+    approach ended where the drift started, so it drifted across the whole band again. The
+    loop measures the drift while it holds station (the low-pass of the measured sway in the
+    near mode, at the goal heading and not turning) and steers every later approach to the
+    hold point the drift speed times ``upwind_time_s`` upwind of the goal (at most
+    ``upwind_max_m``), abeam of it on the goal line's normal; the near and far modes and their
+    switch then use that point, the along-track law is unchanged (the point moves abeam, not
+    along the goal heading), and the point is kept while the near mode lasts. The drift
+    then carries the vessel across the goal instead of away from it. Samples during the
+    approach are not used: at speed and after the turn onto the goal line the sway is the
+    hull's skid, not the drift at rest (measured: an estimate from the approach put the
+    built-in nominal test's hold point downwind, C3D nominal 0.98 -> 1.38 m). Tuned with C3D
+    nominal on tuning problems (nominal, changed and launch-changed, seeds 1000-1031, 96
+    problems; objective mean distance m + mean heading rad over the paper's window / over the
+    last 60 s of 150 s runs), summed over the three kinds: off 4.718 / 4.622; 15 s 4.628 /
+    4.255; 30 s 4.581 / 4.145; 30 s with at most 1 m 4.594 / 4.203; 45 s, 1 m 4.599 / 4.271.
+    Held out (seeds 1032-1095, 192 problems), paired differences with 30 s: nominal -0.067
+    +- 0.026 / -0.252 +- 0.051, changed +0.010 +- 0.029 / -0.104 +- 0.076, launch-changed
+    -0.060 +- 0.021 / -0.234 +- 0.045. In the study (seeds 0-9) the paper's window is about
+    the same (C3D's summed objective 8.22 -> 8.35, the oracle's 7.54 -> 7.54; C3D nominal's
+    ``nominal`` test 0.98 m / 2.2 deg -> 0.91 m / 7.2 deg: a re-approach inside the window
+    turns the vessel) and the last 60 s are much better (C3D 13.75 -> 9.79, the oracle 12.99
+    -> 9.12, VRX score 22.55 -> 20.95); on the eleven held-out files C3D 17.13 -> 17.16 over
+    the paper's window, 20.14 -> 17.81 over the last 60 s, the oracle 15.39 -> 13.31.
+    The PID baseline has the same hold point (``PIDParams.upwind_time_s``) but keeps it off:
+    on its tuning objective (the paper's window) it got worse with it, 6.93 -> 7.03 summed
+    over the same 96 problems (last 60 s 5.32 -> 5.01).
+
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
 (12 nominal problems from seed 2000, 12 changed ones from 2100; the defaults were tuned on
@@ -227,6 +258,7 @@ __all__ = [
     "near_heading_reference",
     "approach_aim",
     "detour_active",
+    "DriftHold",
     "lyapunov_v1",
     "lyapunov_v2",
     "lyapunov_v1_dot",
@@ -341,6 +373,12 @@ class OuterLoopParams:
     approach_detour_m : float
         Lateral clearance of the detour that brings a vessel that is not behind the goal
         round to the goal line, m (``inf``: off; :func:`approach_aim`).
+    upwind_time_s : float
+        Upwind hold point (module notes, addition 12; :class:`DriftHold`): the hold point is
+        the goal moved abeam against the sideways drift measured while holding station, by
+        the drift speed times this time, s (0: the goal itself, the paper's law).
+    upwind_max_m : float
+        Largest abeam offset of the hold point, m.
     singular_eps : float
         Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
     d_eps : float
@@ -375,6 +413,8 @@ class OuterLoopParams:
     approach_lookahead_m: float = 3.0
     approach_direct_m: float = 8.0
     approach_detour_m: float = math.inf
+    upwind_time_s: float = 30.0
+    upwind_max_m: float = 0.75
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
@@ -383,7 +423,7 @@ class OuterLoopParams:
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
                      "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed", "approach_decel", "skid_gain", "skid_floor",
                      "skid_within_m", "zigzag_lateral_m", "zigzag_step_m", "approach_lookahead_m", "approach_direct_m", "approach_detour_m",
-                     "exit_distance_max"):
+                     "exit_distance_max", "upwind_time_s", "upwind_max_m"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ScenarioError(f"outer.{name}: must be a number, got {value!r}")
@@ -407,6 +447,9 @@ class OuterLoopParams:
             raise ScenarioError(f"outer.lateral_speed: must be finite and > 0, got {self.lateral_speed!r}")
         if not self.approach_detour_m > 0.0:
             raise ScenarioError(f"outer.approach_detour_m: must be > 0, got {self.approach_detour_m!r}")
+        for name in ("upwind_time_s", "upwind_max_m"):
+            if not (0.0 <= getattr(self, name) < math.inf):
+                raise ScenarioError(f"outer.{name}: must be finite and >= 0, got {getattr(self, name)!r}")
         if not self.approach_lookahead_m > 0.0:
             raise ScenarioError(f"outer.approach_lookahead_m: must be > 0, got {self.approach_lookahead_m!r}")
         if not self.zigzag_lateral_m > 0.0:
@@ -781,6 +824,83 @@ def lyapunov_v2_dot(*, eta, nu, goal) -> float:
     return a_u * (u + a_v * r) + e_g * r
 
 
+
+class DriftHold:
+    """The sideways drift at the goal heading, and the hold point upwind of the goal.
+
+    A vessel with two fixed stern thrusters cannot push sideways: holding the goal heading,
+    it drifts abeam at the speed :math:`v_d` at which its sway damping balances the lateral
+    wind, wave and current forces, and the near mode (which holds only the along-track
+    distance) leaves that drift uncorrected. This estimate is a low-pass of the measured sway
+    :math:`v` (over ground, m/s), taken only while the heading is within ``heading_tol`` of
+    the goal heading and the yaw rate below ``rate_tol`` (a turn makes the hull skid) and,
+    in the outer loops, only in the near mode (``update(use=...)``: at speed the sway is the
+    hull's skid, not the drift at rest), with time constant ``filter_s``; it starts at zero,
+    so a short record shifts little. The hold
+    point is the goal moved abeam by
+
+    .. math:: s = -\\mathrm{sat}_{s_{max}}(\\tau_{up}\\,\\hat v_d)
+
+    along the port normal of the goal heading :math:`n = (-\\sin\\psi_g, \\cos\\psi_g)`, so that
+    the vessel arrives upwind of the goal and the drift carries it across the goal instead of
+    away from it (module notes, addition 12).
+
+    Parameters
+    ----------
+    time_s : float
+        :math:`\\tau_{up}`, s (0: the hold point is the goal).
+    max_m : float
+        :math:`s_{max}`, m.
+    filter_s : float
+        Time constant of the drift estimate, s.
+    heading_tol : float
+        Largest heading error to the goal heading of a sample, rad.
+    rate_tol : float
+        Largest yaw rate of a sample, rad/s.
+    """
+
+    def __init__(self, *, time_s: float, max_m: float, filter_s: float = 10.0, heading_tol: float = 0.35,
+                 rate_tol: float = 0.05) -> None:
+        self.time_s = time_s
+        self.max_m = max_m
+        self.filter_s = filter_s
+        self.heading_tol = heading_tol
+        self.rate_tol = rate_tol
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate."""
+        self.drift_mps = 0.0
+        self._t: float | None = None
+
+    def update(self, *, t: float, psi: float, nu, goal, use: bool = True) -> None:
+        """Take one measurement: time t (s), heading psi (rad), body velocity nu (m/s, m/s, rad/s).
+
+        ``use=False`` only notes the time (the caller takes samples while holding station).
+        """
+        t = float(t)
+        last, self._t = self._t, t
+        if last is None or not t > last or not use:
+            return
+        if abs(wrap_angle(psi - float(goal[2]))) > self.heading_tol or abs(float(nu[2])) > self.rate_tol:
+            return
+        v = float(nu[1])
+        if not math.isfinite(v):
+            return
+        alpha = 1.0 - math.exp(-min(t - last, self.filter_s) / self.filter_s)
+        self.drift_mps += alpha * (v - self.drift_mps)
+
+    def offset_m(self) -> float:
+        """:math:`s`, m (positive: to port of the goal heading)."""
+        return _clip(-self.time_s * self.drift_mps, -self.max_m, self.max_m)
+
+    @staticmethod
+    def point(goal, offset_m: float) -> tuple[float, float, float]:
+        """The goal moved ``offset_m`` to port of its heading, (m, m, rad)."""
+        psi_g = float(goal[2])
+        return (float(goal[0]) - offset_m * math.sin(psi_g), float(goal[1]) + offset_m * math.cos(psi_g), psi_g)
+
+
 class LyapunovOuterLoop:
     """The switched, saturated outer loop (eqs. (outer1), (outer2) and the saturation).
 
@@ -806,6 +926,8 @@ class LyapunovOuterLoop:
         self._reverse = False
         self._detour = False
         self._zz = 0.0
+        self._drift = DriftHold(time_s=params.upwind_time_s, max_m=params.upwind_max_m)
+        self._hold_offset = 0.0
         self.last: dict[str, float | str] = {}
 
     @property
@@ -819,6 +941,8 @@ class LyapunovOuterLoop:
         self._reverse = False
         self._detour = False
         self._zz = 0.0
+        self._drift.reset()
+        self._hold_offset = 0.0
         self.last = {}
 
     def _zigzag_offset(self, eta, goal) -> float:
@@ -839,7 +963,7 @@ class LyapunovOuterLoop:
             self._zz = -self._zz
         return self._zz * p.zigzag_step_m
 
-    def reference(self, *, eta, nu, goal) -> tuple[float, float]:
+    def reference(self, *, eta, nu, goal, t: float | None = None) -> tuple[float, float]:
         """Reference surge speed and yaw rate for the inner loop.
 
         Parameters
@@ -850,6 +974,9 @@ class LyapunovOuterLoop:
             Body velocity ``(u, v, r)``, m/s, m/s, rad/s (finite).
         goal : array_like (3,)
             Goal pose ``(x_g, y_g, psi_g)``, m, m, rad.
+        t : float or None
+            Time of the measurement, s: the drift estimate of the upwind hold point
+            (``upwind_time_s`` > 0) needs it; without it the hold point is the goal.
 
         Returns
         -------
@@ -857,6 +984,11 @@ class LyapunovOuterLoop:
             Saturated references, m/s and rad/s.
         """
         p = self.params
+        if p.upwind_time_s > 0.0 and t is not None:
+            self._drift.update(t=t, psi=float(eta[2]), nu=nu, goal=goal, use=self._mode == NEAR)
+            if self._mode != NEAR:
+                self._hold_offset = self._drift.offset_m()
+            goal = DriftHold.point(goal, self._hold_offset)
         d = math.hypot(float(eta[0]) - float(goal[0]), float(eta[1]) - float(goal[1]))
         previous = self._mode
         if self._mode is None:
@@ -893,6 +1025,6 @@ class LyapunovOuterLoop:
         u_ref = _clip(u_d, u_lo, u_hi)
         r_ref = _clip(r_d, r_lo, r_hi)
         self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode, "reverse": self._reverse,
-                     "detour": self._detour}
+                     "detour": self._detour, "hold_offset_m": self._hold_offset}
         return u_ref, r_ref
 

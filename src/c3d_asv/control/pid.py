@@ -37,7 +37,7 @@ import numpy as np
 from c3d_asv.control.base import Event
 from c3d_asv.control.cascade import CascadeParams
 from c3d_asv.control.navigation import PoseFilter
-from c3d_asv.control.outer import FAR, NEAR, approach_aim, detour_active, wrap_angle
+from c3d_asv.control.outer import FAR, NEAR, DriftHold, approach_aim, detour_active, wrap_angle
 from c3d_asv.errors import ScenarioError
 
 __all__ = ["PIDParams", "PIDController"]
@@ -73,6 +73,9 @@ class PIDParams:
     approach_detour_m : float
         Lateral clearance of the detour round to the goal line of a far start that is not
         behind the goal, as ``OuterLoopParams.approach_detour_m`` (0: off), m.
+    upwind_time_s, upwind_max_m : float
+        The upwind hold point of the cascade's outer loop (``OuterLoopParams.upwind_time_s``,
+        ``upwind_max_m``; :class:`c3d_asv.control.outer.DriftHold`), s and m (0 s: the goal).
     """
 
     kp_d: float = 0.5
@@ -92,6 +95,8 @@ class PIDParams:
     approach_lookahead_m: float = 3.0
     approach_direct_m: float = 8.0
     approach_detour_m: float = 0.0
+    upwind_time_s: float = 0.0
+    upwind_max_m: float = 0.75
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -159,6 +164,8 @@ class PIDController:
         self._i_h = 0.0
         self._failsafe = False
         self._last_t = 0.0
+        self._drift = DriftHold(time_s=self.params.upwind_time_s, max_m=self.params.upwind_max_m)
+        self._hold_offset = 0.0
         self.pose_filter.reset()
         self._status: dict[str, Any] = {"mode": "idle", "d_g": float("nan"), "e_d": 0.0, "e_h": 0.0,
                                         "surge": 0.0, "yaw": 0.0}
@@ -182,7 +189,13 @@ class PIDController:
         p = self.params
         x, y, psi = self.pose_filter.update(t=float(obs.t), eta=obs.eta, nu=obs.nu, pose_stamp=float(obs.pose_stamp))
         u, r = float(obs.nu[0]), float(obs.nu[2])
-        gx, gy, gpsi = self.goal
+        goal = self.goal
+        if p.upwind_time_s > 0.0:                    # the hold point upwind of the goal
+            self._drift.update(t=float(obs.t), psi=psi, nu=obs.nu, goal=goal, use=self._mode == NEAR)
+            if self._mode != NEAR:
+                self._hold_offset = self._drift.offset_m()
+            goal = DriftHold.point(goal, self._hold_offset)
+        gx, gy, gpsi = goal
         dx, dy = gx - x, gy - y
         d = math.hypot(dx, dy)
         if not math.isfinite(d):
@@ -199,14 +212,14 @@ class PIDController:
         entering_far = self._mode == FAR and previous != FAR
         if entering_far or self._detour:
             self._detour = detour_active(self._detour, entering_far=entering_far, far=self._mode == FAR,
-                                         eta=(x, y, psi), goal=self.goal,
+                                         eta=(x, y, psi), goal=goal,
                                          detour_m=p.approach_detour_m if p.approach_detour_m > 0.0 else math.inf,
                                          direct_m=p.approach_direct_m)
         c, s = math.cos(psi), math.sin(psi)
         along = dx * c + dy * s                      # signed distance to the goal along the bow
         if self._mode == FAR:
             if p.approach_lookahead_m > 0.0:         # steer to the aim point, drive on the distance
-                ax, ay, _ = approach_aim(eta=(x, y, psi), goal=self.goal, lookahead_m=p.approach_lookahead_m,
+                ax, ay, _ = approach_aim(eta=(x, y, psi), goal=goal, lookahead_m=p.approach_lookahead_m,
                                          direct_m=p.approach_direct_m,
                                          detour_m=p.approach_detour_m if self._detour else math.inf)
                 dx, dy = ax - x, ay - y
