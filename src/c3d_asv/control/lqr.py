@@ -220,6 +220,15 @@ class KoopmanLQRParams:
     1.815, last 60 s 1.861 -> 1.897, command change 0.28 -> 0.15. The same accuracy within the
     noise with half the thruster chatter: the LQR inverts the thrusters' soft dead band, and
     without the rate weight the sensor noise makes the commands jump across it.
+
+    While holding station C3D nominal's surge swings by about 0.2 m/s at 0.4 Hz (the oracle's
+    by 0.03 m/s) and its mean command magnitude is 0.54 against the oracle's 0.40. Heavier
+    command weights damp it, but did not hold up on other seeds (C3D nominal, nominal /
+    changed / launch-changed tuning problems, summed objective over the paper's window /
+    last 60 s): seeds 1000-1031 4.581 / 4.145 with the defaults, ``r = (4, 4)`` 4.486 /
+    4.083, ``(8, 8)`` 4.420 / 4.079, ``(16, 16)`` 4.844 / 4.509, surge weight ``q[0] = 20``
+    4.521 / 4.140, ``r_rate = (6, 6)`` 4.554 / 4.191; on seeds 1032-1095 the defaults 4.367 /
+    4.271, ``(4, 4)`` 4.534 / 4.428, ``(8, 8)`` 4.639 / 4.409. The defaults stay.
     """
 
     q_i: tuple = (1.0, 8.0)

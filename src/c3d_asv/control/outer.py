@@ -217,6 +217,14 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     The PID baseline has the same hold point (``PIDParams.upwind_time_s``) but keeps it off:
     on its tuning objective (the paper's window) it got worse with it, 6.93 -> 7.03 summed
     over the same 96 problems (last 60 s 5.32 -> 5.01).
+    In the ``nominal`` test (seed 0) the re-approach inside the window was started by position
+    noise: the measured distance (GPS noise 0.19 m per axis) reached ``d_bar + hysteresis``
+    at 78.5 s while the true one was 1.64 m, the hold point moved upwind, and the far mode
+    turned the vessel through 95 deg, where with the goal as hold point it was back in the
+    near mode 1.6 s later and turned only after 96 s, outside the window. A low-pass on the distance that decides the near-to-far switch (time
+    constant 0.25-2 s) was tried against it: on the tuning seeds above 4.581 / 4.145 ->
+    4.476 / 4.198 (0.25 s), 4.493 / 4.345 (0.5 s), 4.521 / 4.458 (1 s), but on seeds
+    1032-1095 4.367 / 4.271 -> 4.452 / 4.609 (0.25 s); not adopted.
 
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
