@@ -224,7 +224,9 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     near mode 1.6 s later and turned only after 96 s, outside the window. A low-pass on the distance that decides the near-to-far switch (time
     constant 0.25-2 s) was tried against it: on the tuning seeds above 4.581 / 4.145 ->
     4.476 / 4.198 (0.25 s), 4.493 / 4.345 (0.5 s), 4.521 / 4.458 (1 s), but on seeds
-    1032-1095 4.367 / 4.271 -> 4.452 / 4.609 (0.25 s); not adopted.
+    1032-1095 4.367 / 4.271 -> 4.452 / 4.609 (0.25 s); not adopted. Nor was keeping the old
+    hold point until the far mode has lasted 2, 4 or 8 s (so that a blip of noise does not
+    move it): 4.638 / 4.411, 4.685 / 4.443, 4.751 / 4.630 on the tuning seeds.
 
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
