@@ -38,7 +38,7 @@ from c3d_asv.detection import DetectorParams
 from c3d_asv.errors import C3DInputError, ScenarioError
 from c3d_asv.excitation import RandomWalkParams, RandomWalkSource
 from c3d_asv.koopman import DKRParams
-from c3d_asv.vessel import MotorEfficiency, Simulator, wamv16
+from c3d_asv.vessel import Environment, MotorEfficiency, Simulator, Wind, wamv16
 from c3d_asv.vessel.observation import Observation
 
 SMALL = NominalTraining(duration_s=120.0, seed=3,
@@ -661,3 +661,59 @@ def test_install_model_refuses_while_relearning_is_under_way_and_anything_but_a_
     with pytest.raises(C3DInputError, match="only while station keeping"):
         ctl.install_model(model)
     assert ctl.model_version == 0 and not any(e.kind == "model_installed" for e in ctl.events)
+
+
+def test_lag_history_lengthens_the_command_register_by_the_thrust_lag():
+    """The register holds the delay's commands plus ceil(lag_history * thrust_lag_s / dt) more
+    (WAM-V 16: 0.4 s delay, 0.25 s lag); a DKR given whole is taken as it is."""
+    v = wamv16()
+
+    def steps(training, vessel=v, dt=0.1):
+        return training.resolved(vessel=vessel, control_dt=dt)[0].input_delay_steps
+
+    assert steps(NominalTraining()) == 4
+    assert steps(NominalTraining(lag_history=1.5)) == 4 + 4          # ceil(3.75)
+    assert steps(NominalTraining(lag_history=1.5), dt=0.05) == 8 + 8  # ceil(7.5)
+    assert steps(NominalTraining(lag_history=2.0)) == 4 + 5
+    assert steps(NominalTraining(lag_history=1.5), vessel=replace(v, thrust_lag_s=0.0)) == 4
+    assert steps(NominalTraining(lag_history=1.5, delay_from_vessel=False)) == 0
+    assert steps(NominalTraining(lag_history=1.5, dkr=DKRParams(input_delay_steps=2))) == 2
+    for bad in (-0.5, math.nan, math.inf, True, "1"):
+        with pytest.raises(ScenarioError, match="nominal.lag_history"):
+            NominalTraining(lag_history=bad)
+    s = ControllerSettings().with_overrides({"nominal": {"lag_history": 1.5, "duration_s": 300}})
+    assert s.nominal.lag_history == 1.5 and s.nominal.duration_s == 300.0
+    with pytest.raises(ScenarioError, match="controller.nominal: nominal.lag_history: must be a finite number >= 0"):
+        ControllerSettings().with_overrides({"nominal": {"lag_history": -1}})
+    with pytest.raises(ScenarioError, match="controller.nominal.dkr: not settable"):
+        ControllerSettings().with_overrides({"nominal": {"dkr": 3}})
+
+
+def test_a_register_that_spans_the_thrust_lag_ends_the_surge_limit_cycle_while_holding_station(nominal):
+    """On the simulator, holding station in a breeze: with the delay alone in the lifted state
+    the LQR plans on a thruster faster than the real one and the surge swings (measured 0.13-0.15
+    m/s on two seeds); with 1.5 thrust lags more it holds as steadily as the true model (0.02
+    m/s) with half the thrust."""
+    _, _, cache = nominal
+    out = {}
+    for lag in (0.0, 1.5):
+        settings = replace(ControllerSettings(), nominal=NominalTraining(lag_history=lag))
+        sim = Simulator(environment=Environment(wind=Wind(speed_mps=2.0, direction_deg=190.0)))
+        ctl = make_controller("c3d-nominal", plant=sim, settings=settings, cache_dir=cache)
+        obs = sim.reset(seed=11, initial_pose=(0.0, 0.0, 0.0))
+        goal = (8.0, 6.0, math.radians(40.0))
+        ctl.reset(goal=goal)
+        surge, thrust = [], []
+        for k in range(1200):
+            a = ctl.command(obs)
+            assert np.all(np.isfinite(a))
+            if k >= 600:
+                surge.append(sim.truth.nu[0])
+                thrust.append(np.mean(np.abs(a)))
+            obs = sim.step(a)
+        dist = math.hypot(sim.truth.eta[0] - goal[0], sim.truth.eta[1] - goal[1])
+        out[lag] = (float(np.std(surge)), float(np.mean(thrust)), dist)
+    assert out[0.0][0] > 0.08, out            # the limit cycle this option is for
+    assert out[1.5][0] < 0.4 * out[0.0][0], out
+    assert out[1.5][1] < 0.75 * out[0.0][1], out
+    assert out[1.5][2] < 2.0 and out[0.0][2] < 2.0, out

@@ -140,7 +140,7 @@ class ControllerSettings:
 
 
 #: The parts of :class:`ControllerSettings` a scenario file may override.
-OVERRIDABLE_PARTS = ("outer", "lqr", "cascade", "pid", "oracle_lqr", "supervisor", "calibration")
+OVERRIDABLE_PARTS = ("outer", "lqr", "cascade", "pid", "oracle_lqr", "supervisor", "calibration", "nominal")
 
 
 def _plain(value: Any) -> bool:

@@ -136,7 +136,7 @@ class NominalTraining:
         The learned model then predicts the delayed response of a command and the LQR
         plans with it (eq. (3) alone maps ``a_k`` to ``nu_{k+1}``, which a 0.4 s delay makes
         impossible, and the LQR on it oscillates). See :mod:`c3d_asv.koopman.dkr` for both
-        extensions.
+        extensions. With ``lag_history`` > 0 (below) the register is longer than the delay.
     excitation : RandomWalkParams or None
         Random-walk parameters (``None``: the defaults of ``RandomWalkParams``).
     input_map : str
@@ -144,6 +144,33 @@ class NominalTraining:
         thrust map per thruster, the LQR plans in its output; ``"linear"``: eq. (3)).
     delay_from_vessel : bool
         See ``dkr``.
+    lag_history : float
+        With ``delay_from_vessel`` (and ``dkr`` None), the shift register also holds the
+        commands of the ``ceil(lag_history * thrust_lag_s / control_dt)`` periods before the
+        delay, in units of the vessel's thrust-lag time constant (dimensionless, >= 0; 0: the
+        delay alone).
+        A command's thrust builds up over the lag after the delay, so with the delay alone the
+        lifted state misses the commands still acting and the LQR, planning on a faster
+        thruster than the real one, drove C3D nominal's surge round a limit cycle (about
+        0.17 m/s at 0.4 Hz while holding station, the oracle 0.03 m/s). Measured with C3D
+        nominal on tuning problems (nominal, changed and launch-changed; summed objective
+        m + rad over the paper's window / the last 60 s; mean command magnitude), registers
+        of 4 (the delay alone), 5, 6, 7, 8, 10 and 12 periods (the WAM-V 16: 0.4 s delay,
+        0.25 s lag): seeds 1000-1031 4.581 / 4.145 / 0.54, 4.639 / 4.329, 4.519 / 4.131,
+        4.542 / 4.007, 4.529 / 4.075 / 0.46, 4.463 / 4.072, 4.540 / 4.103 / 0.46; held out,
+        seeds 1032-1095, 4 periods 4.367 / 4.271 / 0.53, 7: 4.445 / 4.212 / 0.44, 8: 4.420 /
+        4.236 / 0.45, 10: 4.448 / 4.362 / 0.45: the same accuracy within the noise with 16 %
+        less thrust (the command change per period 0.165 -> 0.187). With 1.5 (8 periods) in
+        the study (seeds 0-9; summed over the eight tests, m + rad over the paper's window /
+        the last 60 s): C3D nominal 6.99 / 7.97 -> 6.55 / 7.17 (``nominal`` 0.91 m / 7.2 deg
+        -> 0.86 m / 1.4 deg), C3D 6.68 / 7.83 -> 6.16 / 7.68, mean command magnitude 0.52 ->
+        0.41; but detection is slower where a motor weakens, since the smoother commands use
+        less thrust for the fault to show in (``motor`` 2.07 -> 5.51 s, ``motor_rudder_load``
+        0.73 -> 1.73 s, ``real_motor`` seen on the way in 5 of 10 runs -> none; the bent
+        thruster 1.90 -> 1.59 s), C3D on the eleven held-out files was worse, 13.02 -> 14.40 m
+        summed (its false alarms 13 -> 7), and the control step 46 -> 50 us (27 lifted
+        states). Hence 0 (off) by default; ``[controller.nominal] lag_history = 1.5`` in a
+        scenario file turns it on.
     """
 
     duration_s: float = 600.0
@@ -152,6 +179,7 @@ class NominalTraining:
     excitation: Any = None
     input_map: str = "monotone"
     delay_from_vessel: bool = True
+    lag_history: float = 0.0
 
     def __post_init__(self) -> None:
         v = self.duration_s
@@ -163,6 +191,9 @@ class NominalTraining:
             raise ScenarioError(f"nominal.input_map: must be 'monotone' or 'linear', got {self.input_map!r}")
         if not isinstance(self.delay_from_vessel, bool):
             raise ScenarioError("nominal.delay_from_vessel: must be true or false")
+        v = self.lag_history
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < math.inf):
+            raise ScenarioError(f"nominal.lag_history: must be a finite number >= 0, got {v!r}")
 
     def resolved(self, *, vessel=None, control_dt: float = 0.1):
         """``(DKRParams, RandomWalkParams)`` with defaults filled in (see ``dkr``)."""
@@ -174,7 +205,10 @@ class NominalTraining:
             return self.dkr, rw
         delay = 0
         if self.delay_from_vessel and vessel is not None:
-            delay = int(round(float(getattr(vessel, "input_delay_s", 0.0)) / float(control_dt)))
+            dt = float(control_dt)
+            delay = int(round(float(getattr(vessel, "input_delay_s", 0.0) or 0.0) / dt))
+            lag = float(getattr(vessel, "thrust_lag_s", 0.0) or 0.0)
+            delay += math.ceil(self.lag_history * lag / dt - 1e-9)
         return DKRParams(input_map=self.input_map, input_delay_steps=delay), rw
 
 

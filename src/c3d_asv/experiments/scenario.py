@@ -32,9 +32,9 @@ Example file::
     [supervisor]
     manual_retrain_s = [1.0]     # manual retrains (the paper's lake tests)
     [controller.outer]           # controller settings for this vessel: plain fields of the parts
-    u_max = 0.4                  # outer, lqr, cascade, pid, oracle_lqr, supervisor of
-    [controller.oracle_lqr]      # ControllerSettings (lists for tuples), checked on load
-    q = [2.0, 0.0, 400.0]
+    u_max = 0.4                  # outer, lqr, cascade, pid, oracle_lqr, supervisor,
+    [controller.oracle_lqr]      # calibration, nominal of ControllerSettings (lists for
+    q = [2.0, 0.0, 400.0]        # tuples), checked on load
 """
 
 from __future__ import annotations
