@@ -169,7 +169,11 @@ class NominalTraining:
         0.73 -> 1.73 s, ``real_motor`` seen on the way in 5 of 10 runs -> none; the bent
         thruster 1.90 -> 1.59 s), C3D on the eleven held-out files was worse, 13.02 -> 14.40 m
         summed (its false alarms 13 -> 7), and the control step 46 -> 50 us (27 lifted
-        states). Hence 0 (off) by default; ``[controller.nominal] lag_history = 1.5`` in a
+        states). C3D on the changed tuning problems (seeds 1000-1031, detector calibrated in
+        the tuning breezes; mean objective over the paper's window / last 60 s, median
+        detection delay) 2.065 / 2.099 / 1.05 s with 0, 2.368 / 2.162 / 0.75 s with 0.8 (6
+        periods), 2.622 / 2.005 / 0.90 s with 1.5: a refit from 15 s of excitation has twice
+        as many command coefficients to estimate. Hence 0 (off) by default; ``[controller.nominal] lag_history = 1.5`` in a
         scenario file turns it on.
     """
 
