@@ -882,6 +882,7 @@ class DriftHold:
         """Forget the estimate."""
         self.drift_mps = 0.0
         self._t: float | None = None
+        self._alpha_of = (math.nan, 0.0)   # (period, filter gain) of the last sample
 
     def update(self, *, t: float, psi: float, nu, goal, use: bool = True) -> None:
         """Take one measurement: time t (s), heading psi (rad), body velocity nu (m/s, m/s, rad/s).
@@ -890,14 +891,18 @@ class DriftHold:
         """
         t = float(t)
         last, self._t = self._t, t
-        if last is None or not t > last or not use:
+        if not use or last is None or not t > last:
             return
-        if abs(wrap_angle(psi - float(goal[2]))) > self.heading_tol or abs(float(nu[2])) > self.rate_tol:
+        if abs(wrap_angle(psi - goal[2])) > self.heading_tol or abs(nu[2]) > self.rate_tol:
             return
         v = float(nu[1])
         if not math.isfinite(v):
             return
-        alpha = 1.0 - math.exp(-min(t - last, self.filter_s) / self.filter_s)
+        dt = t - last
+        period, alpha = self._alpha_of
+        if dt != period:   # the gain of a fixed loop period is computed once
+            alpha = 1.0 - math.exp(-min(dt, self.filter_s) / self.filter_s)
+            self._alpha_of = (dt, alpha)
         self.drift_mps += alpha * (v - self.drift_mps)
 
     def offset_m(self) -> float:
@@ -905,8 +910,10 @@ class DriftHold:
         return _clip(-self.time_s * self.drift_mps, -self.max_m, self.max_m)
 
     @staticmethod
-    def point(goal, offset_m: float) -> tuple[float, float, float]:
-        """The goal moved ``offset_m`` to port of its heading, (m, m, rad)."""
+    def point(goal, offset_m: float):
+        """The goal moved ``offset_m`` to port of its heading, (m, m, rad) (the goal itself at 0)."""
+        if offset_m == 0.0:
+            return goal
         psi_g = float(goal[2])
         return (float(goal[0]) - offset_m * math.sin(psi_g), float(goal[1]) + offset_m * math.cos(psi_g), psi_g)
 
