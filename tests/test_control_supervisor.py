@@ -717,3 +717,24 @@ def test_a_register_that_spans_the_thrust_lag_ends_the_surge_limit_cycle_while_h
     assert out[1.5][0] < 0.4 * out[0.0][0], out
     assert out[1.5][1] < 0.75 * out[0.0][1], out
     assert out[1.5][2] < 2.0 and out[0.0][2] < 2.0, out
+
+
+def test_the_loops_restart_after_the_excitation_keeps_the_outer_loops_drift_estimate(nominal):
+    """Holding station in a beam breeze, then a manual retrain: the integrator and the switching
+    mode restart when the excitation ends, the drift the outer loop measured is kept."""
+    model, data, _ = nominal
+    ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=FAST_SUP)
+    sim = Simulator(environment=Environment(wind=Wind(speed_mps=2.5, direction_deg=90.0)))
+    obs = sim.reset(seed=4, initial_pose=(0.0, 0.0, 0.0))
+    ctl.reset(goal=(0.5, 0.0, 0.0))
+    before = None
+    for k in range(1200):
+        if k == 600:
+            ctl.trigger_retrain(reason="manual")
+        drift = ctl.cascade.outer._drift.drift_mps
+        obs = sim.step(ctl.command(obs))
+        if before is None and any(e.kind == "excitation_end" for e in ctl.events):
+            before, after = drift, ctl.cascade.outer._drift.drift_mps
+    ctl.close()
+    assert before is not None, [e.kind for e in ctl.events]
+    assert abs(before) > 0.005 and after == before

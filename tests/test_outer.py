@@ -592,3 +592,24 @@ def test_upwind_hold_point_is_kept_while_near_and_follows_the_estimate_while_far
         OuterLoopParams(upwind_max_m=-1.0)
     with pytest.raises(ScenarioError, match="outer.upwind_time_s"):
         OuterLoopParams(upwind_time_s=math.inf)
+
+
+def test_a_restart_keeps_the_drift_estimate_and_the_hold_point_a_reset_forgets_them():
+    goal = (0.0, 0.0, 0.0)
+    loop = LyapunovOuterLoop(params=OuterLoopParams(upwind_time_s=30.0))
+    for k in range(200):   # holding station, drifting to port at 0.04 m/s
+        loop.reference(eta=(0.0, 0.0, 0.0), nu=(0.0, 0.04, 0.0), goal=goal, t=0.1 * k)
+    for k in range(2):     # pushed out: the hold point moves upwind (to starboard)
+        loop.reference(eta=(-3.0, 0.0, 0.0), nu=(0.5, 0.04, 0.0), goal=goal, t=20.0 + 0.1 * k)
+    estimate, offset = loop._drift.drift_mps, loop.last["hold_offset_m"]
+    assert estimate > 0.03 and offset == pytest.approx(-0.75)
+    # the supervisor's restart after an excitation: the vessel changed, the weather did not
+    loop.restart()
+    assert loop.mode is None and loop._drift.drift_mps == estimate
+    loop.reference(eta=(0.0, offset, 0.0), nu=(0.0, 0.0, 0.0), goal=goal, t=21.0)
+    assert loop.mode == NEAR and loop.last["hold_offset_m"] == offset
+    # a new run forgets both
+    loop.reset()
+    assert loop.mode is None and loop._drift.drift_mps == 0.0
+    loop.reference(eta=(0.0, 0.0, 0.0), nu=(0.0, 0.04, 0.0), goal=goal, t=0.0)
+    assert loop.last["hold_offset_m"] == 0.0

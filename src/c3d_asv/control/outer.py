@@ -214,6 +214,13 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     turns the vessel) and the last 60 s are much better (C3D 13.75 -> 9.79, the oracle 12.99
     -> 9.12, VRX score 22.55 -> 20.95); on the eleven held-out files C3D 17.13 -> 17.16 over
     the paper's window, 20.14 -> 17.81 over the last 60 s, the oracle 15.39 -> 13.31.
+    The supervisor's restart of the loops after an excitation keeps the drift estimate and the
+    hold point (:meth:`LyapunovOuterLoop.restart`; a new run forgets them): with a reset there
+    the hold point went back to the goal after every retrain. Measured (seeds 0-9): the study
+    the same (one run's last window), the eleven held-out files C3D 13.02 -> 12.58 m summed
+    (``start_on_goal_motor`` 1.10 -> 0.88, ``trim_and_motor`` 0.83 -> 0.70,
+    ``port_thruster_bent`` 1.09 -> 0.98; ``three_changes_late`` 1.50 -> 1.60), false alarms 13
+    both ways.
     The PID baseline has the same hold point (``PIDParams.upwind_time_s``) but keeps it off:
     on its tuning objective (the paper's window) it got worse with it, 6.93 -> 7.03 summed
     over the same 96 problems (last 60 s 5.32 -> 5.01).
@@ -953,13 +960,18 @@ class LyapunovOuterLoop:
         return self._mode
 
     def reset(self) -> None:
-        """Forget the switching mode (the next call decides it from the distance)."""
+        """Forget the switching mode (the next call decides it from the distance) and the drift."""
+        self.restart()
+        self._drift.reset()
+        self._hold_offset = 0.0
+
+    def restart(self) -> None:
+        """Forget the switching mode and the manoeuvre under way, keep the drift estimate and the
+        hold point: the supervisor restarts the loops when the vessel changed, not the weather."""
         self._mode = None
         self._reverse = False
         self._detour = False
         self._zz = 0.0
-        self._drift.reset()
-        self._hold_offset = 0.0
         self.last = {}
 
     def _zigzag_offset(self, eta, goal) -> float:

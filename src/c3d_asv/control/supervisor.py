@@ -27,7 +27,9 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   on held-out new data (the last ``holdout_fraction`` of the excitation, not used for
   training) is accepted only if it predicts them better than the old model. The inner and
   outer loop restart when the excitation ends (their state was built on the vessel before the
-  change); accepted: the model is swapped atomically and the integrator is reset again.
+  change; the outer loop keeps its drift estimate and hold point, since the weather did not
+  change: :meth:`~c3d_asv.control.outer.LyapunovOuterLoop.restart`); accepted: the model is
+  swapped atomically and the integrator is reset again.
   Measured alternatives (changed tuning problems 1000-1047, objective m + rad 2.151): keeping
   the controller state until the decision and resetting only at a swap gave 2.041 (held out,
   1128-1159: 2.404 -> 2.241) and helps when the refit is rejected (the motor test), but lost on
@@ -1306,7 +1308,7 @@ class C3DSupervisor:
         self._exc_data = self._recorded_data()
         self._start_retrain(t, self._exc_data)
         self.cascade.restart_inner(bumpless=self.params.bumpless_transfer)
-        self.cascade.outer.reset()
+        self.cascade.outer.restart()
 
     def _thrust(self, obs, t: float, problem: str | None, record: str) -> np.ndarray:
         """This period's command of the current state (before the final clipping)."""
