@@ -37,6 +37,10 @@ It is there for position fixes noisier than the paper's (``CascadeParams.pose_fi
 used by the cascade and the PID alike): with 1 m of position noise on the ``nominal`` test
 (seeds 1000-1001) it took C3D nominal's mean heading error from 9.7 deg to 1.1 deg (distance
 0.76 -> 0.85 m) and the PID's from 53 deg to 5.0 deg (distance 1.84 -> 1.33 m).
+Re-measured with the upwind hold point, against the noise-triggered exits from the near mode
+(C3D nominal on the nominal, changed and launch-changed tuning problems of seeds 1000-1031,
+summed objective over the paper's window / the last 60 s): 4.581 / 4.145 without the filter,
+4.648 / 4.679 with ``position_tau_s`` 1 s, 4.733 / 4.826 with 2 s. Still off.
 """
 
 from __future__ import annotations
