@@ -233,7 +233,11 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     4.476 / 4.198 (0.25 s), 4.493 / 4.345 (0.5 s), 4.521 / 4.458 (1 s), but on seeds
     1032-1095 4.367 / 4.271 -> 4.452 / 4.609 (0.25 s); not adopted. Nor was keeping the old
     hold point until the far mode has lasted 2, 4 or 8 s (so that a blip of noise does not
-    move it): 4.638 / 4.411, 4.685 / 4.443, 4.751 / 4.630 on the tuning seeds.
+    move it): 4.638 / 4.411, 4.685 / 4.443, 4.751 / 4.630 on the tuning seeds. Nor a wider
+    hysteresis band: ``hysteresis`` 0.75 m 4.472 / 4.186, with ``upwind_max_m`` 1 m 4.515 /
+    4.079 on the tuning seeds, but 4.452 / 4.465 and 4.495 / 4.490 on seeds 1032-1095
+    (4.367 / 4.271 with the defaults); 1 m 4.547 / 4.424 and ``d_bar`` 1.25 m with 0.75 m
+    4.609 / 4.424 on the tuning seeds.
 
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
