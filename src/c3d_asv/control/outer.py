@@ -228,8 +228,9 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     noise: the measured distance (GPS noise 0.19 m per axis) reached ``d_bar + hysteresis``
     at 78.5 s while the true one was 1.64 m, the hold point moved upwind, and the far mode
     turned the vessel through 95 deg, where with the goal as hold point it was back in the
-    near mode 1.6 s later and turned only after 96 s, outside the window. A low-pass on the distance that decides the near-to-far switch (time
-    constant 0.25-2 s) was tried against it: on the tuning seeds above 4.581 / 4.145 ->
+    near mode 1.6 s later and turned only after 96 s, outside the window. A low-pass on the
+    distance that decides the near-to-far switch (time constant 0.25-2 s) was tried against
+    it: on the tuning seeds above 4.581 / 4.145 ->
     4.476 / 4.198 (0.25 s), 4.493 / 4.345 (0.5 s), 4.521 / 4.458 (1 s), but on seeds
     1032-1095 4.367 / 4.271 -> 4.452 / 4.609 (0.25 s); not adopted. Nor was keeping the old
     hold point until the far mode has lasted 2, 4 or 8 s (so that a blip of noise does not
@@ -893,7 +894,6 @@ class DriftHold:
         """Forget the estimate."""
         self.drift_mps = 0.0
         self._t: float | None = None
-        self._alpha_of = (math.nan, 0.0)   # (period, filter gain) of the last sample
 
     def update(self, *, t: float, psi: float, nu, goal, use: bool = True) -> None:
         """Take one measurement: time t (s), heading psi (rad), body velocity nu (m/s, m/s, rad/s).
@@ -909,11 +909,7 @@ class DriftHold:
         v = float(nu[1])
         if not math.isfinite(v):
             return
-        dt = t - last
-        period, alpha = self._alpha_of
-        if dt != period:   # the gain of a fixed loop period is computed once
-            alpha = 1.0 - math.exp(-min(dt, self.filter_s) / self.filter_s)
-            self._alpha_of = (dt, alpha)
+        alpha = 1.0 - math.exp(-min(t - last, self.filter_s) / self.filter_s)
         self.drift_mps += alpha * (v - self.drift_mps)
 
     def offset_m(self) -> float:

@@ -175,8 +175,8 @@ class NominalTraining:
         the tuning breezes; mean objective over the paper's window / last 60 s, median
         detection delay) 2.065 / 2.099 / 1.05 s with 0, 2.368 / 2.162 / 0.75 s with 0.8 (6
         periods), 2.622 / 2.005 / 0.90 s with 1.5: a refit from 15 s of excitation has twice
-        as many command coefficients to estimate. Hence 0 (off) by default; ``[controller.nominal] lag_history = 1.5`` in a
-        scenario file turns it on.
+        as many command coefficients to estimate. Hence 0 (off) by default;
+        ``[controller.nominal] lag_history = 1.5`` in a scenario file turns it on.
     """
 
     duration_s: float = 600.0
