@@ -102,6 +102,27 @@ def test_oracle_swaps_model_when_the_plant_changes():
     np.testing.assert_allclose(ctl.inner.model.A[:3, 4], a_weak_before)
 
 
+def test_an_unstabilisable_configuration_is_tried_once_and_the_gain_kept():
+    """A dead motor leaves one input for the two integrated channels: the Riccati equation has
+    no stabilising solution. The oracle says so once, keeps its gain and sends finite commands,
+    and designs again when the configuration changes once more (the motor comes back at 90 %)."""
+    sim = Simulator(changes=(MotorEfficiency(time_s=1.0, side="port", factor=0.0),
+                             MotorEfficiency(time_s=4.0, side="port", factor=0.9)))
+    ctl = OracleController(plant=sim)
+    obs = sim.reset(seed=5)
+    ctl.reset(goal=(10.0, 0.0, 0.0))
+    gain_before = ctl.inner.K.copy()
+    kinds = []
+    for k in range(60):
+        a = ctl.command(obs)
+        assert np.all(np.isfinite(a))
+        if k == 35:
+            np.testing.assert_array_equal(ctl.inner.K, gain_before)
+        obs = sim.step(a)
+    kinds = [(e.kind, round(e.t, 1)) for e in ctl.events if e.kind in ("riccati_failed", "model_swap")]
+    assert kinds == [("riccati_failed", 1.1), ("model_swap", 4.1)]
+
+
 def _hold(goal, *, seed, initial_pose=(0.0, 0.0, 0.5), steps=1000, settle=600):
     sim = Simulator()
     ctl = OracleController(plant=sim)

@@ -265,7 +265,9 @@ class OracleController(CascadeController):
         The simulator being controlled; the oracle reads ``plant.base_params``,
         ``plant.configuration``, ``plant.control_dt`` and the quantised input delay
         (``plant.delay_steps * plant.physics_dt``) at every step and re-designs when the
-        configuration changes.
+        configuration changes (a configuration whose Riccati equation has no stabilising
+        solution, such as a dead motor, is tried once: one ``riccati_failed`` event, the
+        previous gain kept until the configuration changes again).
     outer : OuterLoopParams
         Outer-loop settings (the same as the other cascades).
     lqr : KoopmanLQRParams
@@ -294,6 +296,8 @@ class OracleController(CascadeController):
         lqr = replace(lqr, a_min=self._inverse.t_min / t_max, a_max=1.0)
         model = self._build(plant.configuration)
         super().__init__(model=model, outer=outer, lqr=lqr, cascade=cascade, name=name)
+        #: configuration whose LQR had no stabilising solution (not retried until it changes)
+        self._unstabilisable: Configuration | None = None
 
     def _delay_s(self) -> float:
         plant = self.plant
@@ -310,19 +314,25 @@ class OracleController(CascadeController):
         if config != self.inner.model.config:
             self.inner.set_model(self._build(config))
         self.inner.model.reset()
+        self._unstabilisable = None
         super().reset(goal=goal)
 
     def _before_step(self, obs) -> None:
         config = self.plant.configuration
         current = self.inner.model
-        if config != current.config:
+        if config != current.config and config != self._unstabilisable:
             new = self._build(config)
             new.transfer_state(current)
             try:
                 self.inner.set_model(new)
             except RiccatiError as exc:
+                # e.g. a dead motor: one input left for two integrated channels. The previous
+                # gain is kept; the same configuration is not linearised and solved again at
+                # every step (one event, not one per period)
+                self._unstabilisable = config
                 self._event(obs.t, "riccati_failed", {"reason": str(exc)})
             else:
+                self._unstabilisable = None
                 self._event(obs.t, "model_swap", {"version": "true model", "reason": "configuration changed"})
 
     def _to_command(self, w: np.ndarray) -> np.ndarray:
