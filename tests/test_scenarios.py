@@ -196,12 +196,14 @@ def test_calibration_table_sets_where_the_detector_is_calibrated(tmp_path, monke
 
 def test_held_out_benchmark_files_load_with_distinct_names():
     """The held-out scenario files of ``benchmarks/held_out`` (README) stay valid scenario
-    files, each changes the vessel or its environment, and they can share one study."""
+    files, each changes the vessel or, unchanged, is there for its weather (its false alarms
+    count), and they can share one study."""
     folder = Path(__file__).resolve().parents[1] / "benchmarks" / "held_out"
     files = sorted(str(p) for p in folder.glob("*.toml"))
-    assert len(files) >= 11
+    assert len(files) >= 13
     scenarios = load_tests(files)
-    assert all(sc.changes for sc in scenarios)
+    assert all(sc.changes or sc.environment.wind.speed_mps > 0.0 for sc in scenarios)
+    assert any(not sc.changes for sc in scenarios)
     assert not {sc.name for sc in scenarios} & set(builtin_names())
 
 

@@ -175,8 +175,25 @@ class NominalTraining:
         the tuning breezes; mean objective over the paper's window / last 60 s, median
         detection delay) 2.065 / 2.099 / 1.05 s with 0, 2.368 / 2.162 / 0.75 s with 0.8 (6
         periods), 2.622 / 2.005 / 0.90 s with 1.5: a refit from 15 s of excitation has twice
-        as many command coefficients to estimate. Hence 0 (off) by default;
-        ``[controller.nominal] lag_history = 1.5`` in a scenario file turns it on.
+        as many command coefficients to estimate.
+        Re-measured with 0.4 (5 periods, one command more than the delay; seeds 0-9): in the
+        study C3D nominal's ``nominal`` test 0.91 m / 7.2 deg -> 0.86 / 1.3 and C3D 5.87 ->
+        5.56 m summed over the eight tests, but 2 false alarms in the 20 unchanged runs (none
+        before) and slower detection (``motor_rudder_load`` 0.73 -> 1.43 s, ``real_motor``
+        16.0 -> 26.5 s): the thresholds calibrated on the calmer closed loop are higher
+        (``nominal`` 10.5 -> 11.1, ``real_nominal`` 12.0 -> 14.0). On the held-out files C3D
+        12.58 -> 12.99 m summed over the eleven older ones (false alarms 13 -> 8). Where it
+        matters most is outside the tuning breezes: in ``strong_headwind`` (6 m/s, gusts
+        1 m/s) C3D nominal's last 60 s 0.78 -> 0.25 m with half the thrust (0.54 -> 0.26;
+        the oracle 0.23 m, PID 0.50 m), and after ``late_aft_load``'s 150 kg C3D's last 60 s
+        1.24 m / 42 deg -> 0.68 / 11 (the oracle 0.67 / 6), but that load is then seen 19 s
+        after it instead of 1.0 s. The limit cycle is what lets the residual test see a
+        change while holding station: it is a large free excitation. A probing random walk
+        added to every station-keeping command (std 0.1, hold 1 s, with 0.4; tried outside
+        the package) did not bring the detection back (``motor`` 2.65 s, ``real_motor``
+        34 s with 2 missed). Hence 0 (off) by default; ``[controller.nominal] lag_history =
+        0.4`` (or 1.5) in a scenario file turns it on, which is worth it in heavy weather or
+        for a vessel that will not change.
     """
 
     duration_s: float = 600.0
