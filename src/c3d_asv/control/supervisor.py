@@ -182,18 +182,19 @@ class NominalTraining:
         before) and slower detection (``motor_rudder_load`` 0.73 -> 1.43 s, ``real_motor``
         16.0 -> 26.5 s): the thresholds calibrated on the calmer closed loop are higher
         (``nominal`` 10.5 -> 11.1, ``real_nominal`` 12.0 -> 14.0). On the held-out files C3D
-        12.58 -> 12.99 m summed over the eleven older ones (false alarms 13 -> 8). Where it
-        matters most is outside the tuning breezes: in ``strong_headwind`` (6 m/s, gusts
-        1 m/s) C3D nominal's last 60 s 0.78 -> 0.25 m with half the thrust (0.54 -> 0.26;
-        the oracle 0.23 m, PID 0.50 m), and after ``late_aft_load``'s 150 kg C3D's last 60 s
+        12.58 -> 12.99 m summed over the eleven older ones (false alarms 13 -> 8). In
+        ``strong_headwind`` (6 m/s, gusts 1 m/s) C3D nominal's last 60 s 0.78 -> 0.25 m with
+        half the thrust (0.54 -> 0.26; the oracle 0.23 m, PID 0.50 m), but not in the same
+        wind elsewhere: goals 8 m from the start, wind from ahead or 30 deg off, goal headings
+        40, 120, 200, 300 deg, seeds 11-12, last 60 s of 200 s: 0.66-0.87 m -> 0.66-1.30 m,
+        although the surge swing falls from 0.19 to 0.03-0.04 m/s (measured at 120 and 300 deg). After ``late_aft_load``'s 150 kg C3D's last 60 s
         1.24 m / 42 deg -> 0.68 / 11 (the oracle 0.67 / 6), but that load is then seen 19 s
         after it instead of 1.0 s. The limit cycle is what lets the residual test see a
         change while holding station: it is a large free excitation. A probing random walk
         added to every station-keeping command (std 0.1, hold 1 s, with 0.4; tried outside
         the package) did not bring the detection back (``motor`` 2.65 s, ``real_motor``
         34 s with 2 missed). Hence 0 (off) by default; ``[controller.nominal] lag_history =
-        0.4`` (or 1.5) in a scenario file turns it on, which is worth it in heavy weather or
-        for a vessel that will not change.
+        0.4`` (or 1.5) in a scenario file turns it on, for steadier thrusters.
     """
 
     duration_s: float = 600.0
