@@ -187,7 +187,8 @@ class NominalTraining:
         half the thrust (0.54 -> 0.26; the oracle 0.23 m, PID 0.50 m), but not in the same
         wind elsewhere: goals 8 m from the start, wind from ahead or 30 deg off, goal headings
         40, 120, 200, 300 deg, seeds 11-12, last 60 s of 200 s: 0.66-0.87 m -> 0.66-1.30 m,
-        although the surge swing falls from 0.19 to 0.03-0.04 m/s (measured at 120 and 300 deg). After ``late_aft_load``'s 150 kg C3D's last 60 s
+        although the surge swing falls from 0.19 to 0.03-0.04 m/s (measured at 120 and 300
+        deg). After ``late_aft_load``'s 150 kg C3D's last 60 s
         1.24 m / 42 deg -> 0.68 / 11 (the oracle 0.67 / 6), but that load is then seen 19 s
         after it instead of 1.0 s. The limit cycle is what lets the residual test see a
         change while holding station: it is a large free excitation. A probing random walk
