@@ -495,8 +495,10 @@ def test_channel_weights_give_each_channel_its_own_threshold():
     nu, a = switched(n=400, k_switch=None, noise=0.01, seed=82)
     nu = nu.copy()
     nu[200:, 1] += np.linspace(0.0, 0.5, nu.shape[0] - 200)  # channel 1 drifts away
+    # the state channels alone; the drift takes channel 1 where the reference has no data, which
+    # the leverage gate would hold (see the gate's own test)
     base = DetectorParams(residual_features="linear", residual_lags=1, residual_h=10.0, tests=("residual",),
-                          residual_signatures=False)  # the state channels alone
+                          residual_signatures=False, leverage_gate=math.inf)
     alarms = {}
     for w in (None, (1.0, 0.01, 1.0)):
         det = ResidualChangeDetector(dataclasses.replace(base, residual_weights=w))
@@ -607,3 +609,47 @@ def test_a_diverged_observer_restarts_with_its_fault_signatures():
     # it then follows the stream again and raises no alarm on the nominal system
     hits = [k for k in range(101, 200) if det.update(nu[k], a[k], nu[k + 1]).drift_detected]
     assert not hits and np.all(np.isfinite(views["xhat"]))
+
+
+def _soft_plant(a: np.ndarray, *, seed: int, k_switch: int | None = None) -> np.ndarray:
+    """(A1, B1) plus a damping that acts only beyond |nu_0| = 0.6 (where small commands never
+    take the state): a reference learned at small commands extrapolates wrongly out there."""
+    rng = np.random.default_rng(seed)
+    nu = np.zeros((a.shape[0] + 1, 3))
+    for k in range(a.shape[0]):
+        A, B = (A2, B2) if k_switch is not None and k >= k_switch else (A1, B1)
+        x = nu[k]
+        extra = np.array([-0.5 * np.sign(x[0]) * max(0.0, abs(x[0]) - 0.6), 0.0, 0.0])
+        nu[k + 1] = A @ x + B @ a[k] + extra + 0.005 * rng.normal(size=3)
+    return nu
+
+
+def test_the_leverage_gate_holds_the_sums_where_the_reference_extrapolates():
+    """The reference is learned at small commands. A burst of full commands takes the state
+    where the plant is not what the reference extrapolates: without the gate that alarms
+    (no change happened), with the default gate it does not. A real change at small commands
+    is seen at the same update either way."""
+    rng = np.random.default_rng(90)
+    a_train = rng.uniform(-0.3, 0.3, size=(3000, 2))
+    train = _soft_plant(a_train, seed=91)
+    a = rng.uniform(-0.3, 0.3, size=(600, 2))
+    a[300:340] = (1.0, 1.0)                       # 4 s at full ahead: far outside the reference
+    nu = _soft_plant(a, seed=92)
+    assert np.abs(nu[300:340, 0]).max() > 0.7 > 2 * np.abs(train[:, 0]).max()
+    a_chg = rng.uniform(-0.3, 0.3, size=(600, 2))
+    nu_chg = _soft_plant(a_chg, seed=93, k_switch=300)
+    # (no world-fixed push in this plant: its estimate off, so that it does not absorb the error)
+    base = DetectorParams(residual_features="linear", residual_lags=1, residual_h=3.0, tests=("residual",),
+                          residual_signatures=False, push_window_s=0.0)
+    found = {}
+    for gate in (math.inf, DetectorParams().leverage_gate):
+        det = ResidualChangeDetector(dataclasses.replace(base, leverage_gate=gate))
+        det.prime([(train, a_train)])
+        burst = run(copy.deepcopy(det), nu, a)
+        change = run(copy.deepcopy(det), nu_chg, a_chg)
+        found[gate] = (burst, change[:1])
+    assert found[math.inf][0] and 300 <= found[math.inf][0][0] < 345, found
+    assert found[5.0][0] == [], found
+    assert found[5.0][1] == found[math.inf][1] and found[5.0][1][0] >= 300, found
+    with pytest.raises(DetectorInputError, match="detector.leverage_gate"):
+        DetectorParams(leverage_gate=0.0)

@@ -25,14 +25,14 @@ I_OFF = 32
 I_CFG_SIZE = 32
 _FIELDS = ("sx", "su", "ubuf", "gz", "gx", "ge", "szz", "sxz", "chol", "theta", "xhat",
            "zw", "xw", "ew", "esum", "cus", "out", "elag", "eprev", "xlast", "stepsq", "bias",
-           "sig", "sd")
+           "sig", "sd", "lvt")
 # cfg (the float settings): ridge lambda, observer gain, CUSUM drift, CUSUM h, forgetting,
 # outlier sigma, outlier step (in RMS reference steps), then the n channel weights of the
 # decision from F_W, and after them (offsets from F_W + n) 1 / length of the world-fixed push
 # estimate's window in samples (0: off), the sample period (s), the number of fault signatures
-# (0 or N_SIGNATURES = 3) and their weights
+# (0 or N_SIGNATURES = 3), the leverage gate (inf: off) and the signatures' weights
 F_LAM, F_GAIN, F_DRIFT, F_H, F_FORGET, F_OUT_SIGMA, F_OUT_STEP, F_W = range(8)
-G_PUSH, G_DT, G_MS, G_SIG_W = range(4)
+G_PUSH, G_DT, G_MS, G_LEV, G_SIG_W = range(5)
 # cus: the upper sums of the n state channels and the signatures, then the lower ones
 # out: 0 statistic (max weighted CUSUM), 1 alarm, 2 status (1 warm, 0 not, -2 non-finite input,
 #      -1 not positive definite), 3.. 3+n standardised innovations
@@ -56,7 +56,7 @@ def residual_layout(n: int, m: int, q: int, lags: int, delay: int, gap: int, dz:
         "ge": (gap, n), "szz": (dz, dz), "sxz": (n, dz), "chol": (dz, dz), "theta": (n, dz),
         "xhat": (n,), "zw": (dz,), "xw": (n,), "ew": (n,), "esum": (n,), "cus": (2 * (n + ms),),
         "out": (3 + n,), "elag": (n,), "eprev": (n,), "xlast": (n,), "stepsq": (n,),
-        "bias": (n,), "sig": (max(ms, 1) * n,), "sd": (n,),
+        "bias": (n,), "sig": (max(ms, 1) * n,), "sd": (n,), "lvt": (dz,),
     }
     layout = {}
     off = 0
@@ -226,6 +226,7 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     ms = int(cfg[F_W + n + G_MS])  # fault signatures (0 or 3: port input, starboard input, inertia)
     sig = fs[ints[o + 22]:ints[o + 22] + max(ms, 1) * n]
     sdv = fs[ints[o + 23]:ints[o + 23] + n]
+    lvt = fs[ints[o + 24]:ints[o + 24] + dz]
     out[1] = 0.0
     if mode == 0:
         # an update that does not continue the previous one (skipped samples) starts a new
@@ -295,6 +296,20 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
             _add_step(stepsq, xw, ints)
         out[2] = 0.0
         return
+    # the leverage of this pair's regressor on the reference, h = z^T (Szz + lam I)^-1 z with
+    # L L^T = Szz + lam I, in units of the reference samples' mean leverage dz / N
+    gate = cfg[F_W + n + G_LEV]
+    lev = 0.0
+    if mode == 0 and gate < math.inf:
+        acc = 0.0
+        for i in range(dz):
+            v = zw[i]
+            for j in range(i):
+                v -= chol[i, j] * lvt[j]
+            v /= chol[i, i]
+            lvt[i] = v
+            acc += v * v
+        lev = acc * float(ints[K_REF]) / float(dz)
     # 4. low-gain observer on the reference model
     if ints[K_OBS] == 0:
         _restart_observer(xhat, bias, sig, x_k, sx, ints)
@@ -399,6 +414,11 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
                 out[3 + i] = math.nan
             return
     _add_step(stepsq, xw, ints)
+    if lev > gate:
+        # the reference model extrapolates here (a state or input it has hardly seen): this
+        # sample is no evidence either way, the sums hold and the statistic stays
+        out[2] = 1.0
+        return
     stat = 0.0
     hh = n + ms  # channels: the state's, then the signatures'
     for i in range(hh):

@@ -218,6 +218,32 @@ class DetectorParams:
     sample_dt_s : float
         Period between updates, s (set by :func:`~c3d_asv.detection.calibrate` from the
         streams' ``dt``); turns the yaw rate into the heading change of one step.
+    leverage_gate : float
+        Residual test (beyond the paper): a transition whose regressor :math:`z_k` has a
+        leverage on the reference above ``leverage_gate`` times the reference samples' mean,
+        :math:`z_k^T (S_{zz} + \lambda I)^{-1} z_k \, N / D > ` ``leverage_gate`` (:math:`S_{zz}`
+        the reference's Gram matrix of N pairs, D features; the Cholesky factor of the refit),
+        adds nothing to the CUSUMs: the reference model extrapolates there, and its error is
+        no evidence of a change (``math.inf``: every sample counts). Holding station, a
+        re-approach that spins the hull at the yaw-rate limit with a thruster at full astern
+        (rare in the random walk the reference learned from) drove the statistic to the
+        threshold. The cost: a change that takes the vessel where the reference has no data
+        is not seen by this test while it stays there (the tracking-error test still watches).
+        Measured with 5 against ``inf`` (seeds 0-9): the thirteen held-out files drew 3 false
+        alarms against 13 (``long_transit`` 7 -> 0, ``heavy_forward_load`` 4 -> 2,
+        ``cross_current_motor`` 2 -> 1), C3D 13.81 -> 13.76 m summed, the delays the same but
+        ``far_goal_waves`` (6.2 -> 7.9 s); the study the same within the noise (C3D 5.87 ->
+        5.90 m summed, delays 2.07 / 1.90 / 0.73 -> 2.05 / 1.91 / 0.75 s, ``real_motor`` 16.0
+        s with 1 missed -> 13.7 s with 2 missed, no false alarm either way); ``c3d bench
+        detection`` the same delays, 10.2 -> 11.0 us per update, and while holding station the
+        motor loss seen in 11 of 20 runs (7 of 20); C3D on the tuning problems (seeds
+        1000-1031, nominal / changed / launch-changed, summed objective m + rad over the
+        paper's window / last 60 s) 4.443 / 4.183 -> 4.463 / 4.234, no false alarm either way,
+        the 32 changes seen 1.0 s after them (median) either way. Regression diagnostics flag
+        a leverage above 2-3 times the mean; 5 flags only clear extrapolation. Compared on the
+        study's tests with ``lag_history = 0.4`` (whose calmer loop has lower thresholds): its
+        false alarm in ``nominal`` went away with 5 and with 2, where ``motor``'s delay rose
+        from 2.3 to 8.3 s; with 10 nothing changed.
     lift : callable or None
         Optional Koopman lifting :math:`g(\\nu)`, mapping a ``(n_state,)`` array to a
         ``(n_lift,)`` array; the window and residual regressions then run on the lifted
@@ -266,6 +292,7 @@ class DetectorParams:
     push_window_s: float = 10.0
     residual_signatures: bool = True
     sample_dt_s: float = 0.1
+    leverage_gate: float = 5.0
     lift: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
     input_map: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
 
@@ -339,6 +366,7 @@ class DetectorParams:
             raise DetectorInputError(
                 f"detector.residual_signatures: must be true or false, got {self.residual_signatures!r}")
         _num("sample_dt_s", self.sample_dt_s, 0.0, strict=True, hi=60.0)
+        _num("leverage_gate", self.leverage_gate, 0.0, strict=True, hi=math.inf)
 
     @classmethod
     def paper(cls) -> "DetectorParams":

@@ -166,7 +166,7 @@ class ResidualChangeDetector(PackedStateCopy):
         # in the order of rk.F_LAM .. rk.F_W (the weights) and then rk.G_PUSH .. rk.G_SIG_W
         self._cfg = np.array([p.residual_lam, p.observer_gain, p.residual_drift, p.residual_h,
                               p.forgetting, OUTLIER_SIGMA, OUTLIER_STEP, *weights[:n],
-                              self._push_rate(n), p.sample_dt_s, float(ms), *weights[n:]],
+                              self._push_rate(n), p.sample_dt_s, float(ms), p.leverage_gate, *weights[n:]],
                              dtype=np.float64)
         assert self._cfg.shape[0] == rk.F_W + n + rk.G_SIG_W + ms
         if p.state_scale is not None and len(p.state_scale) != n:
