@@ -38,6 +38,13 @@ ridge regression; test whether recent data still follow it) but
    change sign moves a channel's innovation up and down; its projection on that motor's
    part keeps one sign.
 
+Extrapolation (``leverage_gate``, beyond the paper). A transition whose regressor :math:`z_k`
+lies far from every reference pair, :math:`z_k^T (S_{zz} + \lambda I)^{-1} z_k` above
+``leverage_gate`` times the reference pairs' mean ``D / N``, adds nothing to the CUSUMs (they
+hold): the reference model extrapolates there, and a large innovation says more about the
+model than about the vessel. The leverage costs one forward substitution with the Cholesky
+factor of the last refit.
+
 Broken streams and outliers (sensor faults). The observer and the delay line assume that
 each update continues the previous one. An update whose ``nu_k`` is not the previous
 update's ``nu_next`` (the caller skipped samples, e.g. during a sensor dropout) starts a new
