@@ -57,6 +57,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from c3d_asv.control.supervisor import delay_periods
 from c3d_asv.excitation import RandomWalk
 from c3d_asv.experiments.scenario import load_scenario
 from c3d_asv.koopman import DeepKoopman, DKRParams, DMDc, EDMDc, EDMDcParams, collect, prediction_rmse
@@ -161,7 +162,7 @@ def _run(*, quick: bool) -> dict:
     test = _record("nominal", seconds=120.0 if quick else 300.0, seed=1001)
     nominal = load_scenario("nominal")
     vessel = nominal.params
-    delay = int(round(vessel.input_delay_s / nominal.make_plant(changes=False, faults=False).control_dt))
+    delay = delay_periods(vessel=vessel, control_dt=nominal.make_plant(changes=False, faults=False).control_dt)
     names = ("dkr", "dmdc", "edmdc", "dkr_linear", "dmdc_affine", "edmdc_affine", "dkr_monotone", "dkr_delay",
              "dkr_monotone_delay", "dkr_monotone_delay_nolift", "dmdc_affine_delay", "edmdc_affine_delay")
     ham_params = DKRParams(input_map="monotone", input_delay_steps=delay)

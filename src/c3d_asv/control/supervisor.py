@@ -99,6 +99,7 @@ __all__ = [
     "EXCITING",
     "RETRAINING",
     "NominalTraining",
+    "delay_periods",
     "SupervisorParams",
     "C3DSupervisor",
     "nominal_data",
@@ -230,11 +231,23 @@ class NominalTraining:
             return self.dkr, rw
         delay = 0
         if self.delay_from_vessel and vessel is not None:
-            dt = float(control_dt)
-            delay = int(round(float(getattr(vessel, "input_delay_s", 0.0) or 0.0) / dt))
             lag = float(getattr(vessel, "thrust_lag_s", 0.0) or 0.0)
-            delay += math.ceil(self.lag_history * lag / dt - 1e-9)
+            delay = delay_periods(vessel=vessel, control_dt=control_dt) \
+                + math.ceil(self.lag_history * lag / float(control_dt) - 1e-9)
         return DKRParams(input_map=self.input_map, input_delay_steps=delay), rw
+
+
+def delay_periods(*, vessel, control_dt: float) -> int:
+    """The vessel's transport delay ``input_delay_s`` in whole control periods (rounded; 0 for a
+    vessel that states none).
+
+    Examples
+    --------
+    >>> from c3d_asv.vessel import wamv16
+    >>> delay_periods(vessel=wamv16(), control_dt=0.1)   # 0.4 s
+    4
+    """
+    return int(round(float(getattr(vessel, "input_delay_s", 0.0) or 0.0) / float(control_dt)))
 
 
 def default_cache_dir() -> Path:
@@ -482,10 +495,8 @@ def delay_candidates(calibration: DetectorCalibration, *, vessel=None, control_d
     >>> delay_candidates(DetectorCalibration(), vessel=wamv16(), control_dt=0.05)
     range(0, 13)
     """
-    dt = float(control_dt)
-    span = math.ceil(float(calibration.max_delay_s) / dt - 1e-9)
-    own = float(getattr(vessel, "input_delay_s", 0.0) or 0.0)
-    return range(0, max(span, int(round(own / dt)) + 2) + 1)
+    span = math.ceil(float(calibration.max_delay_s) / float(control_dt) - 1e-9)
+    return range(0, max(span, delay_periods(vessel=vessel, control_dt=control_dt) + 2) + 1)
 
 
 def _detector_fields(params) -> dict[str, Any]:
