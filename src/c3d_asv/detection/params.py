@@ -221,7 +221,7 @@ class DetectorParams:
     leverage_gate : float
         Residual test (beyond the paper): a transition whose regressor :math:`z_k` has a
         leverage on the reference above ``leverage_gate`` times the reference samples' mean,
-        :math:`z_k^T (S_{zz} + \lambda I)^{-1} z_k \, N / D > ` ``leverage_gate`` (:math:`S_{zz}`
+        :math:`z_k^T (S_{zz} + \\lambda I)^{-1} z_k \\, N / D > ` ``leverage_gate`` (:math:`S_{zz}`
         the reference's Gram matrix of N pairs, D features; the Cholesky factor of the refit),
         adds nothing to the CUSUMs: the reference model extrapolates there, and its error is
         no evidence of a change (``math.inf``: every sample counts). Holding station, a

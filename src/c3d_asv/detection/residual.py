@@ -39,7 +39,7 @@ ridge regression; test whether recent data still follow it) but
    part keeps one sign.
 
 Extrapolation (``leverage_gate``, beyond the paper). A transition whose regressor :math:`z_k`
-lies far from every reference pair, :math:`z_k^T (S_{zz} + \lambda I)^{-1} z_k` above
+lies far from every reference pair, :math:`z_k^T (S_{zz} + \\lambda I)^{-1} z_k` above
 ``leverage_gate`` times the reference pairs' mean ``D / N``, adds nothing to the CUSUMs (they
 hold): the reference model extrapolates there, and a large innovation says more about the
 model than about the vessel. The leverage costs one forward substitution with the Cholesky
