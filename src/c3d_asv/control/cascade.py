@@ -183,6 +183,7 @@ class CascadeController:
         self._hooked = any(getattr(type(self), name) is not getattr(CascadeController, name)
                            for name in ("_before_step", "_to_command", "_after_command"))
         self._delay_of: tuple[object, int] = (None, 0)  # (model, its input_delay_steps)
+        self._ref = np.zeros(2)  # this period's (u_ref, r_ref), read by the inner loop only
         self.reset(goal=self.goal)
         self.events = []
 
@@ -202,7 +203,7 @@ class CascadeController:
         self._nu_f_t = 0.0
         self._tracking_error = 0.0
         k = int(getattr(self.inner.model, "input_delay_steps", 0) or 0)
-        self._history = np.zeros((k, 2))  # the last k commands sent, oldest first
+        self._new_history(k)
         self._last_command = [0.0, 0.0]
         self._status = {"u_ref": 0.0, "r_ref": 0.0, "u_err": 0.0, "r_err": 0.0,
                         "tracking_error": 0.0, "mode": "idle", "d_g": float("nan")}
@@ -221,26 +222,33 @@ class CascadeController:
         if self._failsafe:
             self.resume_if_failsafe(t)
         nu = np.asarray(obs.nu, dtype=float)
-        eta = self.pose_filter.update(t=t, eta=obs.eta, nu=nu, pose_stamp=float(obs.pose_stamp))
+        listed = nu.tolist()
+        eta = self.pose_filter.update(t=t, eta=obs.eta, nu=listed, pose_stamp=float(obs.pose_stamp))
         if self._hooked:
             self._before_step(obs)
-        u_ref, r_ref = self.outer.reference(eta=eta, nu=nu.tolist(), goal=self.goal, t=t)
+        u_ref, r_ref = self.outer.reference(eta=eta, nu=listed, goal=self.goal, t=t)
         if not (math.isfinite(u_ref) and math.isfinite(r_ref)):
             return self._safe(obs, "non-finite reference (measurement out of range)")
-        inner_out = self.inner.step(nu=self._smoothed(t, nu), nu_ref=np.array([u_ref, r_ref]), past=self._past())
+        ref = self._ref
+        ref[0] = u_ref
+        ref[1] = r_ref
+        inner_out = self.inner.step(nu=self._smoothed(t, nu), nu_ref=ref, past=self._past())
         out = self._to_command(inner_out) if self._hooked else inner_out
         a0, a1 = out.tolist() if isinstance(out, np.ndarray) else (float(v) for v in out)
-        if not (math.isfinite(a0) and math.isfinite(a1)):  # the inner loop changed nothing
-            return self._safe(obs, "non-finite lifted state")
-        a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
-        self._note(a)
+        if not (-1.0 <= a0 <= 1.0 and -1.0 <= a1 <= 1.0):  # (NaN too)
+            if not (math.isfinite(a0) and math.isfinite(a1)):  # the inner loop changed nothing
+                return self._safe(obs, "non-finite lifted state")
+            a0, a1 = min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
+        a = np.array([a0, a1])
+        self._note(a0, a1)
         if self._hooked:
             self._after_command(nu=nu, inner_output=inner_out, command=a)
-        u_err = float(nu[0]) - u_ref
-        r_err = float(nu[2]) - r_ref
+        u_err = listed[0] - u_ref
+        r_err = listed[2] - r_ref
         self._tracking_error = math.hypot(u_err, r_err)
         # the status dict is made when asked for (status()), not every period
-        self._status = (u_ref, r_ref, u_err, r_err, self._tracking_error, self.outer.mode, self.outer.last)
+        self._status = (u_ref, r_ref, u_err, r_err, self._tracking_error, self.outer.mode,
+                        self.outer.goal_distance)
         return a
 
     def note_command(self, a, *, replace_last: bool = False) -> None:
@@ -250,16 +258,26 @@ class CascadeController:
         supervisor's excitation) records it here, with ``replace_last`` if it overrides the
         command the cascade just returned.
         """
-        self._note(np.asarray(a, dtype=float).reshape(2), replace_last=replace_last)
+        a0, a1 = np.asarray(a, dtype=float).reshape(2).tolist()
+        self._note(a0, a1, replace_last=replace_last)
 
-    def _note(self, a: np.ndarray, *, replace_last: bool = False) -> None:
-        """:meth:`note_command` for a (2,) float array."""
-        self._last_command = a.tolist()
-        if self._history.shape[0] == 0:
+    def _note(self, a0: float, a1: float, *, replace_last: bool = False) -> None:
+        """:meth:`note_command` for two floats.
+
+        The history is a ring of ``k`` commands stored twice, ``ring[j]`` and ``ring[j + k]``:
+        the last ``k`` in time order are then the rows ``head .. head + k - 1`` (a view, no
+        copy), and a new command overwrites the oldest one's two rows.
+        """
+        self._last_command = [a0, a1]
+        k = self._k
+        if k == 0:
             return
+        ring = self._ring
+        j = (self._head - 1) % k if replace_last else self._head
+        ring[j, 0] = ring[j + k, 0] = a0
+        ring[j, 1] = ring[j + k, 1] = a1
         if not replace_last:
-            self._history[:-1] = self._history[1:]
-        self._history[-1] = a
+            self._head = (j + 1) % k
 
     def lift(self, nu: np.ndarray) -> np.ndarray:
         """The lifted state the inner loop uses for ``nu`` (with the command history if the
@@ -281,17 +299,23 @@ class CascadeController:
             self._delay_of = (model, k)
         if k == 0:
             return None
-        if self._history.shape[0] != k:
+        if self._k != k:
             self._resize_history(k)
-        return self._history
+        h = self._head
+        return self._ring[h:h + k]
+
+    def _new_history(self, k: int, last: np.ndarray | None = None) -> None:
+        """A history of ``k`` commands: zeros, the newest ones ``last`` (oldest first) at its end."""
+        h = np.zeros((k, 2))
+        if last is not None and last.shape[0] and k:
+            m = min(k, last.shape[0])
+            h[k - m:] = last[last.shape[0] - m:]
+        self._k, self._head = k, 0
+        self._ring = np.concatenate([h, h])
 
     def _resize_history(self, k: int) -> None:
-        old = self._history
-        new = np.zeros((k, 2))
-        m = min(k, old.shape[0])
-        if m:
-            new[k - m:] = old[old.shape[0] - m:]
-        self._history = new
+        old = self._ring[self._head:self._head + self._k]
+        self._new_history(k, old)
 
     def _smoothed(self, t: float, nu: np.ndarray) -> np.ndarray:
         """The velocity the inner loop uses (``CascadeParams.velocity_lowpass_s``)."""
@@ -337,9 +361,9 @@ class CascadeController:
         s = self._status
         if isinstance(s, dict):
             return dict(s)
-        u_ref, r_ref, u_err, r_err, tracking, mode, last = s
+        u_ref, r_ref, u_err, r_err, tracking, mode, d_g = s
         return {"u_ref": u_ref, "r_ref": r_ref, "u_err": u_err, "r_err": r_err, "tracking_error": tracking,
-                "mode": mode, "d_g": float(last.get("d_g", float("nan")))}
+                "mode": mode, "d_g": float(d_g)}
 
     # -- model management -----------------------------------------------------------------
     def set_model(self, model: LiftedLinearModel, *, t: float | None = None, version: str | None = None) -> bool:

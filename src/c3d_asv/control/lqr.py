@@ -88,6 +88,7 @@ __all__ = [
 
 #: The projection :math:`C_i` selecting surge speed and yaw rate from :math:`\nu = (u, v, r)`.
 C_I = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+_NO_PAST = np.zeros((0, 2))  # the command history of a model that carries none (never written)
 
 
 @runtime_checkable
@@ -481,15 +482,18 @@ class KoopmanLQR:
             self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.zeros(r), np.zeros(9), np.zeros(2),
                          compiled[1], np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit,
                          *compiled[2:6])
-            if compiled[6] is not None:
-                if self._fused is None:
-                    from c3d_asv.control._fused import lift_lqr_step
-                    self._fused = lift_lqr_step
-                self._fused(np.zeros(3), np.zeros((compiled[6][-1], 2)), *compiled[6], Ki, Kz, compiled[0],
-                            Kw is not None, CiC, np.zeros(9), np.zeros(2), compiled[1],
-                            np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit, compiled[2])
+        fused = None  # (delay, the constants of lift_lqr_step) for a model lifted in the same call
+        if compiled is not None and compiled[6] is not None:
+            if self._fused is None:
+                from c3d_asv.control._fused import lift_lqr_step
+                self._fused = lift_lqr_step
+            lifting = compiled[6]
+            fused = (lifting[-1], (*lifting, Ki, Kz, compiled[0], Kw is not None, CiC, compiled[1], self._mode,
+                                   self._project_after, self._limit, compiled[2]))
+            self._fused(np.zeros(3), np.zeros((fused[0], 2)), np.zeros(9), np.zeros(2), np.zeros(2, dtype=np.int64),
+                        *fused[1])
         # one assignment: a concurrent reader sees either the old or the new bundle
-        self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse, Kw, compiled)
+        self._bundle = (model, K, P, Ki, Kz, CiC, bounds, inverse, Kw, fused, compiled)
 
     @staticmethod
     def _kernel_args(model, bounds, inverse, Kw):
@@ -586,16 +590,17 @@ class KoopmanLQR:
             saturated virtual input for a model with an input map); NaN if the lifted state
             is not finite, and then the loop's state (integrator, previous input) is unchanged.
         """
-        model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse, Kw, compiled = self._bundle
-        if z is None and compiled is not None and compiled[6] is not None and self._bumpless is None:
-            lifting = compiled[6]
+        bundle = self._bundle
+        fused = bundle[9]
+        if z is None and fused is not None and self._bumpless is None:
             nu = np.asarray(nu, dtype=float)
-            past = np.zeros((0, 2)) if past is None else np.asarray(past, dtype=float)
-            if nu.shape == (3,) and past.shape == (lifting[-1], 2):
-                out = self._fused(nu, past, *lifting, Ki, Kz, compiled[0], Kw is not None, CiC, self._s,
-                                  np.asarray(nu_ref, dtype=float), compiled[1], self._sat_steps,
-                                  self._mode, self._project_after, self._limit, compiled[2])
-                return self._took(out)
+            past = _NO_PAST if past is None else np.asarray(past, dtype=float)
+            if nu.shape == (3,) and past.shape == (fused[0], 2):
+                out = self._fused(nu, past, self._s, np.asarray(nu_ref, dtype=float), self._sat_steps, *fused[1])
+                if out[8] == 1.0:  # (0: a non-finite lifted state, nothing changed; see lqr_step)
+                    self._s = out
+                return out[0:2]
+        model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse, Kw, _, compiled = bundle
         if z is None:
             z = model.lift(nu) if past is None else model.lift_with_history(nu, past)
         if self._bumpless is not None and np.all(np.isfinite(z)):

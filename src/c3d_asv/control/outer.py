@@ -952,12 +952,26 @@ class LyapunovOuterLoop:
         self._zz = 0.0
         self._drift = DriftHold(time_s=params.upwind_time_s, max_m=params.upwind_max_m)
         self._hold_offset = 0.0
-        self.last: dict[str, float | str] = {}
+        self._last: tuple = ()  # this period's values of ``last`` (the dict is made when asked for)
 
     @property
     def mode(self) -> str | None:
         """``"far"``, ``"near"``, or None before the first call."""
         return self._mode
+
+    @property
+    def goal_distance(self) -> float:
+        """:math:`d_g` of the last call, m (NaN before the first call and after a restart)."""
+        return self._last[2] if self._last else math.nan
+
+    @property
+    def last(self) -> dict[str, float | str | bool | None]:
+        """The last call's ``u_d``, ``r_d`` (before saturation, m/s, rad/s), ``d_g`` (m),
+        ``mode``, ``reverse``, ``detour`` and ``hold_offset_m`` (m); empty before the first
+        call and after a restart."""
+        if not self._last:
+            return {}
+        return dict(zip(("u_d", "r_d", "d_g", "mode", "reverse", "detour", "hold_offset_m"), self._last))
 
     def reset(self) -> None:
         """Forget the switching mode (the next call decides it from the distance) and the drift."""
@@ -972,7 +986,7 @@ class LyapunovOuterLoop:
         self._reverse = False
         self._detour = False
         self._zz = 0.0
-        self.last = {}
+        self._last = ()
 
     def _zigzag_offset(self, eta, goal) -> float:
         """Along-track offset of the goal line for the zig-zag manoeuvre, m (0: none)."""
@@ -1053,7 +1067,6 @@ class LyapunovOuterLoop:
             u_d, r_d, u_lo, u_hi = _far(eta, nu, aim, p, self._reverse, goal_distance=d)
         u_ref = _clip(u_d, u_lo, u_hi)
         r_ref = _clip(r_d, r_lo, r_hi)
-        self.last = {"u_d": u_d, "r_d": r_d, "d_g": d, "mode": self._mode, "reverse": self._reverse,
-                     "detour": self._detour, "hold_offset_m": self._hold_offset}
+        self._last = (u_d, r_d, d, self._mode, self._reverse, self._detour, self._hold_offset)
         return u_ref, r_ref
 
