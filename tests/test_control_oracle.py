@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from c3d_asv.control.oracle import OracleController, OracleModel, ThrustInverse, linearise_vessel
+from c3d_asv.control.oracle import OracleController, OracleModel, OracleParams, ThrustInverse, linearise_vessel
 from c3d_asv.control.outer import OuterLoopParams
-from c3d_asv.vessel import Environment, MotorEfficiency, SensorConfig, Simulator, WaveDrift, Wind, wamv16
+from c3d_asv.vessel import Environment, HullDrag, MotorEfficiency, SensorConfig, Simulator, WaveDrift, Wind, wamv16
 from c3d_asv.vessel.changes import Configuration
 
 QUIET = SensorConfig(position_std_m=0.0, heading_std_rad=0.0, velocity_std_mps=0.0, yaw_rate_std_radps=0.0)
@@ -83,6 +84,36 @@ def test_model_follows_a_motor_efficiency_change():
     # thrust states enter the velocity rows: starboard column scaled by 0.8, port unchanged
     np.testing.assert_allclose(weak.A[:3, 4], 0.8 * nominal.A[:3, 4], rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(weak.A[:3, 3], nominal.A[:3, 3], rtol=1e-12)
+
+
+def test_model_follows_a_hull_drag_change():
+    """Surge decouples at rest, so the surge entry of A is exp(-f (x_u + x_uu a) dt / m), with a
+    the linearisation amplitude of u: a factor f on the surge drag multiplies its log by f."""
+    base = wamv16()
+    amp = OracleParams().amplitude[0]
+    nominal = OracleModel(params=base, config=Configuration(), control_dt=0.1, input_delay_s=0.4)
+    drag = OracleModel(params=base, config=HullDrag(time_s=0.0, surge_factor=3.0, yaw_factor=1.5).apply(
+        Configuration()), control_dt=0.1, input_delay_s=0.4)
+    expected = math.exp(-3.0 * (base.x_u + base.x_uu * amp) * 0.1 / base.mass)
+    assert drag.A[0, 0] == pytest.approx(expected, rel=1e-9)
+    assert nominal.A[0, 0] == pytest.approx(math.exp(-(base.x_u + base.x_uu * amp) * 0.1 / base.mass), rel=1e-9)
+    assert drag.A[0, 0] < nominal.A[0, 0]             # surge speed decays faster
+    assert drag.A[2, 2] < nominal.A[2, 2]             # and so does the yaw rate
+    # the motors' lag and the delay line do not depend on the hull
+    np.testing.assert_allclose(drag.A[3:, 3:], nominal.A[3:, 3:], rtol=1e-12)
+
+
+def test_oracle_sees_a_hull_drag_change_of_the_plant():
+    sim = Simulator(changes=(HullDrag(time_s=1.0, surge_factor=3.0),))
+    ctl = OracleController(plant=sim)
+    obs = sim.reset(seed=3)
+    ctl.reset(goal=(10.0, 0.0, 0.0))
+    before = ctl.inner.model.A[0, 0]
+    for _ in range(30):
+        obs = sim.step(ctl.command(obs))
+    swaps = [e for e in ctl.events if e.kind == "model_swap"]
+    assert len(swaps) == 1 and swaps[0].t == pytest.approx(1.1)
+    assert math.log(ctl.inner.model.A[0, 0]) == pytest.approx(3.0 * math.log(before), rel=1e-9)
 
 
 def test_oracle_swaps_model_when_the_plant_changes():

@@ -26,6 +26,7 @@ BASE = {
     "changes": [
         {"kind": "motor_efficiency", "time_s": 2.0, "side": "starboard", "factor": 0.8},
         {"kind": "added_load", "time_s": 3.0, "mass_kg": 50.0, "x_m": 0.0, "y_m": -1.0},
+        {"kind": "hull_drag", "time_s": 4.0, "surge_factor": 2.0, "yaw_factor": 1.5},
     ],
     "faults": [{"kind": "dropout", "channel": "pose", "start_s": 5.0, "duration_s": 2.0}],
     "metrics": {"reach_radius_m": 2.0, "window_s": 60.0},
@@ -47,6 +48,8 @@ NUMERIC = [
     (("changes", 0, "time_s"), "time_s"),
     (("changes", 0, "factor"), "factor"),
     (("changes", 1, "mass_kg"), "mass_kg"),
+    (("changes", 2, "surge_factor"), "surge_factor"),
+    (("changes", 2, "yaw_factor"), "yaw_factor"),
     (("faults", 0, "duration_s"), "duration_s"),
     (("metrics", "window_s"), "window_s"),
 ]

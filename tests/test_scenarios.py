@@ -14,6 +14,7 @@ from c3d_asv.cli import main
 from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.scenario import builtin_names, load_scenario
 from c3d_asv.experiments.study import load_tests
+from c3d_asv.vessel import Configuration
 
 PAPER = {"nominal", "motor", "motor_rudder", "motor_rudder_load", "real_nominal", "real_motor",
          "real_motor_trim", "real_motor_trim_sandbag"}
@@ -80,6 +81,41 @@ def test_bad_files_give_one_line_naming_the_field(tmp_path, capsys, extra, field
     assert len(err.strip().splitlines()) == 1
     assert field in err
     assert "Traceback" not in err
+
+
+HULL_DRAG = "[[changes]]\nkind = \"hull_drag\"\ntime_s = 70.0\n"
+
+
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        ("surge_factor = -1.0\n", "changes.surge_factor: must be in (0.0, 10.0], got -1.0"),
+        ("surge_factor = 11\n", "changes.surge_factor: must be in (0.0, 10.0], got 11"),
+        ("yaw_factor = 0.0\n", "changes.yaw_factor: must be in (0.0, 10.0], got 0.0"),
+        ("", "changes.surge_factor: at least one of surge_factor, sway_factor, yaw_factor must differ from 1"),
+        ("surge_factor = 1.0\nsway_factor = 1.0\nyaw_factor = 1.0\n", "must differ from 1"),
+        ("side = \"port\"\nsurge_factor = 2.0\n", "changes.0.side: not a field of kind 'hull_drag'"),
+    ],
+)
+def test_bad_hull_drag_is_refused_in_one_line_naming_the_field_and_range(tmp_path, capsys, extra, expected):
+    f = tmp_path / "bad.toml"
+    f.write_text(GOOD + HULL_DRAG + extra)
+    code = main(["scenarios", "validate", str(f)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1
+    assert expected in err
+    assert "Traceback" not in err
+
+
+def test_hull_drag_file_loads_with_the_other_factors_at_one(tmp_path):
+    from c3d_asv.vessel import HullDrag
+
+    f = tmp_path / "s.toml"
+    f.write_text(GOOD + HULL_DRAG + "surge_factor = 3.0\nyaw_factor = 1.5\n")
+    (change,) = load_scenario(f).changes
+    assert change == HullDrag(time_s=70.0, surge_factor=3.0, sway_factor=1.0, yaw_factor=1.5)
+    assert change.apply(change.apply(Configuration())).drag_factor == (9.0, 1.0, 2.25)
 
 
 def test_thrust_table_gives_another_motor_the_same_curve_shape(tmp_path):

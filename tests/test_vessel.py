@@ -13,6 +13,7 @@ from c3d_asv.errors import CommandError, ScenarioError
 from c3d_asv.vessel import (
     AddedLoad,
     EngineTrim,
+    HullDrag,
     MotorEfficiency,
     SensorConfig,
     Simulator,
@@ -66,6 +67,51 @@ def test_yaw_rate_step_has_time_constant_iz_over_nr():
     r_at_tau = np.interp(tau, t, r)
     assert r_at_tau / r_ss == pytest.approx(1 - math.exp(-1), abs=0.005)
     assert np.max(np.abs(traj[:, 4])) < 1e-6  # no surge from a pure couple
+
+
+@pytest.mark.parametrize("factor", [3.0, 0.5])
+def test_hull_drag_scales_the_surge_drag_balance(factor):
+    """Constant thrust from rest: the steady surge speed solves T = f (x_u u + x_uu u|u|)."""
+    p = wamv16()
+    total = 2 * float(p.curve.thrust(1.0))
+    nominal = run(Simulator(sensors=QUIET), (1.0, 1.0), 80.0)
+    sim = Simulator(sensors=QUIET, changes=[HullDrag(time_s=0.0, surge_factor=factor)])
+    traj = run(sim, (1.0, 1.0), 80.0)
+    # f x_uu u^2 + f x_u u - T = 0, the positive root
+    u_expected = (-p.x_u + math.sqrt(p.x_u**2 + 4.0 * p.x_uu * total / factor)) / (2.0 * p.x_uu)
+    assert traj[-1, 4] == pytest.approx(u_expected, rel=1e-5)
+    assert abs(traj[-1, 4] - nominal[-1, 4]) > 0.1 * nominal[-1, 4]
+    assert abs(traj[-1, 5]) < 1e-9 and abs(traj[-1, 6]) < 1e-9
+    assert sim.params.x_u == pytest.approx(factor * p.x_u) and sim.params.x_uu == pytest.approx(factor * p.x_uu)
+
+
+def test_hull_drag_in_yaw_scales_the_steady_yaw_rate_and_factors_compose():
+    p = replace(wamv16(), xg=0.0, yg=0.0, thrust_lag_s=0.0, input_delay_s=0.0)
+    changes = [HullDrag(time_s=0.0, yaw_factor=1.5), HullDrag(time_s=0.0, yaw_factor=2.0, sway_factor=0.5)]
+    sim = Simulator(params=p, sensors=QUIET, control_dt=0.01, changes=changes)
+    t_port = float(p.curve.thrust(0.5))
+    cmd_stbd = brentq(lambda c: float(p.curve.thrust(c)) + t_port, -1.0, 0.0)
+    traj = run(sim, (0.5, cmd_stbd), 20.0)
+    assert sim.configuration.drag_factor == (1.0, 0.5, 3.0)
+    moment = -2 * p.engine_y * t_port
+    assert traj[-1, 6] == pytest.approx(moment / (3.0 * p.n_r), rel=1e-3)  # n_rr = 0: linear yaw damping
+
+
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"surge_factor": 0.0}, r"changes.surge_factor: must be in \(0.0, 10.0\]"),
+        ({"yaw_factor": 10.5}, r"changes.yaw_factor: must be in \(0.0, 10.0\]"),
+        ({"sway_factor": math.nan}, "changes.sway_factor: must be a finite number"),
+        ({"surge_factor": True}, "changes.surge_factor: must be a finite number"),
+        ({}, "changes.surge_factor: at least one of surge_factor, sway_factor, yaw_factor must differ from 1"),
+        ({"surge_factor": 1.0, "sway_factor": 1.0, "yaw_factor": 1.0}, "must differ from 1"),
+    ],
+)
+def test_hull_drag_rejects_bad_factors(values, message):
+    with pytest.raises(ScenarioError, match=message):
+        HullDrag(time_s=1.0, **values)
+    HullDrag(time_s=1.0, surge_factor=10.0, sway_factor=1e-3)  # both ends of (0, 10] that are in
 
 
 def test_thrust_starts_exactly_after_the_input_delay():
@@ -130,6 +176,7 @@ def test_controllers_see_measurements_not_truth():
         (ThrusterAngle(time_s=3.0, side="starboard", angle_deg=18.0), "turns_starboard"),
         (EngineTrim(time_s=3.0, side="starboard", trim_deg=30.0), "turns_starboard_slower"),
         (AddedLoad(time_s=3.0, mass_kg=100.0, x_m=0.0, y_m=0.0), "slower"),
+        (HullDrag(time_s=3.0, surge_factor=2.0), "slower"),
     ],
 )
 def test_timed_change_alters_response_at_its_time(change, check):

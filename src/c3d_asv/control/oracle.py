@@ -133,7 +133,7 @@ def linearise_vessel(
     params : VesselParams
         Base (nominal) vessel parameters; ``config`` holds the changes.
     config : Configuration
-        Current hardware configuration (efficiency, angles, trim, loads).
+        Current hardware configuration (efficiency, angles, trim, loads, hull drag).
     control_dt : float
         Control period, s.
     input_delay_s : float

@@ -26,7 +26,7 @@ Example file::
     heading_deg = 60.0
     [[changes]]
     kind = "motor_efficiency"    # motor_efficiency | thruster_angle | added_load | engine_trim
-    time_s = 2.0
+    time_s = 2.0                 # | hull_drag (with surge_factor, sway_factor, yaw_factor)
     side = "starboard"
     factor = 0.8
     [supervisor]
@@ -154,6 +154,10 @@ class _Change(_Strict):
     mass_kg: float | None = Field(None, ge=0.0, le=1e5, allow_inf_nan=False)
     x_m: float | None = Field(None, ge=-50.0, le=50.0, allow_inf_nan=False)
     y_m: float | None = Field(None, ge=-50.0, le=50.0, allow_inf_nan=False)
+    # ranges checked by HullDrag: one message with the range, open at 0 ((0, 10])
+    surge_factor: float | None = Field(None, allow_inf_nan=False)
+    sway_factor: float | None = Field(None, allow_inf_nan=False)
+    yaw_factor: float | None = Field(None, allow_inf_nan=False)
 
 
 _CHANGE_FIELDS = {
@@ -161,6 +165,7 @@ _CHANGE_FIELDS = {
     "thruster_angle": (("side", "angle_deg"), ()),
     "engine_trim": (("side", "trim_deg"), ()),
     "added_load": (("mass_kg",), ("x_m", "y_m")),
+    "hull_drag": ((), ("surge_factor", "sway_factor", "yaw_factor")),
 }
 
 

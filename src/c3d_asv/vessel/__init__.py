@@ -6,6 +6,7 @@ from c3d_asv.vessel.changes import (
     AddedLoad,
     Configuration,
     EngineTrim,
+    HullDrag,
     MotorEfficiency,
     ThrusterAngle,
     TimedChange,
@@ -18,7 +19,7 @@ from c3d_asv.vessel.simulator import AppliedChange, BatchSimulator, Plant, Simul
 
 __all__ = [
     "AddedLoad", "AppliedChange", "BatchSimulator", "CHANGE_KINDS", "Configuration", "Current",
-    "EngineTrim", "Environment", "GLFCurve", "MotorEfficiency", "Observation", "PRESETS", "Plant",
-    "SensorConfig", "SensorFault", "Simulator", "ThrustCurve", "ThrusterAngle", "TimedChange",
-    "Truth", "VesselParams", "WaveDrift", "Wind", "wamv16", "wrap_angle",
+    "EngineTrim", "Environment", "GLFCurve", "HullDrag", "MotorEfficiency", "Observation", "PRESETS",
+    "Plant", "SensorConfig", "SensorFault", "Simulator", "ThrustCurve", "ThrusterAngle",
+    "TimedChange", "Truth", "VesselParams", "WaveDrift", "Wind", "wamv16", "wrap_angle",
 ]

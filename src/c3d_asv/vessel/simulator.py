@@ -234,8 +234,9 @@ class Simulator(Plant):
 
     @property
     def params(self) -> VesselParams:
-        """Effective rigid-body parameters now (added loads folded in)."""
-        return self._config.rigid_body(self.base_params)
+        """Effective parameters now: added loads folded into mass, CoG and inertia, hull-drag
+        factors into the damping (:meth:`Configuration.effective`)."""
+        return self._config.effective(self.base_params)
 
     @property
     def thrust(self) -> np.ndarray:
