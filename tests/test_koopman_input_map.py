@@ -308,6 +308,39 @@ def test_compiled_lqr_step_gives_the_same_floats_as_the_numpy_path(ham_models, d
             assert saturated > 10  # the anti-windup branches were exercised
 
 
+@pytest.mark.parametrize("anti_windup", ["none", "projected"])
+def test_the_fused_lift_and_step_gives_the_same_floats_as_lifting_then_the_numpy_step(ham_models, delayed,
+                                                                                     anti_windup):
+    """The one-call lifting and LQR step (control/_fused.py, its constants packed per model)
+    against the model's own lifting followed by the numpy step, bit for bit, with and without
+    a command history, through saturation."""
+    rng = np.random.default_rng(4)
+    fused_models = 0
+    for model in (ham_models[0].to_fast(), ham_models[1].to_fast(), delayed[3].to_fast()):
+        k = int(getattr(model, "input_delay_steps", 0) or 0)
+        params = KoopmanLQRParams(anti_windup=anti_windup, projection_after_steps=2)
+        fast = KoopmanLQR(model=model, params=params)
+        ref = KoopmanLQR(model=model, params=params)
+        ref._kernel = None
+        ref.set_model(model)  # the numpy path
+        fused_models += fast._bundle[9] is not None
+        past = np.zeros((k, 2))
+        saturated = 0
+        for _ in range(100):
+            nu = rng.normal(0.0, [1.0, 0.3, 0.4])
+            nu_ref = rng.normal(0.0, 1.0, 2)
+            a_fast = fast.step(nu=nu, nu_ref=nu_ref, past=past if k else None)
+            z = model.lift_with_history(nu, past) if k else model.lift(nu)
+            a_ref = ref.step(nu=nu, nu_ref=nu_ref, z=z)
+            assert a_fast.tolist() == a_ref.tolist()
+            assert fast.integrator.tolist() == ref.integrator.tolist()
+            saturated += bool(np.any(np.abs(a_fast) >= 1.0 - 1e-12))
+            if k:
+                past = np.vstack([past[1:], a_fast])
+        assert saturated > 5
+    assert fused_models == 3  # every FastKoopman lifts in the same call as the step
+
+
 def test_lqr_step_on_a_non_finite_lifted_state_returns_nan_and_changes_nothing(ham_models):
     model = ham_models[1].to_fast()
     for compiled in (True, False):

@@ -444,7 +444,7 @@ class KoopmanLQR:
         except ImportError:  # numba missing: the numpy path
             lqr_step = None
         self._kernel = lqr_step
-        self._fused = None  # lift_lqr_step, loaded with the first FastKoopman model
+        self._fused = self._pack = None  # lift_lqr_step and pack_constants, loaded with the first FastKoopman model
         # the loop's state: command (2), unsaturated input (2), integrator (2), previous input (2),
         # then 1 (the compiled step's output, see _kernels.lqr_step)
         self._s = np.zeros(9)
@@ -482,14 +482,16 @@ class KoopmanLQR:
             self._kernel(Ki, Kz, compiled[0], Kw is not None, CiC, np.zeros(r), np.zeros(9), np.zeros(2),
                          compiled[1], np.zeros(2, dtype=np.int64), self._mode, self._project_after, self._limit,
                          *compiled[2:6])
-        fused = None  # (delay, the constants of lift_lqr_step) for a model lifted in the same call
+        fused = None  # (delay, the packed constants of lift_lqr_step) for a model lifted in the same call
         if compiled is not None and compiled[6] is not None:
             if self._fused is None:
-                from c3d_asv.control._fused import lift_lqr_step
-                self._fused = lift_lqr_step
+                from c3d_asv.control._fused import lift_lqr_step, pack_constants
+                self._fused, self._pack = lift_lqr_step, pack_constants
             lifting = compiled[6]
-            fused = (lifting[-1], (*lifting, Ki, Kz, compiled[0], Kw is not None, CiC, compiled[1], self._mode,
-                                   self._project_after, self._limit, compiled[2]))
+            fused = (lifting[-1], self._pack(lifting=lifting, Ki=Ki, Kz=Kz, Kw=compiled[0], has_kw=Kw is not None,
+                                             CiC=CiC, bounds=compiled[1], mode=self._mode,
+                                             project_after=self._project_after, limit=self._limit,
+                                             inv_code=compiled[2]))
             self._fused(np.zeros(3), np.zeros((fused[0], 2)), np.zeros(9), np.zeros(2), np.zeros(2, dtype=np.int64),
                         *fused[1])
         # one assignment: a concurrent reader sees either the old or the new bundle
