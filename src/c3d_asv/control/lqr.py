@@ -598,10 +598,8 @@ class KoopmanLQR:
             nu = np.asarray(nu, dtype=float)
             past = _NO_PAST if past is None else np.asarray(past, dtype=float)
             if nu.shape == (3,) and past.shape == (fused[0], 2):
-                out = self._fused(nu, past, self._s, np.asarray(nu_ref, dtype=float), self._sat_steps, *fused[1])
-                if out[8] == 1.0:  # (0: a non-finite lifted state, nothing changed; see lqr_step)
-                    self._s = out
-                return out[0:2]
+                return self._took(self._fused(nu, past, self._s, np.asarray(nu_ref, dtype=float), self._sat_steps,
+                                              *fused[1]))
         model, _, _, Ki, Kz, CiC, (lo0, lo1, hi0, hi1), inverse, Kw, _, compiled = bundle
         if z is None:
             z = model.lift(nu) if past is None else model.lift_with_history(nu, past)
