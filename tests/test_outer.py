@@ -613,3 +613,29 @@ def test_a_restart_keeps_the_drift_estimate_and_the_hold_point_a_reset_forgets_t
     assert loop.mode is None and loop._drift.drift_mps == 0.0
     loop.reference(eta=(0.0, 0.0, 0.0), nu=(0.0, 0.04, 0.0), goal=goal, t=0.0)
     assert loop.last["hold_offset_m"] == 0.0
+
+
+def test_a_restart_while_holding_station_keeps_the_near_mode_and_its_hold_point():
+    goal = (0.0, 0.0, 0.0)
+    loop = LyapunovOuterLoop(params=OuterLoopParams(upwind_time_s=30.0))
+    for k in range(300):   # holding station at the goal, drifting to port at 0.04 m/s
+        loop.reference(eta=(0.0, 0.0, 0.0), nu=(0.0, 0.04, 0.0), goal=goal, t=0.1 * k)
+    assert loop.mode == NEAR and loop.last["hold_offset_m"] == 0.0  # frozen where the near mode began
+    assert loop._drift.offset_m() < -0.5                          # the estimate would move it upwind
+    # the drift has carried it 1.7 m to port: inside the hysteresis band (1.5-2.0 m)
+    eta = (0.0, 1.7, 0.0)
+    loop.reference(eta=eta, nu=(0.0, 0.04, 0.0), goal=goal, t=30.0)
+    assert loop.mode == NEAR
+    loop.restart()   # the supervisor's restart after an excitation
+    u_ref, r_ref = loop.reference(eta=eta, nu=(0.0, 0.04, 0.0), goal=goal, t=30.1)
+    assert loop.mode == NEAR and loop.last["hold_offset_m"] == 0.0
+    assert loop.last["d_g"] == pytest.approx(1.7)
+    assert abs(r_ref) < 1e-9   # no turn toward the goal: the heading is the goal's
+    # beyond the band it re-approaches, toward the hold point upwind, as without a restart
+    loop.reference(eta=(0.0, 2.1, 0.0), nu=(0.0, 0.04, 0.0), goal=goal, t=30.2)
+    loop.reference(eta=(0.0, 2.1, 0.0), nu=(0.0, 0.04, 0.0), goal=goal, t=30.3)
+    assert loop.mode == FAR and loop.last["hold_offset_m"] < -0.5
+    # a restart in the far mode forgets it: the distance decides again
+    loop.restart()
+    loop.reference(eta=(0.0, 0.2, 0.0), nu=(0.0, 0.0, 0.0), goal=goal, t=30.4)
+    assert loop.mode == NEAR

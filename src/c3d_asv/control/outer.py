@@ -976,13 +976,20 @@ class LyapunovOuterLoop:
     def reset(self) -> None:
         """Forget the switching mode (the next call decides it from the distance) and the drift."""
         self.restart()
+        self._mode = None
         self._drift.reset()
         self._hold_offset = 0.0
 
     def restart(self) -> None:
-        """Forget the switching mode and the manoeuvre under way, keep the drift estimate and the
-        hold point: the supervisor restarts the loops when the vessel changed, not the weather."""
-        self._mode = None
+        """Forget the manoeuvre under way (a far mode, its reverse and detour, the zig-zag), keep
+        a near mode, the drift estimate and the hold point: the supervisor restarts the loops
+        when the vessel changed, not the weather, and a restart alone does not send a vessel
+        that holds station into a re-approach (the near mode ends, as always, only beyond
+        ``d_bar + hysteresis``). Before, the mode was forgotten too: a vessel 1.5-2 m from the
+        hold point went into the far mode at once and turned toward it, and the hold point
+        frozen in the near mode jumped to the drift estimate's."""
+        if self._mode != NEAR:
+            self._mode = None
         self._reverse = False
         self._detour = False
         self._zz = 0.0
