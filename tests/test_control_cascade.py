@@ -193,3 +193,45 @@ def test_a_lifting_that_overflows_gives_the_failsafe_and_keeps_the_integrator():
     assert a.tolist() == [0.0, 0.0] and ctl.failsafe
     assert [e.detail["reason"] for e in ctl.events] == ["non-finite lifted state"]
     assert ctl.inner.integrator.tolist() == kept
+
+
+class _DelayRegister:
+    """A linear model in ``z = [nu, a_{k-1}, ..., a_{k-d}]`` (a command delay register)."""
+
+    def __init__(self, d: int) -> None:
+        r = 3 + 2 * d
+        self.input_delay_steps = d
+        self.A = 0.9 * np.eye(r)
+        self.B = np.zeros((r, 2))
+        self.B[0] = (0.04, 0.04)
+        self.B[2] = (-0.02, 0.02)
+        self.C = np.eye(3, r)
+
+    def lift(self, nu):
+        raise AssertionError("a model with a delay register is lifted with its history")
+
+    def lift_with_history(self, nu, past):
+        return np.concatenate([np.asarray(nu, dtype=float), np.asarray(past)[::-1].reshape(-1)])
+
+
+def test_the_command_history_holds_the_last_commands_sent_across_overrides_and_model_swaps():
+    ctl = CascadeController(model=_DelayRegister(3))
+    nu = np.array([0.1, 0.0, 0.02])
+    sent = [np.array([0.1 * k, -0.05 * k]) for k in range(1, 6)]
+    for a in sent:
+        ctl.note_command(a)
+    np.testing.assert_array_equal(ctl.lift(nu), np.concatenate([nu, sent[4], sent[3], sent[2]]))
+    override = np.array([0.9, -0.9])   # the supervisor's excitation replaces the last command
+    ctl.note_command(override, replace_last=True)
+    np.testing.assert_array_equal(ctl.lift(nu), np.concatenate([nu, override, sent[3], sent[2]]))
+    # a model with a longer register: the older slots are zeros; a shorter one: the newest kept
+    assert ctl.set_model(_DelayRegister(5))
+    np.testing.assert_array_equal(ctl.lift(nu), np.concatenate([nu, override, sent[3], sent[2], np.zeros(4)]))
+    ctl.note_command(sent[0])
+    np.testing.assert_array_equal(ctl.lift(nu), np.concatenate([nu, sent[0], override, sent[3], sent[2], np.zeros(2)]))
+    assert ctl.set_model(_DelayRegister(2))
+    np.testing.assert_array_equal(ctl.lift(nu), np.concatenate([nu, sent[0], override]))
+    # the cascade records what it commands itself
+    ctl.reset(goal=(10.0, 0.0, 0.0))
+    a = ctl.command(_obs(0.0))
+    np.testing.assert_array_equal(ctl.lift(nu), np.concatenate([nu, a, np.zeros(2)]))
