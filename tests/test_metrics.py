@@ -130,3 +130,54 @@ def test_run_writes_metrics_log_and_figure(tmp_path):
     lines = (out / "log.csv").read_text().splitlines()
     assert len(lines) == 1 + 51 and lines[0].startswith("t,x,y,psi")
     assert (out / "trajectory.png").stat().st_size > 1000
+
+
+def test_a_vessel_that_leaves_the_goal_after_arriving_is_flagged():
+    """Arriving and then drifting away: the paper's window (60 s from the arrival) scores the
+    run well; the final window's closest distance and ``final_reason`` say it lost station."""
+    t, eta = straight_line(speed=0.5, goal_x=20.0)           # at the goal from 41 s to 200 s
+    away = eta.copy()
+    away[:, 1] = np.where(t > 110.0, 0.3 * (t - 110.0), 0.0)   # then 0.3 m/s sideways
+    m = compute_metrics(t=t, eta=away, goal=(20.0, 0.0, 0.0), events=[], change_times_s=[])
+    assert m["reason"] is None and m["mean_distance_error_m"] < 1.0
+    assert m["final_closest_m"] == pytest.approx(math.hypot(0.5, 0.3 * 30.0), rel=1e-6)  # at 140 s
+    assert m["final_reason"].startswith("lost station: not within 2 m of the goal in the last 60 s")
+    kept = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=[], change_times_s=[])
+    assert kept["final_closest_m"] == pytest.approx(0.5) and kept["final_reason"] is None
+    # a vessel that never arrived has its own reason, not this one
+    never = compute_metrics(t=t, eta=straight_line(speed=0.01)[1], goal=(20.0, 0.0, 0.0), events=[],
+                            change_times_s=[])
+    assert never["final_reason"] is None and "never within" in never["reason"]
+
+
+def test_both_motors_dying_while_holding_station_is_flagged_on_the_simulator():
+    """The PID holds the WAM-V on its goal in a 4 m/s wind; both motors die at 60 s and the
+    wind carries it away. The paper's window (0-60 s) closed before: only the final window
+    shows it, and the problem table lists it."""
+    from c3d_asv.control.factory import make_controller
+    from c3d_asv.experiments.report import run_problems
+    from c3d_asv.experiments.scenario import scenario_from_dict
+
+    def scenario(changes):
+        return scenario_from_dict({
+            "name": "drift", "duration_s": 150.0,
+            "goal": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0.0},
+            "environment": {"wind": {"speed_mps": 4.0, "direction_deg": 60.0}},
+            "changes": changes})
+
+    dead = [{"kind": "motor_efficiency", "time_s": 60.0, "side": side, "factor": 0.0}
+            for side in ("port", "starboard")]
+    rows = {}
+    for name, changes in (("kept", []), ("dead", dead)):
+        scen = scenario(changes)
+        res = run_scenario(scen, make_controller("pid", plant=scen.make_plant()), seed=0)
+        rows[name] = dict(res.metrics, test=name, controller="pid", seed=0, duration_s=150.0)
+    kept, dead_run = rows["kept"], rows["dead"]
+    assert kept["reached_at_s"] == 0.0 and dead_run["reached_at_s"] == 0.0
+    assert kept["final_closest_m"] < 2.0 and kept["final_reason"] is None
+    # the paper's window, 0-60 s, is the same run until the motors die
+    assert dead_run["reason"] is None and dead_run["mean_distance_error_m"] < 2.0
+    assert dead_run["final_closest_m"] > 4.0 and dead_run["final_distance_m"] > dead_run["final_closest_m"] + 3.0
+    problems = run_problems([kept, dead_run], [], detecting=())
+    assert [(p["test"], p["kind"]) for p in problems] == [("dead", "lost_station")]
+    assert "after reaching it at 0.0 s" in problems[0]["problem"]

@@ -14,7 +14,10 @@
   wind drifts sideways while it holds the goal heading and re-approaches when it has drifted
   out of the near region, so the errors depend on where in that cycle a window falls. The
   final window compares how each controller holds station long after arriving and after
-  any relearning;
+  any relearning; ``final_closest_m`` is the closest distance to the goal in that window,
+  and ``final_reason`` says when a vessel that had reached the goal was never within
+  ``reach_radius_m`` of it in the last window (it lost station, e.g. blown downwind after a
+  motor died, which a paper's window that closed before does not show), else ``None``;
 - ``command_step_mean`` and ``command_abs_mean`` (beyond the paper; with the commands): the
   mean change of the thruster commands from one control period to the next, :math:`|a_k -
   a_{k-1}|`, and their mean magnitude, both thrusters, from the first time within 2 m to the
@@ -82,7 +85,8 @@ def compute_metrics(
     -------
     dict
         JSON-ready; errors are ``None`` with a ``reason`` when the vessel never got within
-        ``reach_radius_m``.
+        ``reach_radius_m``; ``final_reason`` is set when it got there and then was never within
+        ``reach_radius_m`` over the last ``window_s``.
     """
     t = np.asarray(t, dtype=float)
     eta = np.asarray(eta, dtype=float)
@@ -137,6 +141,8 @@ def compute_metrics(
         "final_mean_distance_error_m": None,
         "final_mean_heading_error_deg": None,
         "final_window_start_s": None,
+        "final_closest_m": None,
+        "final_reason": None,
         "command_step_mean": None,
         "command_abs_mean": None,
         "change_times_s": changes,
@@ -151,10 +157,16 @@ def compute_metrics(
         last = t >= t[-1] - window_s - 1e-9
         out.update(final_mean_distance_error_m=float(d[last].mean()),
                    final_mean_heading_error_deg=float(np.degrees(eh[last]).mean()),
-                   final_window_start_s=float(t[last][0]))
+                   final_window_start_s=float(t[last][0]),
+                   final_closest_m=float(d[last].min()))
     within = np.flatnonzero(d <= reach_radius_m)
     if within.size:
         out["reached_at_s"] = float(t[within[0]])
+        closest = out["final_closest_m"]
+        if closest is not None and closest > reach_radius_m:
+            out["final_reason"] = (f"lost station: not within {reach_radius_m:g} m of the goal in the last "
+                                   f"{window_s:g} s (closest {closest:.2f} m, {d[-1]:.2f} m at the end) "
+                                   f"after reaching it at {t[within[0]]:.1f} s")
         if commands is not None:
             a = np.asarray(commands, dtype=float)[within[0]:]
             if a.shape[0] >= 2:

@@ -191,7 +191,9 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
     """Runs where something went wrong, one row per problem.
 
     Exceptions; runs that were not scored or whose window was cut short (the metrics'
-    ``reason``); invalid commands; false alarms; missed detections (detecting controllers,
+    ``reason``); runs that reached the goal and were not within the reach radius over the
+    last window (the metrics' ``final_reason``: the paper's window, which closes 60 s after
+    the arrival, can score such a run well); invalid commands; false alarms; missed detections (detecting controllers,
     a change during the run and no detection); rejected retrains; new models put back after
     their probation; failed Riccati designs; failsafe episodes; a velocity sensor slower than the control loop (C3D's detector and
     relearning cannot work with it).
@@ -208,6 +210,8 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
         if r.get("reason"):
             kind = "not_scored" if r.get("mean_distance_error_m") is None else "short_window"
             add(r, kind, str(r["reason"]))
+        if r.get("final_reason"):
+            add(r, "lost_station", str(r["final_reason"]))
         if r.get("invalid_commands"):
             add(r, "invalid_commands", f"{r['invalid_commands']} invalid (non-finite) commands replaced by zero thrust")
         if r.get("false_alarms"):
