@@ -236,7 +236,7 @@ def test_held_out_benchmark_files_load_with_distinct_names():
     count), and they can share one study."""
     folder = Path(__file__).resolve().parents[1] / "benchmarks" / "held_out"
     files = sorted(str(p) for p in folder.glob("*.toml"))
-    assert len(files) >= 14
+    assert len(files) >= 15
     scenarios = load_tests(files)
     assert all(sc.changes or sc.environment.wind.speed_mps > 0.0 for sc in scenarios)
     assert any(not sc.changes for sc in scenarios)
