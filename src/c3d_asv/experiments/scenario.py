@@ -25,8 +25,8 @@ Example file::
     y_m = 9.0
     heading_deg = 60.0
     [[changes]]
-    kind = "motor_efficiency"    # motor_efficiency | thruster_angle | added_load | engine_trim
-    time_s = 2.0                 # | hull_drag (with surge_factor, sway_factor, yaw_factor)
+    kind = "motor_efficiency"    # | thruster_angle | added_load | engine_trim | hull_drag
+    time_s = 2.0
     side = "starboard"
     factor = 0.8
     [supervisor]
