@@ -46,6 +46,9 @@ def test_good_file_loads_in_radians(tmp_path):
     assert main(["scenarios", "validate", str(f)]) == 0
 
 
+HULL_DRAG = "[[changes]]\nkind = \"hull_drag\"\ntime_s = 70.0\n"
+
+
 @pytest.mark.parametrize(
     "extra, field",
     [
@@ -70,6 +73,13 @@ def test_good_file_loads_in_radians(tmp_path):
         ("[controller.supervisor]\ndetector = 1\n", "controller.supervisor.detector"),
         ("[controller]\nouter = 3\n", "controller.outer"),
         ("[controller.calibration]\nweather = \"stormy\"\n", "calibration.weather"),
+        # hull_drag: the factors' range is in the message, open at 0
+        (HULL_DRAG + "surge_factor = -1.0\n", "changes.surge_factor: must be in (0.0, 10.0], got -1.0"),
+        (HULL_DRAG + "surge_factor = 11\n", "changes.surge_factor: must be in (0.0, 10.0], got 11"),
+        (HULL_DRAG + "yaw_factor = 0.0\n", "changes.yaw_factor: must be in (0.0, 10.0], got 0.0"),
+        (HULL_DRAG, "changes.surge_factor: at least one of surge_factor, sway_factor, yaw_factor must differ from 1"),
+        (HULL_DRAG + "surge_factor = 1.0\nsway_factor = 1.0\nyaw_factor = 1.0\n", "must differ from 1"),
+        (HULL_DRAG + "side = \"port\"\nsurge_factor = 2.0\n", "changes.0.side: not a field of kind 'hull_drag'"),
     ],
 )
 def test_bad_files_give_one_line_naming_the_field(tmp_path, capsys, extra, field):
@@ -80,31 +90,6 @@ def test_bad_files_give_one_line_naming_the_field(tmp_path, capsys, extra, field
     assert code == 2
     assert len(err.strip().splitlines()) == 1
     assert field in err
-    assert "Traceback" not in err
-
-
-HULL_DRAG = "[[changes]]\nkind = \"hull_drag\"\ntime_s = 70.0\n"
-
-
-@pytest.mark.parametrize(
-    "extra, expected",
-    [
-        ("surge_factor = -1.0\n", "changes.surge_factor: must be in (0.0, 10.0], got -1.0"),
-        ("surge_factor = 11\n", "changes.surge_factor: must be in (0.0, 10.0], got 11"),
-        ("yaw_factor = 0.0\n", "changes.yaw_factor: must be in (0.0, 10.0], got 0.0"),
-        ("", "changes.surge_factor: at least one of surge_factor, sway_factor, yaw_factor must differ from 1"),
-        ("surge_factor = 1.0\nsway_factor = 1.0\nyaw_factor = 1.0\n", "must differ from 1"),
-        ("side = \"port\"\nsurge_factor = 2.0\n", "changes.0.side: not a field of kind 'hull_drag'"),
-    ],
-)
-def test_bad_hull_drag_is_refused_in_one_line_naming_the_field_and_range(tmp_path, capsys, extra, expected):
-    f = tmp_path / "bad.toml"
-    f.write_text(GOOD + HULL_DRAG + extra)
-    code = main(["scenarios", "validate", str(f)])
-    err = capsys.readouterr().err
-    assert code == 2
-    assert len(err.strip().splitlines()) == 1
-    assert expected in err
     assert "Traceback" not in err
 
 

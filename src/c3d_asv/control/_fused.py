@@ -26,8 +26,9 @@ __all__ = ["lift_lqr_step", "pack_constants"]
 # bias offsets and layer sizes (their lengths at I_NW, I_NB, I_ND)
 (I_N_STATE, I_OUT_DIM, I_USE_MAP, I_DELAY, I_HAS_KW, I_MODE, I_PROJECT_AFTER, I_INV_CODE, I_ACT, I_R, I_NW, I_NB,
  I_ND) = range(13)
-I_OFFSETS = 13
-I_NET = I_OFFSETS + 13
+I_OFFSETS = I_ND + 1
+_N_PARTS = 12  # the float pack's parts, listed above
+I_NET = I_OFFSETS + _N_PARTS + 1  # (the parts' offsets and the end)
 
 
 def pack_constants(*, lifting: tuple, Ki: np.ndarray, Kz: np.ndarray, Kw: np.ndarray, has_kw: bool,
@@ -47,6 +48,7 @@ def pack_constants(*, lifting: tuple, Ki: np.ndarray, Kz: np.ndarray, Kw: np.nda
     w, b, w_off, b_off, dims, act, inv_scale, n_state, out_dim, knots, v0, v1, use_map, delay = lifting
     parts = [np.asarray(p, dtype=np.float64).reshape(-1)
              for p in (w, b, inv_scale, knots, v0, v1, Ki, Kz, Kw, CiC, bounds, [limit])]
+    assert len(parts) == _N_PARTS
     net = [np.asarray(p, dtype=np.int64).reshape(-1) for p in (w_off, b_off, dims)]
     head = [int(n_state), int(out_dim), int(bool(use_map)), int(delay), int(bool(has_kw)), int(mode),
             int(project_after), int(inv_code), int(act), int(Kz.shape[1]), *(p.size for p in net)]
