@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "c3d_asv.koopman.cli",
     "c3d_asv.experiments.cli_study",
     "c3d_asv.ros.cli",
+    "c3d_asv.fleet.cli",
 )
 
 

@@ -7,9 +7,10 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from c3d_asv.errors import ScenarioError
 from c3d_asv.vessel.observation import Observation
 
-__all__ = ["Controller", "Event", "press_manual_retrains"]
+__all__ = ["Controller", "Event", "checked_goal", "press_manual_retrains"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,7 +50,9 @@ class Controller(Protocol):
     ``reset(goal=...)`` before a run, then ``command(obs)`` once per control period.
     ``command`` returns ``(a_port, a_starboard)`` in [-1, 1] and never NaN.
     ``events`` lists what happened (detections, retrains); ``status()`` returns a flat dict of
-    floats/strings for the log (references, detector statistic, supervisor state).
+    floats/strings for the log (references, detector statistic, supervisor state). A
+    controller may also offer ``retarget(goal=...)``, a new goal mid-run that keeps what it
+    learnt (the built-in ones do; :mod:`c3d_asv.fleet` calls ``reset`` on one that does not).
     """
 
     name: str
@@ -60,6 +63,20 @@ class Controller(Protocol):
     def command(self, obs: Observation) -> np.ndarray: ...
 
     def status(self) -> dict[str, Any]: ...
+
+
+def checked_goal(goal) -> tuple[float, float, float]:
+    """``goal`` as ``(x m, y m, psi rad)`` floats.
+
+    Raises
+    ------
+    ScenarioError
+        Unless three finite numbers.
+    """
+    g = np.asarray(goal, dtype=float).reshape(-1)
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise ScenarioError("goal: must be three finite numbers (x m, y m, heading rad)")
+    return (float(g[0]), float(g[1]), float(g[2]))
 
 
 def press_manual_retrains(controller, pending: list[float], *, t: float) -> None:

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from c3d_asv.control.base import Event
+from c3d_asv.control.base import Event, checked_goal
 from c3d_asv.control.lqr import KoopmanLQR, KoopmanLQRParams, LiftedLinearModel
 from c3d_asv.control.navigation import PoseFilter, PoseFilterParams
 from c3d_asv.control.outer import LyapunovOuterLoop, OuterLoopParams
@@ -190,10 +190,7 @@ class CascadeController:
     # -- Controller contract --------------------------------------------------------------
     def reset(self, *, goal) -> None:
         """Start a run toward ``goal = (x_g m, y_g m, psi_g rad)``."""
-        g = np.asarray(goal, dtype=float).reshape(-1)
-        if g.shape != (3,) or not np.all(np.isfinite(g)):
-            raise ScenarioError("goal: must be three finite numbers (x m, y m, heading rad)")
-        self.goal = (float(g[0]), float(g[1]), float(g[2]))
+        self.goal = checked_goal(goal)
         self.outer.reset()
         self.inner.reset()
         self.pose_filter.reset()
@@ -207,6 +204,13 @@ class CascadeController:
         self._last_command = [0.0, 0.0]
         self._status = {"u_ref": 0.0, "r_ref": 0.0, "u_err": 0.0, "r_err": 0.0,
                         "tracking_error": 0.0, "mode": "idle", "d_g": float("nan")}
+
+    def retarget(self, *, goal) -> None:
+        """Go to ``goal = (x_g m, y_g m, psi_g rad)`` from where the vessel is, mid-run: the outer
+        loop decides its mode anew (see :meth:`LyapunovOuterLoop.retarget`); the inner loop, its
+        integrator and the command history carry on (a fleet's separation rule moves goals)."""
+        self.goal = checked_goal(goal)
+        self.outer.retarget()
 
     def command(self, obs) -> np.ndarray:
         """``(a_port, a_starboard)`` in [-1, 1] for this control period; never NaN."""

@@ -980,6 +980,13 @@ class LyapunovOuterLoop:
         self._drift.reset()
         self._hold_offset = 0.0
 
+    def retarget(self) -> None:
+        """A new goal: forget the mode, the manoeuvre and the hold point, keep the drift estimate
+        (the weather did not change). The next call decides the mode from the new distance."""
+        self.restart()
+        self._mode = None
+        self._hold_offset = 0.0
+
     def restart(self) -> None:
         """Forget the manoeuvre under way (a far mode, its reverse and detour, the zig-zag), keep
         a near mode, the drift estimate and the hold point: the supervisor restarts the loops

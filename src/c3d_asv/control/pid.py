@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from c3d_asv.control.base import Event
+from c3d_asv.control.base import Event, checked_goal
 from c3d_asv.control.cascade import CascadeParams
 from c3d_asv.control.navigation import PoseFilter
 from c3d_asv.control.outer import FAR, NEAR, DriftHold, approach_aim, detour_active, wrap_angle
@@ -153,10 +153,7 @@ class PIDController:
 
     def reset(self, *, goal) -> None:
         """Start a run toward ``goal = (x_g m, y_g m, psi_g rad)``."""
-        g = np.asarray(goal, dtype=float).reshape(-1)
-        if g.shape != (3,) or not np.all(np.isfinite(g)):
-            raise ScenarioError("goal: must be three finite numbers (x m, y m, heading rad)")
-        self.goal = (float(g[0]), float(g[1]), float(g[2]))
+        self.goal = checked_goal(goal)
         self.events = []
         self._mode: str | None = None
         self._detour = False
@@ -169,6 +166,15 @@ class PIDController:
         self.pose_filter.reset()
         self._status: dict[str, Any] = {"mode": "idle", "d_g": float("nan"), "e_d": 0.0, "e_h": 0.0,
                                         "surge": 0.0, "yaw": 0.0}
+
+    def retarget(self, *, goal) -> None:
+        """Go to ``goal = (x_g m, y_g m, psi_g rad)`` mid-run: the mode and both integrators
+        start anew, the drift estimate is kept."""
+        self.goal = checked_goal(goal)
+        self._mode = None
+        self._detour = False
+        self._i_d = self._i_h = 0.0
+        self._hold_offset = 0.0
 
     def command(self, obs) -> np.ndarray:
         """``(a_port, a_starboard)`` in [-1, 1]; zero thrust on invalid measurements."""

@@ -1256,6 +1256,11 @@ class C3DSupervisor:
         self._last_ignored_t = -math.inf
         self._probation: _Probation | None = None
 
+    def retarget(self, *, goal) -> None:
+        """Go to ``goal`` mid-run (:meth:`CascadeController.retarget`); the model, the detector and
+        a relearning under way are kept (an excitation finishes first, then the vessel goes there)."""
+        self.cascade.retarget(goal=goal)
+
     def command(self, obs) -> np.ndarray:
         """One control period of Algorithm 1; ``(a_port, a_starboard)`` in [-1, 1], never NaN."""
         t = float(obs.t)

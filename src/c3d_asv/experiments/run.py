@@ -26,7 +26,7 @@ from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.experiments.scenario import Scenario
 from c3d_asv.io import atomic_savefig, atomic_write_json, atomic_write_text
 
-__all__ = ["RunResult", "run_scenario", "write_run", "plot_trajectory"]
+__all__ = ["Episode", "RunResult", "run_scenario", "write_run", "plot_trajectory"]
 
 
 @dataclass
@@ -80,54 +80,96 @@ def run_scenario(
     plant : Plant, optional
         A plant to use instead of ``scenario.make_plant()``.
     """
-    plant = plant if plant is not None else scenario.make_plant()
-    duration = scenario.duration_s if duration_s is None else float(duration_s)
-    n = int(round(duration / plant.control_dt))
-    obs = plant.reset(seed=seed, initial_pose=scenario.initial_pose)
-    controller.reset(goal=scenario.goal)
-    manual = sorted(scenario.manual_retrain_s)
-    t = np.empty(n + 1)
-    te = np.empty((n + 1, 3))
-    tn = np.empty((n + 1, 3))
-    me = np.empty((n + 1, 3))
-    mn = np.empty((n + 1, 3))
-    cmds = np.zeros((n + 1, 2))
-    status: list[dict[str, Any]] = []
-    invalid = 0
-    wall0 = time.perf_counter()
-    for k in range(n + 1):
-        truth = plant.truth
-        t[k], te[k], tn[k], me[k], mn[k] = obs.t, truth.eta, truth.nu, obs.eta, obs.nu
-        press_manual_retrains(controller, manual, t=obs.t)
+    episode = Episode(scenario, controller, seed=seed, duration_s=duration_s, plant=plant)
+    for _ in range(episode.n_steps + 1):
+        episode.step()
+    return episode.finish()
+
+
+class Episode:
+    """One vessel's run, a control period at a time: what :func:`run_scenario` loops over, and
+    what a fleet (:mod:`c3d_asv.fleet`) steps side by side.
+
+    Parameters
+    ----------
+    scenario, controller, seed, duration_s, plant
+        As for :func:`run_scenario`.
+
+    Attributes
+    ----------
+    obs : Observation
+        The latest measurement (the one the next :meth:`step` commands on).
+    n_steps : int
+        Control periods of the run; :meth:`step` is called ``n_steps + 1`` times (the last
+        one records the final state and sends no command).
+    """
+
+    def __init__(self, scenario: Scenario, controller: Controller, *, seed: int,
+                 duration_s: float | None = None, plant=None) -> None:
+        self.scenario = scenario
+        self.controller = controller
+        self.seed = int(seed)
+        self.plant = plant if plant is not None else scenario.make_plant()
+        self.duration = scenario.duration_s if duration_s is None else float(duration_s)
+        n = self.n_steps = int(round(self.duration / self.plant.control_dt))
+        self.obs = self.plant.reset(seed=seed, initial_pose=scenario.initial_pose)
+        controller.reset(goal=scenario.goal)
+        self._manual = sorted(scenario.manual_retrain_s)
+        self._t = np.empty(n + 1)
+        self._te = np.empty((n + 1, 3))
+        self._tn = np.empty((n + 1, 3))
+        self._me = np.empty((n + 1, 3))
+        self._mn = np.empty((n + 1, 3))
+        self._cmds = np.zeros((n + 1, 2))
+        self._status: list[dict[str, Any]] = []
+        self._invalid = 0
+        self._k = 0
+        self._wall = 0.0
+
+    def step(self) -> None:
+        """Record this period, command on :attr:`obs` and (but for the last period) step the plant.
+
+        A command that is not finite is replaced by zero thrust and counted."""
+        k, obs, controller = self._k, self.obs, self.controller
+        wall0 = time.perf_counter()
+        truth = self.plant.truth
+        self._t[k], self._te[k], self._tn[k], self._me[k], self._mn[k] = obs.t, truth.eta, truth.nu, obs.eta, obs.nu
+        press_manual_retrains(controller, self._manual, t=obs.t)
         a = np.asarray(controller.command(obs), dtype=float)
         if a.shape != (2,) or not np.all(np.isfinite(a)):
-            invalid += 1
+            self._invalid += 1
             a = np.zeros(2)
-        cmds[k] = a
-        status.append(controller.status())
-        if k < n:
-            obs = plant.step(a)
-    wall = time.perf_counter() - wall0
-    close = getattr(controller, "close", None)
-    if close is not None:
-        close()
-    events = list(controller.events)
-    change_times = [c.time_s for c in scenario.changes]
-    metrics = compute_metrics(
-        t=t, eta=te, goal=scenario.goal, events=events, change_times_s=change_times,
-        reach_radius_m=scenario.metrics.reach_radius_m, window_s=scenario.metrics.window_s,
-        commands=cmds,
-    )
-    metrics.update(
-        scenario=scenario.name,
-        controller=controller.name,
-        seed=int(seed),
-        duration_s=duration,
-        wall_s=wall,
-        invalid_commands=invalid,
-        events=[{"t": e.t, "kind": e.kind, "detail": e.detail} for e in events],
-    )
-    return RunResult(metrics, t, te, tn, me, mn, cmds, status, events)
+        self._cmds[k] = a
+        self._status.append(controller.status())
+        if k < self.n_steps:
+            self.obs = self.plant.step(a)
+        self._k = k + 1
+        self._wall += time.perf_counter() - wall0
+
+    def finish(self) -> RunResult:
+        """Close the controller (its background work) and score the run."""
+        controller, scenario = self.controller, self.scenario
+        close = getattr(controller, "close", None)
+        if close is not None:
+            close()
+        events = list(controller.events)
+        change_times = [c.time_s for c in scenario.changes]
+        metrics = compute_metrics(
+            t=self._t, eta=self._te, goal=scenario.goal, events=events, change_times_s=change_times,
+            reach_radius_m=scenario.metrics.reach_radius_m, window_s=scenario.metrics.window_s,
+            commands=self._cmds,
+        )
+        metrics.update(
+            scenario=scenario.name,
+            controller=controller.name,
+            seed=self.seed,
+            duration_s=self.duration,
+            wall_s=self._wall,
+            invalid_commands=self._invalid,
+            events=[{"t": e.t, "kind": e.kind, "detail": e.detail} for e in events],
+        )
+        return RunResult(metrics, self._t, self._te, self._tn, self._me, self._mn, self._cmds,
+                         self._status, events)
 
 
 def _log_csv(result: RunResult) -> str:
