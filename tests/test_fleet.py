@@ -11,7 +11,7 @@ import pytest
 from c3d_asv.cli import main
 from c3d_asv.control.factory import make_controller
 from c3d_asv.control.outer import LyapunovOuterLoop, OuterLoopParams
-from c3d_asv.errors import ScenarioError
+from c3d_asv.errors import C3DInputError, ScenarioError
 from c3d_asv.experiments.run import run_scenario
 from c3d_asv.fleet import SeparationParams, SeparationRule, closest_approach, fleet_from_dict, run_fleet
 
@@ -63,13 +63,15 @@ def test_a_vessel_goes_round_one_on_station_on_its_own_side_and_back_to_its_goal
         kinds.append(o[1].kind)
         if o[1].kind == "detour":
             gx, gy, _ = o[1].goal
-            assert math.hypot(gx - p0[0], gy - p0[1]) >= 1.5 * 5.0   # the detour point keeps clear
+            assert math.hypot(gx, gy) >= 1.25 * 5.0 * 1.15 - 1e-9   # outside the circle round its goal
             assert gy > p0[1]                          # on the side it was already on (north)
             x = x + 0.06 * (np.array([gx, gy]) - x) / np.hypot(*(np.array([gx, gy]) - x))
         else:
             x = x + np.array([0.06, 0.0]) if x[0] < 40.0 else x
     assert "detour" in kinds
     assert kinds[-1] == "goal"                         # back to its own goal after passing
+    resumed = len(kinds) - kinds[::-1].index("detour")
+    assert resumed < 700 and x[0] > 0.0                # resumed once its straight line clears the circle
 
 
 def test_a_resume_waits_for_the_conflict_to_stay_gone_for_clear_s():
@@ -100,7 +102,7 @@ def test_a_lost_fix_keeps_the_orders_and_puts_no_nan_in_a_goal():
     assert all(np.all(np.isfinite(o.goal)) for o in orders)
 
 
-def test_retargeting_the_outer_loop_forgets_its_mode_and_keeps_its_drift_estimate():
+def test_a_new_goal_forgets_the_outer_loops_mode_and_keeps_its_drift_estimate():
     loop = LyapunovOuterLoop(params=OuterLoopParams())
     for k in range(400):      # hold station at the goal heading while drifting sideways at 5 cm/s
         loop.reference(eta=(0.2, 0.1, 0.0), nu=(0.0, 0.05, 0.0), goal=(0.0, 0.0, 0.0), t=0.1 * k)
@@ -229,3 +231,51 @@ def test_c3d_fleet_writes_the_fleet_and_every_vessels_files(tmp_path, capsys):
         assert json.loads((tmp_path / name / "metrics.json").read_text())["scenario"] == f"crossing/{name}"
         assert (tmp_path / name / "log.csv").stat().st_size > 0
         assert (tmp_path / name / "trajectory.png").stat().st_size > 0
+
+
+def test_a_new_goal_mid_run_keeps_c3ds_model_and_detector_where_a_reset_drops_them():
+    """What the fleet's give-way orders and the ROS backseat's goal topic rely on."""
+    from c3d_asv.vessel import Simulator
+
+    sim = Simulator()
+    sup = make_controller("c3d", plant=sim)
+    obs = sim.reset(seed=0)
+    sup.reset(goal=(10.0, 0.0, 0.0))
+    for _ in range(30):
+        obs = sim.step(sup.command(obs))
+    assert sup.install_model(sup.model) and sup.model_version == 1
+    detector = sup.detector
+    sup.set_goal(goal=(0.0, 10.0, 1.0))
+    assert sup.cascade.goal == (0.0, 10.0, 1.0) and sup.model_version == 1 and sup.detector is detector
+    for _ in range(10):
+        a = sup.command(obs)
+        assert np.all(np.isfinite(a))
+        obs = sim.step(a)
+    sup.reset(goal=(0.0, 10.0, 1.0))
+    assert sup.model_version == 0 and sup.detector is not detector
+    with pytest.raises(ScenarioError, match="goal"):
+        sup.set_goal(goal=(0.0, math.nan, 0.0))
+    sup.close()
+
+
+def test_the_ros_coordinator_reads_the_excitation_from_the_status_and_ages_out_a_lost_fix():
+    from c3d_asv.ros.fleet import FleetCoordinatorCore, FleetTopics
+
+    fleet = _fleet([_vessel("a", (-10.0, 0.0), (30.0, 0.0)), _vessel("b", (0.0, -3.0), (0.0, 30.0), heading_deg=90.0)])
+    core = FleetCoordinatorCore(fleet=fleet, timeout_s=1.0)
+    assert [n for n, _ in core.tick(now=0.0)] == ["a", "b"] and core.tick(now=0.05) == []
+    core.on_status("b", {"supervisor_state": "EXCITING"})      # b under its random walk: right of way
+    core.on_state("a", eta=(-10.0, 0.0, 0.0), nu=(1.0, 0.0, 0.0), now=0.1)
+    core.on_state("b", eta=(0.0, -3.0, N), nu=(0.2, 0.0, 0.0), now=0.1)
+    changed = dict(core.tick(now=0.2))
+    assert list(changed) == ["a"] and changed["a"].kind == "wait" and changed["a"].other == 1
+    core.on_state("a", eta=(math.nan, 0.0, 0.0), nu=(1.0, 0.0, 0.0), now=0.3)   # ignored
+    assert core.tick(now=0.4) == []
+    status = core.status(now=5.0)                              # both fixes 4.9 s old
+    assert status["vessels"]["a"]["kind"] == "wait" and not status["vessels"]["a"]["fresh"]
+    assert status["vessels"]["b"]["restricted"] is True
+    assert core.tick(now=5.0) == []                            # lost fixes keep their orders
+    with pytest.raises(C3DInputError, match="not in the fleet"):
+        core.on_state("c", eta=(0.0, 0.0, 0.0), nu=(0.0, 0.0, 0.0), now=5.0)
+    with pytest.raises(C3DInputError, match=r"\{name\}"):
+        FleetTopics(goal="/c3d/goal")

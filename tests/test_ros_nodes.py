@@ -548,8 +548,103 @@ def test_manual_retrain_over_ros_swaps_the_c3d_model(c3d_run):
     assert exc.sum() > 100 and np.std(a[exc], axis=0).min() > 0.05
 
 
-def test_every_process_is_stopped(station_run, gps_imu_run, failsafe_run, c3d_run):
-    for run in (station_run, gps_imu_run, failsafe_run, c3d_run):
+FLEET_S = 45.0  # wall-clock seconds: the two tracks cross after about 30 s
+FLEET_TOML = """
+name = "pair"
+duration_s = 60.0
+[environment.wind]
+speed_mps = 2.0
+direction_deg = 200.0
+[[vessels]]
+name = "a"
+initial = { x_m = 0.0, y_m = 0.0, heading_deg = 0.0 }
+goal = { x_m = 36.0, y_m = 0.0, heading_deg = 0.0 }
+[[vessels]]
+name = "b"
+initial = { x_m = 18.0, y_m = -18.0, heading_deg = 90.0 }
+goal = { x_m = 18.0, y_m = 18.0, heading_deg = 90.0 }
+"""
+
+
+def _vessel_topics(name: str) -> dict[str, str]:
+    return {"odom": f"/{name}/wamv/sensors/position/p3d_wamv", "left_cmd": f"/{name}/wamv/thrusters/left_thrust_cmd",
+            "right_cmd": f"/{name}/wamv/thrusters/right_thrust_cmd", "goal": f"/{name}/c3d/goal",
+            "status": f"/{name}/c3d/status"}
+
+
+@pytest.fixture(scope="module")
+def fleet_run(tmp_path_factory):
+    """Two simulated WAM-Vs on crossing tracks over ROS on the wall clock: a frontseat (``--vessel``,
+    ``--no-goal``) and a PID backseat per vessel on its own topics, and the fleet coordinator
+    handing out the goals."""
+    _require_ros()
+    from c3d_asv.ros.testing import RosMaster, ros_node_argv
+
+    work = tmp_path_factory.mktemp("fleet")
+    fleet = work / "pair.toml"
+    fleet.write_text(FLEET_TOML)
+    bag = work / "fleet.bag"
+    topics = {n: _vessel_topics(n) for n in ("a", "b")}
+    with RosMaster(workdir=work) as master:
+        recorder = master.spawn(["rosbag", "record", "-O", str(bag), "/c3d/fleet/status",
+                                 *(t for n in topics for t in (topics[n]["odom"], topics[n]["goal"]))], name="rosbag")
+        master.wait_for(subscribed=[topics["a"]["goal"], topics["b"]["odom"]], by=recorder, timeout_s=30)
+        children = [recorder]
+        for name, t in topics.items():
+            flags = [x for key, topic in t.items() for x in (f"--{key.replace('_', '-')}-topic", topic)]
+            children.append(master.spawn(ros_node_argv(
+                "backseat", "--controller", "pid", "--scenario", str(fleet), "--vessel", name, "--node-name",
+                f"backseat_{name}", "--retrain-topic", f"/{name}/c3d/retrain", "--model-topic", f"/{name}/c3d/model",
+                *flags), name=f"backseat_{name}"))
+        coordinator = master.spawn(ros_node_argv("fleet", str(fleet)), name="fleet")
+        children.append(coordinator)
+        master.wait_for(subscribed=[topics["a"]["odom"], topics["b"]["odom"]], by=coordinator, timeout_s=60)
+        fronts = []
+        for name, t in topics.items():
+            flags = [x for key in ("odom", "left_cmd", "right_cmd") for x in (f"--{key.replace('_', '-')}-topic", t[key])]
+            fronts.append(master.spawn(ros_node_argv(
+                "frontseat", str(fleet), "--vessel", name, "--no-goal", "--seed", "1", "--duration", str(FLEET_S),
+                "--wait-for-backseat", "60", "--min-subscribers", "3", "--node-name", f"frontseat_{name}",
+                "--truth-topic", f"/{name}/c3d/truth", *flags), name=f"frontseat_{name}"))
+        children += fronts
+        pids = master.pids()
+        codes = [f.wait(timeout_s=60 + 3 * FLEET_S) for f in fronts]
+        outputs = {c.name: c.output() for c in children}
+        assert codes == [0, 0], f"frontseats exited with {codes}: {outputs}"
+    from rosbags.rosbag1 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    msgs: dict[str, list] = {}
+    with Reader(bag) as reader:
+        for conn, ns, raw in reader.messages():
+            msgs.setdefault(conn.topic, []).append((ns * 1e-9, store.deserialize_ros1(raw, conn.msgtype)))
+    return {"messages": msgs, "topics": topics, "pids": pids, "outputs": outputs}
+
+
+def test_the_fleet_coordinator_over_ros_hands_out_goals_and_keeps_the_vessels_apart(fleet_run):
+    msgs, topics = fleet_run["messages"], fleet_run["topics"]
+    goals = {n: [(m.pose.position.x, m.pose.position.y) for _, m in msgs.get(topics[n]["goal"], [])] for n in topics}
+    assert goals["a"] == [(36.0, 0.0)]                     # a has right of way: its own goal only
+    assert goals["b"][0] == (18.0, 18.0) and len(goals["b"]) >= 3   # b: its goal, a wait point, its goal again
+    assert goals["b"][-1] == (18.0, 18.0) and any(g != (18.0, 18.0) for g in goals["b"])
+    orders = [json.loads(m.data) for _, m in msgs["/c3d/fleet/status"]]
+    assert any(o["vessels"]["b"]["kind"] == "wait" and o["vessels"]["b"]["other"] == "a" for o in orders)
+    track = {}
+    for n in topics:
+        rows = msgs[topics[n]["odom"]]
+        track[n] = (np.array([t for t, _ in rows]),
+                    np.array([(m.pose.pose.position.x, m.pose.pose.position.y) for _, m in rows]))
+    t = track["a"][0]
+    bx = np.interp(t, track["b"][0], track["b"][1][:, 0])
+    by = np.interp(t, track["b"][0], track["b"][1][:, 1])
+    sep = np.hypot(track["a"][1][:, 0] - bx, track["a"][1][:, 1] - by)
+    assert track["a"][1][-1, 0] > 18.0                     # a crossed b's track in the run
+    assert sep.min() >= 5.0                                # without the rule they meet (< 3 m, tests/test_fleet.py)
+
+
+def test_every_process_is_stopped(station_run, gps_imu_run, failsafe_run, c3d_run, fleet_run):
+    for run in (station_run, gps_imu_run, failsafe_run, c3d_run, fleet_run):
         for pid in run["pids"]:
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)

@@ -10,7 +10,14 @@ import numpy as np
 from c3d_asv.errors import ScenarioError
 from c3d_asv.vessel.observation import Observation
 
-__all__ = ["Controller", "Event", "checked_goal", "press_manual_retrains"]
+__all__ = ["Controller", "Event", "checked_goal", "press_manual_retrains", "STATION_KEEPING", "EXCITING",
+           "RETRAINING"]
+
+#: States of the C3D supervisor (``status()["state"]``). Under ``EXCITING`` it follows its
+#: random-walk excitation, not a goal: restricted in its ability to manoeuvre.
+STATION_KEEPING = "STATION_KEEPING"
+EXCITING = "EXCITING"
+RETRAINING = "RETRAINING"
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,8 +58,9 @@ class Controller(Protocol):
     ``command`` returns ``(a_port, a_starboard)`` in [-1, 1] and never NaN.
     ``events`` lists what happened (detections, retrains); ``status()`` returns a flat dict of
     floats/strings for the log (references, detector statistic, supervisor state). A
-    controller may also offer ``retarget(goal=...)``, a new goal mid-run that keeps what it
-    learnt (the built-in ones do; :mod:`c3d_asv.fleet` calls ``reset`` on one that does not).
+    controller may also offer ``set_goal(goal=...)``, a new goal mid-run that keeps what it
+    learnt (the built-in ones do; the ROS backseat and :mod:`c3d_asv.fleet` call ``reset`` on
+    one that does not).
     """
 
     name: str

@@ -205,7 +205,7 @@ class CascadeController:
         self._status = {"u_ref": 0.0, "r_ref": 0.0, "u_err": 0.0, "r_err": 0.0,
                         "tracking_error": 0.0, "mode": "idle", "d_g": float("nan")}
 
-    def retarget(self, *, goal) -> None:
+    def set_goal(self, *, goal) -> None:
         """Go to ``goal = (x_g m, y_g m, psi_g rad)`` from where the vessel is, mid-run: the outer
         loop decides its mode anew (see :meth:`LyapunovOuterLoop.retarget`); the inner loop, its
         integrator and the command history carry on (a fleet's separation rule moves goals)."""

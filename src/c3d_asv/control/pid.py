@@ -167,7 +167,7 @@ class PIDController:
         self._status: dict[str, Any] = {"mode": "idle", "d_g": float("nan"), "e_d": 0.0, "e_h": 0.0,
                                         "surge": 0.0, "yaw": 0.0}
 
-    def retarget(self, *, goal) -> None:
+    def set_goal(self, *, goal) -> None:
         """Go to ``goal = (x_g m, y_g m, psi_g rad)`` mid-run: the mode and both integrators
         start anew, the drift estimate is kept."""
         self.goal = checked_goal(goal)

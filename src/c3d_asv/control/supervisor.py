@@ -113,9 +113,8 @@ __all__ = [
     "validate_in_simulation",
 ]
 
-STATION_KEEPING = "STATION_KEEPING"
-EXCITING = "EXCITING"
-RETRAINING = "RETRAINING"
+# the supervisor's states (defined beside the controller contract, which the fleet reads too)
+from c3d_asv.control.base import EXCITING, RETRAINING, STATION_KEEPING  # noqa: E402
 
 _CACHE_FORMAT = "c3d-nominal-1"
 
@@ -1256,10 +1255,10 @@ class C3DSupervisor:
         self._last_ignored_t = -math.inf
         self._probation: _Probation | None = None
 
-    def retarget(self, *, goal) -> None:
-        """Go to ``goal`` mid-run (:meth:`CascadeController.retarget`); the model, the detector and
+    def set_goal(self, *, goal) -> None:
+        """Go to ``goal`` mid-run (:meth:`CascadeController.set_goal`); the model, the detector and
         a relearning under way are kept (an excitation finishes first, then the vessel goes there)."""
-        self.cascade.retarget(goal=goal)
+        self.cascade.set_goal(goal=goal)
 
     def command(self, obs) -> np.ndarray:
         """One control period of Algorithm 1; ``(a_port, a_starboard)`` in [-1, 1], never NaN."""

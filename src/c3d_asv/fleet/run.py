@@ -4,8 +4,9 @@ Each control period the rule (:class:`~c3d_asv.fleet.separation.SeparationRule`)
 vessel's *measured* position and velocity over ground (its body velocity turned by its measured
 heading), then each vessel's controller commands on its own measurement and its plant steps.
 A C3D vessel under its random-walk excitation is restricted in its ability to manoeuvre (the
-others give way to it). A vessel told to give way is retargeted (``retarget(goal=...)``: the built-in controllers keep
-their model, detector and relearning; a controller without it is ``reset`` to the new goal).
+others give way to it). A vessel told to give way gets a new goal (``set_goal(goal=...)``: the
+built-in controllers keep their model, detector and relearning; a controller without it is
+``reset`` to the new goal).
 Every vessel is scored against its own goal, as a single run is
 (:func:`~c3d_asv.experiments.metrics.compute_metrics`); the fleet adds the separations.
 """
@@ -19,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from c3d_asv.control.supervisor import EXCITING
+from c3d_asv.control.base import EXCITING
 from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.run import Episode, RunResult, write_run
 from c3d_asv.fleet.scenario import FleetScenario
@@ -61,10 +62,10 @@ def _restricted(controller) -> bool:
     return controller.status().get("state") == EXCITING
 
 
-def _retarget(controller, goal) -> None:
-    retarget = getattr(controller, "retarget", None)
-    if retarget is not None:
-        retarget(goal=goal)
+def _set_goal(controller, goal) -> None:
+    setter = getattr(controller, "set_goal", None)
+    if callable(setter):
+        setter(goal=goal)
     else:
         controller.reset(goal=goal)
 
@@ -106,6 +107,7 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
     rule = fleet.rule(enabled=separation)
     names = fleet.vessel_names
     applied = [scn.goal for scn in fleet.vessels]
+    last: list[tuple[str, int | None]] = [("goal", None)] * n
     orders_log: list[dict[str, Any]] = []
     counts = {name: {"wait": 0, "detour": 0} for name in names}
     for _ in range(episodes[0].n_steps + 1):
@@ -115,10 +117,11 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
                              restricted=[_restricted(ep.controller) for ep in episodes])
         for i, order in enumerate(orders):
             if order.goal != applied[i]:
-                _retarget(episodes[i].controller, order.goal)
+                _set_goal(episodes[i].controller, order.goal)
                 applied[i] = order.goal
-                if order.kind != "goal":          # the rule only issues a new order for a new conflict
+                if order.kind != "goal" and (order.kind, order.other) != last[i]:   # a new give-way, not a waypoint
                     counts[names[i]][order.kind] += 1
+                last[i] = (order.kind, order.other)
                 orders_log.append({"t": t, "vessel": names[i], "kind": order.kind,
                                    "other": None if order.other is None else names[order.other],
                                    "goal": list(order.goal)})

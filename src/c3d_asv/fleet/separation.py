@@ -15,15 +15,21 @@ what it hears, so no vessel waits for another's decision:
    :math:`t^* = \\mathrm{clip}(-p \\cdot w / |w|^2, 0, T)`, at distance :math:`|p + w t^*|`.
 3. **Giving way.** Against a vessel under way, ``i`` waits: it holds station where it is,
    at its own goal heading, moved sideways out of ``j``'s track (the segment from ``j`` to
-   ``j``'s goal) to ``detour_factor`` safety radii if it stands closer to it than
-   that. Against a vessel on station (which will not move), ``i`` goes round it: its goal becomes a
-   point ``detour_factor`` safety radii from ``j``, square to ``i``'s line to its goal, on the
-   side ``i`` is already on (and half that distance further along the line), until ``i`` has
-   come abeam of ``j``.
+   where ``j`` is going now: its goal, waypoint or wait point) to ``detour_factor`` safety
+   radii if it stands closer to it than that. Against a vessel on station (which will not move), ``i`` goes round it: on the side
+   ``i`` is already on, along a circle about ``j``'s goal of ``clear_factor`` safety radii
+   (plus ``j``'s distance from its goal when the detour began), through waypoints 15 %
+   outside it, each at least 45 deg further round than the last (and no nearer than the
+   tangent from where ``i`` is), until ``i``'s straight line to its goal keeps
+   ``clear_factor`` safety radii from ``j``'s goal.
    A vessel *restricted in its ability to manoeuvre* (a C3D vessel under its random-walk
    excitation, which follows no goal) has right of way over every other vessel, as in the
    collision regulations; the others keep ``detour_factor`` safety radii from it, waiting
    where they are or backing off along the line from it.
+   A waiting vessel that ``j`` comes within a safety radius of all the same (its track bends,
+   or the waiting vessel drifts) backs off to ``detour_factor`` safety radii from ``j``.
+   Whatever the right of way, a vessel under way that is within a safety radius of another
+   and closing on it stops where it is until the other has drawn away.
 4. **Resuming.** When no conflict is predicted with ``clear_factor`` times the safety radius for
    ``clear_s`` seconds, ``i`` goes back to its goal. The wider radius and the delay keep the rule
    from switching at every period.
@@ -35,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -61,10 +67,10 @@ class SeparationParams:
         How long a conflict must stay gone before a vessel resumes, s (>= 0).
     clear_factor : float
         A conflict is gone when the predicted closest approach exceeds this many safety
-        radii (>= 1).
+        radii (>= 1); a detour circles the vessel passed at this many safety radii.
     detour_factor : float
-        Wait points and detour points lie this many safety radii from the other vessel or its
-        track (>= 1).
+        Wait points lie this many safety radii from the other vessel's track, or from a vessel
+        restricted in its ability to manoeuvre (>= 1).
     enabled : bool
         False: every vessel goes straight to its goal (to measure what the rule does).
     """
@@ -98,6 +104,37 @@ def closest_approach(p: np.ndarray, w: np.ndarray, horizon_s: float) -> float:
     return float(np.hypot(*(p + w * t)))
 
 
+#: A detour's waypoints lie this far outside its circle (relative to the radius).
+_OUTSIDE = 1.15
+#: A detour moves on to its next waypoint within this many safety radii of the present one.
+_ADVANCE = 0.5
+#: Waypoints of a detour lie at least this far round from the last, rad (45 deg: the chord of
+#: the outer circle keeps 1.15 cos(22.5 deg) = 1.06 radii from the centre).
+_STEP = math.pi / 4
+
+
+def _segment_distance(c, a, b) -> float:
+    """Distance of point ``c`` from the segment ``a``-``b``, m."""
+    c, a, b = (np.asarray(x, dtype=float) for x in (c, a, b))
+    ab = b - a
+    L2 = float(ab @ ab)
+    s = 0.0 if L2 < 1e-12 else min(max(float((c - a) @ ab) / L2, 0.0), 1.0)
+    return float(np.hypot(*(c - (a + s * ab))))
+
+
+def _waypoint(p, circle, psi: float) -> tuple[float, float, float]:
+    """The next waypoint round ``circle = (cx, cy, radius, turn)`` from ``p`` (a position or the
+    last waypoint): 15 % outside the circle, at the tangent from ``p`` but at least
+    :data:`_STEP` further round (a chord of the outer circle that long stays outside the circle)."""
+    cx, cy, radius, turn = circle
+    vx, vy = float(p[0]) - cx, float(p[1]) - cy
+    dist = math.hypot(vx, vy)
+    phi = math.atan2(vy, vx) if dist > 1e-9 else 0.0
+    theta = phi + turn * max(_STEP, math.acos(min(1.0, radius / dist)) if dist > 1e-9 else 0.0)
+    r = _OUTSIDE * radius
+    return (cx + r * math.cos(theta), cy + r * math.sin(theta), float(psi))
+
+
 @dataclass(frozen=True)
 class Order:
     """What the rule tells one vessel this period.
@@ -111,15 +148,15 @@ class Order:
         ``"goal"``, ``"wait"`` or ``"detour"``.
     other : int or None
         The vessel given way to.
-    along : tuple[float, float] or None
-        For a detour: the unit direction of the vessel's line to its goal when the detour
-        began; it has passed the other vessel once it is abeam of it on that line.
+    circle : tuple[float, float, float, float] or None
+        For a detour: the centre (x m, y m) and radius (m) of the circle it follows, and the
+        way round (+1 counter-clockwise, -1 clockwise).
     """
 
     goal: tuple[float, float, float]
     kind: str = "goal"
     other: int | None = None
-    along: tuple[float, float] | None = None
+    circle: tuple[float, float, float, float] | None = None
 
 
 class SeparationRule:
@@ -207,13 +244,27 @@ class SeparationRule:
                 if closest_approach(pos[i] - pos[j], vel[i] - vel[j], p.lookahead_s) < radius:
                     conflict = j
                     break
-            if current.kind == "detour" and conflict is None and current.along is not None:
-                if float((pos[i] - pos[current.other]) @ np.asarray(current.along)) < 0.0:
-                    conflict = current.other         # not yet abeam of the vessel it goes round
+            close = self._closest_closing(i, pos, vel, known)
+            if close is not None and conflict is None:          # too close, whoever has right of way
+                if current.kind != "wait" or current.other != close:
+                    self.orders[i] = Order(goal=(float(pos[i][0]), float(pos[i][1]), self.goals[i][2]),
+                                           kind="wait", other=close)
+                self._clear_since[i] = math.nan
+                continue
+            if current.kind == "detour" and conflict is None and current.circle is not None:
+                cx, cy = current.circle[0], current.circle[1]
+                if _segment_distance((cx, cy), pos[i], self.goals[i][:2]) < p.clear_factor * p.safety_radius_m:
+                    conflict = current.other         # the straight line to its goal still passes it
             if conflict is not None:
                 self._clear_since[i] = math.nan
-                if current.other != conflict or current.kind == "goal":
+                if current.other != conflict or current.kind == "goal" or \
+                        current.kind == "wait" and on_station[conflict] and not self._restricted[conflict]:
+                    # a new conflict, or the vessel waited for has reached its station: go round it
                     self.orders[i] = self._give_way(i, conflict, pos, on_station[conflict])
+                elif current.kind == "detour" and math.dist(pos[i], current.goal[:2]) < _ADVANCE * p.safety_radius_m:
+                    self.orders[i] = replace(current, goal=_waypoint(current.goal, current.circle, current.goal[2]))
+                elif current.kind == "wait" and math.dist(pos[i], pos[conflict]) < p.safety_radius_m:
+                    self.orders[i] = self._back_off(i, conflict, pos, current)   # it came close after all
                 continue
             if current.kind == "goal":
                 continue
@@ -232,6 +283,29 @@ class SeparationRule:
             return on_station[j]
         return j < i
 
+    def _closest_closing(self, i: int, pos: np.ndarray, vel: np.ndarray, known: np.ndarray) -> int | None:
+        """The nearest vessel within a safety radius that ``i`` is moving toward, if any."""
+        best, best_d = None, self.params.safety_radius_m
+        for k in range(len(self.goals)):
+            if k == i or not known[k]:
+                continue
+            d = math.dist(pos[i], pos[k])
+            if d < best_d and float((pos[k] - pos[i]) @ (vel[i] - vel[k])) > 0.0:
+                best, best_d = k, d
+        return best
+
+    def _back_off(self, i: int, j: int, pos: np.ndarray, current: Order) -> Order:
+        """A wait point ``detour_factor`` safety radii from ``j``, on the line from it through ``i``
+        (``current`` if that moves it by less than a quarter of a safety radius)."""
+        p = self.params
+        off = pos[i] - pos[j]
+        dist = float(np.hypot(*off))
+        far = p.detour_factor * p.safety_radius_m
+        hold = pos[j] + (off / dist if dist > 1e-9 else np.array([1.0, 0.0])) * far
+        if math.dist(hold, current.goal[:2]) < 0.25 * p.safety_radius_m:
+            return current
+        return Order(goal=(float(hold[0]), float(hold[1]), current.goal[2]), kind="wait", other=j)
+
     def _give_way(self, i: int, j: int, pos: np.ndarray, j_on_station: bool) -> Order:
         p = self.params
         far = p.detour_factor * p.safety_radius_m
@@ -242,17 +316,14 @@ class SeparationRule:
             hold = pos[i] if dist >= far else pos[j] + (off / dist if dist > 1e-9 else np.array([1.0, 0.0])) * far
             return Order(goal=(float(hold[0]), float(hold[1]), psi), kind="wait", other=j)
         if j_on_station:                        # go round it, on the side i is already on
-            d = np.array(self.goals[i][:2]) - pos[i]
-            n = float(np.hypot(*d))
-            d = d / n if n > 1e-9 else np.array([1.0, 0.0])
-            side = np.array([-d[1], d[0]])
-            if float((pos[i] - pos[j]) @ side) < 0.0:
-                side = -side
-            w = pos[j] + far * side + 0.5 * far * d   # a little past abeam: it is passed on the way
-            return Order(goal=(float(w[0]), float(w[1]), psi), kind="detour", other=j,
-                         along=(float(d[0]), float(d[1])))
-        hold = pos[i].copy()                    # wait here, out of j's track
-        a, b = pos[j], np.array(self.goals[j][:2])
+            c = np.asarray(self.goals[j][:2])
+            d = np.asarray(self.goals[i][:2]) - pos[i]
+            cross = float(d[0] * (c[1] - pos[i][1]) - d[1] * (c[0] - pos[i][0]))
+            radius = p.clear_factor * p.safety_radius_m + float(np.hypot(*(pos[j] - c)))
+            circle = (float(c[0]), float(c[1]), radius, 1.0 if cross >= 0.0 else -1.0)
+            return Order(goal=_waypoint(pos[i], circle, psi), kind="detour", other=j, circle=circle)
+        hold = pos[i].copy()                    # wait here, out of j's track (to where j is going now)
+        a, b = pos[j], np.array(self.orders[j].goal[:2])
         ab = b - a
         L2 = float(ab @ ab)
         s = 0.0 if L2 < 1e-12 else min(max(float((hold - a) @ ab) / L2, 0.0), 1.0)

@@ -1,4 +1,4 @@
-"""``c3d ros backseat`` and ``c3d ros frontseat``: the ROS 1 nodes.
+"""``c3d ros backseat``, ``c3d ros frontseat`` and ``c3d ros fleet``: the ROS 1 nodes.
 
 ``rospy`` is imported only when a node starts; without ROS the command prints a one-line hint
 and exits with code 2.
@@ -13,6 +13,10 @@ Examples::
     c3d ros frontseat nominal --publish-gps-imu --gps-datum -33.7227 150.674
     c3d ros backseat --controller c3d --scenario nominal --state-source gps_imu --datum -33.7227 150.674
     rostopic pub -1 /c3d/retrain std_msgs/Empty
+    c3d ros fleet docs/examples/fleets/crossing.toml     # plus a backseat per vessel:
+    c3d ros backseat --controller c3d --scenario docs/examples/fleets/crossing.toml --vessel alpha \
+        --odom-topic /alpha/wamv/sensors/position/p3d_wamv --goal-topic /alpha/c3d/goal \
+        --status-topic /alpha/c3d/status --left-cmd-topic /alpha/wamv/thrusters/left_thrust_cmd ...
 """
 
 from __future__ import annotations
@@ -56,6 +60,34 @@ def _topics(args: argparse.Namespace):
     return Topics(**values)
 
 
+def _scenario(path: str, vessel: str | None):
+    """The scenario ``path``, or with ``vessel`` the scenario of that vessel of the fleet file ``path``."""
+    if vessel is None:
+        from c3d_asv.experiments.scenario import load_scenario
+
+        return load_scenario(path)
+    from c3d_asv.fleet.scenario import load_fleet
+
+    fleet = load_fleet(path)
+    if vessel not in fleet.vessel_names:
+        raise C3DInputError(f"--vessel: {vessel!r} is not in {path} ({', '.join(fleet.vessel_names)})")
+    return fleet.vessels[fleet.vessel_names.index(vessel)]
+
+
+def _fleet(args: argparse.Namespace) -> int:
+    from c3d_asv.fleet.scenario import load_fleet
+    from c3d_asv.ros.fleet import FleetTopics, run_fleet_coordinator
+    from c3d_asv.ros.runtime import require_ros
+
+    require_ros()
+    fleet = load_fleet(args.file)
+    topics = FleetTopics(odom=args.odom_topic, goal=args.goal_topic, status=args.status_topic,
+                         fleet_status=args.fleet_status_topic)
+    return run_fleet_coordinator(fleet, topics=topics, rate_hz=args.rate, timeout_s=args.timeout,
+                                 twist_frame=args.twist_frame, sim_time=args.sim_time, node_name=args.node_name,
+                                 master_timeout_s=args.master_timeout)
+
+
 def _backseat(args: argparse.Namespace) -> int:
     from c3d_asv.ros.backseat import resolve_controller, run_backseat
     from c3d_asv.ros.config import BackseatConfig
@@ -67,9 +99,7 @@ def _backseat(args: argparse.Namespace) -> int:
     plant = None
     settings = None
     if args.scenario is not None:
-        from c3d_asv.experiments.scenario import load_scenario
-
-        scenario = load_scenario(args.scenario)
+        scenario = _scenario(args.scenario, args.vessel)
         goal = scenario.goal
         plant = scenario.make_plant(changes=False, faults=False)
         settings = scenario.controller_settings()
@@ -99,7 +129,6 @@ def _backseat(args: argparse.Namespace) -> int:
 
 
 def _frontseat(args: argparse.Namespace) -> int:
-    from c3d_asv.experiments.scenario import load_scenario
     from c3d_asv.ros.config import FrontseatConfig
     from c3d_asv.ros.frontseat import run_frontseat
     from c3d_asv.ros.runtime import require_ros
@@ -107,7 +136,7 @@ def _frontseat(args: argparse.Namespace) -> int:
     require_ros()
     if args.log is not None and not str(args.log).endswith(".npz"):
         raise C3DInputError(f"--log: the run log is a NumPy archive, use a .npz name (got {args.log!r})")
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario(args.scenario, args.vessel)
     config = FrontseatConfig(
         topics=_topics(args), speed=args.speed, sim_time=args.sim_time, cmd_timeout_s=args.cmd_timeout,
         twist_frame=args.twist_frame, publish_goal=not args.no_goal, duration_s=args.duration,
@@ -120,8 +149,8 @@ def _frontseat(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add ``c3d ros backseat|frontseat`` to the ``c3d`` command."""
-    p = sub.add_parser("ros", help="ROS 1 nodes: the C3D backseat and a simulator frontseat")
+    """Add ``c3d ros backseat|frontseat|fleet`` to the ``c3d`` command."""
+    p = sub.add_parser("ros", help="ROS 1 nodes: the C3D backseat, a simulator frontseat, a fleet coordinator")
     add_nodes(p.add_subparsers(dest="node", required=True, metavar="NODE"))
 
 
@@ -142,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def add_nodes(nodes: argparse._SubParsersAction) -> None:
-    """Add the ``backseat`` and ``frontseat`` parsers."""
+    """Add the ``backseat``, ``frontseat`` and ``fleet`` parsers."""
 
     b = nodes.add_parser("backseat", help="run a controller as a ROS node (state in, thrust out)")
     b.add_argument("--controller", required=True,
@@ -151,6 +180,8 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="initial goal (else --scenario's, else wait for the goal topic)")
     b.add_argument("--scenario", help="take the initial goal, the vessel and the control period from this "
                                       "scenario (name or file)")
+    b.add_argument("--vessel", default=None, metavar="NAME",
+                   help="--scenario is a fleet file: this vessel of it (see c3d ros fleet)")
     b.add_argument("--detector-weather", choices=("tuning", "operating"), default=None,
                    help="c3d: calibrate the change detector in the tuning problems' breezes or in "
                         "--scenario's own wind, gusts, waves and current (default: --scenario's "
@@ -191,6 +222,10 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
 
     f = nodes.add_parser("frontseat", help="run the simulator behind VRX's topics")
     f.add_argument("scenario", metavar="SCENARIO", help="built-in scenario name or TOML file")
+    f.add_argument("--vessel", default=None, metavar="NAME",
+                   help="SCENARIO is a fleet file: simulate this vessel of it (one frontseat per vessel, "
+                        "each with its own topics and --no-goal; without --sim-time, as only one node may "
+                        "publish /clock)")
     f.add_argument("--seed", type=seed, default=None, help="simulator seed (default: the scenario's)")
     f.add_argument("--speed", type=positive_float, default=1.0,
                    help="simulated seconds per wall second (needs --sim-time unless 1)")
@@ -216,3 +251,26 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     f.add_argument("--master-timeout", type=positive_float, default=10.0, help="wait for the master, s")
     _topic_args(f, which=("odom", "left_cmd", "right_cmd", "goal", "truth", "gps_fix", "gps_vel", "imu"))
     f.set_defaults(func=_frontseat)
+
+    from c3d_asv.ros.fleet import FleetTopics
+
+    t = FleetTopics()
+    g = nodes.add_parser("fleet", help="the fleet's give-way rule: every vessel's state in, its goal out")
+    g.add_argument("file", help="fleet file (TOML; see c3d fleet)")
+    g.add_argument("--odom-topic", default=t.odom, help=f"each vessel's nav_msgs/Odometry ({{name}}: its name; "
+                                                        f"default {t.odom})")
+    g.add_argument("--goal-topic", default=t.goal, help=f"each vessel's goal, geometry_msgs/PoseStamped, latched "
+                                                        f"(default {t.goal})")
+    g.add_argument("--status-topic", default=t.status, help=f"each vessel's backseat status, std_msgs/String JSON "
+                                                            f"(default {t.status})")
+    g.add_argument("--fleet-status-topic", default=t.fleet_status,
+                   help=f"the orders as JSON, std_msgs/String (default {t.fleet_status})")
+    g.add_argument("--rate", type=positive_float, default=10.0, help="rule rate, Hz (default 10)")
+    g.add_argument("--timeout", type=positive_float, default=1.0,
+                   help="a vessel's state older than this is a lost fix, s (default 1)")
+    g.add_argument("--twist-frame", choices=("world", "body"), default="world",
+                   help="frame of the Odometry linear twist (VRX p3d: world; REP 103: body)")
+    g.add_argument("--sim-time", action="store_true", help="use /clock (sets /use_sim_time)")
+    g.add_argument("--node-name", default="c3d_fleet")
+    g.add_argument("--master-timeout", type=positive_float, default=10.0, help="wait for the master, s")
+    g.set_defaults(func=_fleet)
