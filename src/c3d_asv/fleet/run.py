@@ -106,8 +106,37 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
         raise ScenarioError(f"vessels: the plants' control periods differ ({sorted(periods)} s); they must be one")
     rule = fleet.rule(enabled=separation)
     names = fleet.vessel_names
-    applied = [scn.goal for scn in fleet.vessels]
-    last: list[tuple[str, int | None]] = [("goal", None)] * n
+    try:
+        orders_log, counts = _run_periods(episodes, rule=rule, names=names)
+    except BaseException:
+        for ep in episodes:                      # no C3D retrain thread outlives a failed run
+            close = getattr(ep.controller, "close", None)
+            if close is not None:
+                close()
+        raise
+    runs = [ep.finish() for ep in episodes]
+    metrics = separation_metrics(runs, names=names, lengths=[float(s.params.waterline_length) for s in fleet.vessels],
+                                 safety_radius_m=fleet.separation.safety_radius_m)
+    scored = [r.metrics["mean_distance_error_m"] for r in runs if r.metrics.get("mean_distance_error_m") is not None]
+    metrics.update(
+        fleet=fleet.name,
+        controllers=[c.name for c in controllers],
+        seed=base,
+        separation=bool(rule.params.enabled),
+        give_way=counts,
+        all_reached=all(r.metrics.get("reached_at_s") is not None for r in runs),
+        mean_distance_error_m=float(np.mean(scored)) if scored else None,
+        worst_distance_error_m=float(np.max(scored)) if scored else None,
+        vessels={name: r.metrics for name, r in zip(names, runs)},
+    )
+    return FleetResult(metrics, runs, orders_log)
+
+
+def _run_periods(episodes: list[Episode], *, rule, names: list[str]) -> tuple[list[dict[str, Any]], dict]:
+    """Step every vessel through the run, applying the rule's orders before each period;
+    returns the log of order changes and the count of give-way orders per vessel."""
+    applied = [ep.scenario.goal for ep in episodes]
+    last: list[tuple[str, int | None]] = [("goal", None)] * len(episodes)
     orders_log: list[dict[str, Any]] = []
     counts = {name: {"wait": 0, "detour": 0} for name in names}
     for _ in range(episodes[0].n_steps + 1):
@@ -127,22 +156,7 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
                                    "goal": list(order.goal)})
         for ep in episodes:
             ep.step()
-    runs = [ep.finish() for ep in episodes]
-    metrics = separation_metrics(runs, names=names, lengths=[float(s.params.waterline_length) for s in fleet.vessels],
-                                 safety_radius_m=fleet.separation.safety_radius_m)
-    scored = [r.metrics["mean_distance_error_m"] for r in runs if r.metrics.get("mean_distance_error_m") is not None]
-    metrics.update(
-        fleet=fleet.name,
-        controllers=[c.name for c in controllers],
-        seed=base,
-        separation=bool(rule.params.enabled),
-        give_way=counts,
-        all_reached=all(r.metrics.get("reached_at_s") is not None for r in runs),
-        mean_distance_error_m=float(np.mean(scored)) if scored else None,
-        worst_distance_error_m=float(np.max(scored)) if scored else None,
-        vessels={name: r.metrics for name, r in zip(names, runs)},
-    )
-    return FleetResult(metrics, runs, orders_log)
+    return orders_log, counts
 
 
 def separation_metrics(runs: list[RunResult], *, names: list[str], lengths: list[float],
