@@ -63,7 +63,7 @@ def one(job: tuple[int, int, float, str, bool, bool]) -> dict:
 
     k, n, duration, controller, give_way, motor_loss = job
     fleet = fleet_from_dict(problem(k, n=n, duration_s=duration, motor_loss=motor_loss), source=f"random{k}")
-    plants = [s.make_plant() for s in fleet.vessels]
+    plants = fleet.make_plants(seed=0)
     ctrls = [build_controller(controller, scenario=s, plant=p, seed=i) for i, (s, p) in
              enumerate(zip(fleet.vessels, plants))]
     m = run_fleet(fleet, controllers=ctrls, seed=0, separation=give_way, plants=plants).metrics

@@ -165,8 +165,8 @@ def _toml_tail(data) -> str:
 
 
 # ---------------------------------------------------------------------------------- fleet runs
-def _controllers(fleet, name):
-    plants = [s.make_plant() for s in fleet.vessels]
+def _controllers(fleet, name, seed=0):
+    plants = fleet.make_plants(seed=seed)
     return plants, [make_controller(name, plant=p, vessel=s.params, settings=s.controller_settings())
                     for p, s in zip(plants, fleet.vessels)]
 
@@ -178,7 +178,7 @@ def test_on_crossing_tracks_the_rule_keeps_the_safety_radius_that_they_break_wit
                    environment={"wind": {"speed_mps": 2.0, "direction_deg": 200.0}})
     seps = {}
     for give_way in (False, True):
-        plants, ctrls = _controllers(fleet, controller)
+        plants, ctrls = _controllers(fleet, controller, seed=1)
         res = run_fleet(fleet, controllers=ctrls, seed=1, separation=give_way, plants=plants)
         seps[give_way] = res.metrics["min_separation_m"]
         assert res.metrics["all_reached"]
@@ -192,7 +192,7 @@ def test_on_crossing_tracks_the_rule_keeps_the_safety_radius_that_they_break_wit
 def test_a_vessel_goes_round_one_holding_station_in_its_track_on_the_simulator():
     fleet = _fleet([_vessel("holder", (20.0, 0.5), (20.0, 0.0)),
                     _vessel("mover", (0.0, 1.0), (40.0, 1.0))])
-    plants, ctrls = _controllers(fleet, "c3d-nominal")
+    plants, ctrls = _controllers(fleet, "c3d-nominal", seed=2)
     res = run_fleet(fleet, controllers=ctrls, seed=2, plants=plants)
     m = res.metrics
     assert m["give_way"]["mover"]["detour"] >= 1 and m["give_way"]["holder"] == {"wait": 0, "detour": 0}
@@ -204,14 +204,37 @@ def test_a_vessel_goes_round_one_holding_station_in_its_track_on_the_simulator()
 def test_vessels_far_apart_score_as_their_single_runs_with_the_same_seeds():
     fleet = _fleet([_vessel("a", (0.0, 0.0), (10.0, 5.0)), _vessel("b", (200.0, 0.0), (190.0, -5.0))],
                    duration_s=80.0, environment={"wind": {"speed_mps": 2.0, "gust_std_mps": 0.3}})
-    plants, ctrls = _controllers(fleet, "pid")
+    plants, ctrls = _controllers(fleet, "pid", seed=5)
     res = run_fleet(fleet, controllers=ctrls, seed=5, plants=plants)
     assert res.orders == []
     for i, scenario in enumerate(fleet.vessels):
-        plant = scenario.make_plant()
+        plant = scenario.make_plant(weather_seed=5)   # the fleet's shared weather
         single = run_scenario(scenario, make_controller("pid", plant=plant), seed=5 + i, plant=plant)
         np.testing.assert_array_equal(single.true_eta, res.runs[i].true_eta)
         assert single.metrics["mean_distance_error_m"] == res.metrics["vessels"][["a", "b"][i]]["mean_distance_error_m"]
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_vessels_of_a_fleet_feel_the_same_gusts_unless_told_otherwise(shared):
+    fleet = _fleet([_vessel("a", (0.0, 0.0), (10.0, 0.0)), _vessel("b", (0.0, 40.0), (10.0, 40.0))],
+                   fleet={"shared_weather": shared},
+                   environment={"wind": {"speed_mps": 4.0, "direction_deg": 30.0, "gust_std_mps": 1.0}})
+    assert fleet.shared_weather is shared
+    plants = fleet.make_plants(seed=3)
+    drift = []
+    for i, plant in enumerate(plants):                 # no thrust: the wind alone moves them
+        plant.reset(seed=3 + i, initial_pose=fleet.vessels[i].initial_pose)
+        path = []
+        for _ in range(300):
+            plant.step((0.0, 0.0))
+            path.append(plant.truth.nu.copy())
+        drift.append(np.array(path))
+    gap = float(np.max(np.abs(drift[0] - drift[1])))
+    assert np.max(np.abs(drift[0])) > 0.05           # the wind moved them
+    if shared:
+        assert gap < 1e-12                            # the same gusts (their sensor noise differs)
+    else:
+        assert gap > 1e-3
 
 
 def test_c3d_fleet_writes_the_fleet_and_every_vessels_files(tmp_path, capsys):

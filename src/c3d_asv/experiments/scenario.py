@@ -292,17 +292,21 @@ class Scenario:
                                                              logs=str(Path(self.source).parent / logs)))
         return settings
 
-    def make_plant(self, *, changes: bool = True, faults: bool = True):
+    def make_plant(self, *, changes: bool = True, faults: bool = True, weather_seed: int | None = None):
         """Build the plant (the simulator, or the external class named by ``vessel.plant``).
 
         Parameters
         ----------
         changes, faults : bool
             Include the timed changes / sensor faults (off to get the nominal vessel).
+        weather_seed : int, optional
+            The simulator's ``weather_seed`` (vessels given the same one feel the same gusts);
+            an external plant ignores it.
         """
         if self.plant_path is not None:
             return _import_plant(self.plant_path, self.plant_kwargs)
         return Simulator(
+            weather_seed=weather_seed,
             params=self.params,
             physics_dt=self.physics_dt,
             control_dt=self.control_dt,

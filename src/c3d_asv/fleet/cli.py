@@ -26,15 +26,13 @@ def _fleet(args: argparse.Namespace) -> int:
 
     fleet = load_fleet(args.file)
     base = fleet.seed if args.seed is None else args.seed
-    plants, controllers = [], []
-    for i, scenario in enumerate(fleet.vessels):
-        plant = scenario.make_plant()
+    plants, controllers = fleet.make_plants(seed=base), []
+    for i, (scenario, plant) in enumerate(zip(fleet.vessels, plants)):
         if ":" in args.controller:  # a user's own controller, as for c3d run
             make = resolve_factory(args.controller)
             ctrl = make(args.controller.partition(":")[2], scenario=scenario, plant=plant, seed=base + i, quick=False)
         else:
             ctrl = build_controller(args.controller, scenario=scenario, plant=plant, seed=base + i)
-        plants.append(plant)
         controllers.append(ctrl)
     result = run_fleet(fleet, controllers=controllers, seed=base, duration_s=args.duration,
                        separation=False if args.no_give_way else None, plants=plants)

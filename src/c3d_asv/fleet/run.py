@@ -87,7 +87,7 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
     separation : bool, optional
         Override of ``fleet.enabled`` (False: no vessel gives way).
     plants : sequence of Plant, optional
-        Plants to use instead of each vessel's ``make_plant()``.
+        Plants to use instead of :meth:`FleetScenario.make_plants` (which shares the weather).
 
     Raises
     ------
@@ -98,7 +98,7 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
     if len(controllers) != n:
         raise ScenarioError(f"controllers: one per vessel needed ({n}), got {len(controllers)}")
     base = fleet.seed if seed is None else int(seed)
-    plants = list(plants) if plants is not None else [None] * n
+    plants = list(plants) if plants is not None else fleet.make_plants(seed=base)
     episodes = [Episode(scn, ctrl, seed=base + i, duration_s=duration_s, plant=plant)
                 for i, (scn, ctrl, plant) in enumerate(zip(fleet.vessels, controllers, plants))]
     periods = {float(ep.plant.control_dt) for ep in episodes}

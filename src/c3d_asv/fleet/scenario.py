@@ -5,7 +5,8 @@ and the run are shared: ``duration_s``, ``seed``, ``[simulation]``, ``[environme
 ``[metrics]`` sit at the top level. Each vessel table holds what a scenario file says of one
 vessel: ``name``, ``[vessel]`` (preset, overrides, thrust, or an external plant), ``initial``,
 ``goal``, ``changes``, ``faults``, ``sensors``, ``supervisor`` and ``controller`` settings.
-``[fleet]`` sets the give-way rule (:class:`~c3d_asv.fleet.separation.SeparationParams`)::
+``[fleet]`` sets the give-way rule (:class:`~c3d_asv.fleet.separation.SeparationParams`) and
+``shared_weather`` (true by default: the vessels feel the same gusts at the same time)::
 
     name = "harbour"
     duration_s = 200.0
@@ -68,6 +69,10 @@ class FleetScenario:
         One scenario per vessel, in the file's order (which is also the order of right of
         way among vessels under way), named ``"<fleet>/<vessel>"``.
     separation : SeparationParams
+    shared_weather : bool
+        ``[fleet] shared_weather`` (default true): every vessel feels the same gusts and
+        current wander at the same time (the simulator's ``weather_seed``, from the run's seed);
+        false: each vessel's weather is drawn with its own noise.
     source : str
     """
 
@@ -77,7 +82,14 @@ class FleetScenario:
     seed: int
     vessels: tuple[Scenario, ...]
     separation: SeparationParams
+    shared_weather: bool = True
     source: str = "<dict>"
+
+    def make_plants(self, *, seed: int | None = None) -> list:
+        """Every vessel's plant; with ``shared_weather``, all with the weather seed ``seed``
+        (default: the file's seed)."""
+        weather = (self.seed if seed is None else int(seed)) if self.shared_weather else None
+        return [v.make_plant(weather_seed=weather) for v in self.vessels]
 
     @property
     def vessel_names(self) -> list[str]:
@@ -117,10 +129,14 @@ def fleet_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> FleetSce
     table = data.get("fleet", {})
     if not isinstance(table, dict):
         raise ScenarioError(f"{source}: fleet: must be a table")
-    allowed = {f.name for f in fields(SeparationParams)}
+    allowed = {f.name for f in fields(SeparationParams)} | {"shared_weather"}
     for key in table:
         if key not in allowed:
             raise ScenarioError(f"{source}: fleet.{key}: unknown field; allowed: {', '.join(sorted(allowed))}")
+    table = dict(table)
+    shared_weather = table.pop("shared_weather", True)
+    if not isinstance(shared_weather, bool):
+        raise ScenarioError(f"{source}: fleet.shared_weather: must be true or false")
     try:
         separation = SeparationParams(**table)
     except ScenarioError as exc:
@@ -144,7 +160,8 @@ def fleet_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> FleetSce
         scenarios.append(scenario_from_dict(merged, source=f"{source}: vessels.{i}"))
     duration = scenarios[0].duration_s
     fleet = FleetScenario(name=name, description=description, duration_s=duration, seed=scenarios[0].seed,
-                          vessels=tuple(scenarios), separation=separation, source=source)
+                          vessels=tuple(scenarios), separation=separation, shared_weather=shared_weather,
+                          source=source)
     try:
         fleet.rule()  # the goals' separation
     except ScenarioError as exc:

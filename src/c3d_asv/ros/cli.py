@@ -225,7 +225,7 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     f.add_argument("--vessel", default=None, metavar="NAME",
                    help="SCENARIO is a fleet file: simulate this vessel of it (one frontseat per vessel, "
                         "each with its own topics and --no-goal; without --sim-time, as only one node may "
-                        "publish /clock)")
+                        "publish /clock; each draws its own gusts)")
     f.add_argument("--seed", type=seed, default=None, help="simulator seed (default: the scenario's)")
     f.add_argument("--speed", type=positive_float, default=1.0,
                    help="simulated seconds per wall second (needs --sim-time unless 1)")

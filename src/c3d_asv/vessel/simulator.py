@@ -88,6 +88,11 @@ class Simulator(Plant):
         Applied at their times (see :mod:`c3d_asv.vessel.changes`).
     faults : sequence of SensorFault
         Sensor faults (see :mod:`c3d_asv.vessel.sensors`).
+    weather_seed : int, optional
+        Draw the gusts and the current's wander from a stream of their own, seeded by this
+        (and independent of every ``reset`` seed), so that vessels given the same weather seed
+        feel the same weather at the same time (a fleet in one stretch of water). None (the
+        default): one stream, seeded at ``reset``, for the weather and the sensor noise.
 
     Examples
     --------
@@ -109,8 +114,13 @@ class Simulator(Plant):
         sensors: SensorConfig | None = None,
         changes: Sequence[TimedChange] = (),
         faults: Sequence[SensorFault] = (),
+        weather_seed: int | None = None,
     ) -> None:
         self.base_params = params if params is not None else wamv16()
+        if weather_seed is not None and (isinstance(weather_seed, bool) or not isinstance(weather_seed, int)
+                                         or weather_seed < 0):
+            raise ScenarioError(f"weather_seed: must be an integer >= 0, got {weather_seed!r}")
+        self.weather_seed = weather_seed
         self.physics_dt = float(physics_dt)
         self.control_dt = float(control_dt)
         self.n_sub = _steps("simulation", self.physics_dt, self.control_dt)
@@ -139,6 +149,9 @@ class Simulator(Plant):
         if vel.shape != (3,) or not np.all(np.isfinite(vel)):
             raise ScenarioError("initial.velocity: must be three finite numbers (u, v, r)")
         self._rng = np.random.default_rng(seed)
+        # the weather's own stream: SeedSequence([weather_seed, 1]) never equals a plain seed's
+        self._weather_rng = (None if self.weather_seed is None
+                             else np.random.default_rng(np.random.SeedSequence([self.weather_seed, 1])))
         self._state = np.zeros(STATE_SIZE)
         self._state[0:3] = pose
         self._state[3:6] = vel
@@ -252,9 +265,10 @@ class Simulator(Plant):
     # -- internals --------------------------------------------------------------------------
     def _draw_block(self) -> None:
         rng = self._rng
-        self._gust_noise = rng.standard_normal((_BLOCK, self.n_sub))
+        weather = rng if self._weather_rng is None else self._weather_rng
+        self._gust_noise = weather.standard_normal((_BLOCK, self.n_sub))
         self._sensor_noise = rng.standard_normal((_BLOCK, 6))
-        self._cur_noise = rng.standard_normal((_BLOCK, 2))
+        self._cur_noise = weather.standard_normal((_BLOCK, 2))
         self._block_i = 0
 
     def _measure(self) -> Observation:
