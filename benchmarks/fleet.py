@@ -13,7 +13,8 @@ the ones to measure it with.
 prints JSON: per controller and rule setting, the median and minimum of the closest approach
 (m), how many runs came closer than the safety radius and how many had the vessels' bounding
 circles overlap (``min_clearance_m`` < 0: a collision is possible), the vessels that never reached
-their goal, and the mean distance error over the paper's window (m, mean over vessels and runs).
+their goal, the mean distance error over the paper's window (m, mean over vessels and runs), and
+C3D's detections and false alarms summed over the runs' vessels.
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ def one(job: tuple[int, int, float, str, bool, bool]) -> dict:
             "min_separation_m": m["min_separation_m"], "min_clearance_m": m["min_clearance_m"],
             "unreached": sum(v["reached_at_s"] is None for v in m["vessels"].values()),
             "detections": sum(len(v.get("detection_times_s") or []) for v in m["vessels"].values()),
+            "false_alarms": sum(int(v.get("false_alarms") or 0) for v in m["vessels"].values()),
             "errors": errors}
 
 
@@ -105,6 +107,7 @@ def main() -> None:
                 "vessels_never_reached": sum(r["unreached"] for r in sel),
                 "mean_distance_error_m": statistics.fmean(errs) if errs else None,
                 "detections": sum(r["detections"] for r in sel),
+                "false_alarms": sum(r["false_alarms"] for r in sel),
             }
     print(json.dumps(out, indent=1))
 

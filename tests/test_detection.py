@@ -611,6 +611,23 @@ def test_a_diverged_observer_restarts_with_its_fault_signatures():
     assert not hits and np.all(np.isfinite(views["xhat"]))
 
 
+def test_a_new_stream_clears_the_lower_sums_of_every_channel_and_signature_too():
+    """A break in the stream (skipped samples) restarts every CUSUM, the one-sided lower sums of
+    the fault signatures included: the compiled step once cleared only the first 2 n of the
+    2 (n + 3) sums, so a signature's lower sum of 12.6 outlived the restart."""
+    train, a_train = switched(n=3000, k_switch=None, noise=0.01, seed=41)
+    nu, a = switched(n=400, k_switch=100, noise=0.01, seed=5)
+    det = ResidualChangeDetector(DetectorParams(residual_features="linear", residual_lags=1, residual_h=1e9,
+                                                tests=("residual",), sample_dt_s=1.0))
+    det.prime([(train, a_train)])
+    for k in range(200):
+        det.update(nu[k], a[k], nu[k + 1])
+    cus = det._views["cus"]
+    assert cus.size == 2 * (3 + 3) and cus[6:].max() > 5.0   # a lower sum has grown after the switch
+    det.update(nu[250], a[250], nu[251])                    # does not continue nu[200]: a new stream
+    assert np.all(cus == 0.0)
+
+
 def _soft_plant(a: np.ndarray, *, seed: int, k_switch: int | None = None) -> np.ndarray:
     """(A1, B1) plus a damping that acts only beyond |nu_0| = 0.6 (where small commands never
     take the state): a reference learned at small commands extrapolates wrongly out there."""

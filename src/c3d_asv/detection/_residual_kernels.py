@@ -216,7 +216,6 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     xw = fs[ints[o + 12]:ints[o + 12] + n]
     ew = fs[ints[o + 13]:ints[o + 13] + n]
     esum = fs[ints[o + 14]:ints[o + 14] + n]
-    cus = fs[ints[o + 15]:ints[o + 15] + 2 * n]
     elag = fs[ints[o + 17]:ints[o + 17] + n]
     eprev = fs[ints[o + 18]:ints[o + 18] + n]
     xlast = fs[ints[o + 19]:ints[o + 19] + n]
@@ -224,6 +223,8 @@ def residual_update(x_k: np.ndarray, a_k: np.ndarray, x_next: np.ndarray, phi_in
     bias = fs[ints[o + 21]:ints[o + 21] + n]
     gb = cfg[F_W + n + G_PUSH]  # 1 / window of the push estimate, samples (0: no estimate)
     ms = int(cfg[F_W + n + G_MS])  # fault signatures (0 or 3: port input, starboard input, inertia)
+    # upper then lower sums of every channel, the state's and the signatures': a restart clears all
+    cus = fs[ints[o + 15]:ints[o + 15] + 2 * (n + ms)]
     sig = fs[ints[o + 22]:ints[o + 22] + max(ms, 1) * n]
     sdv = fs[ints[o + 23]:ints[o + 23] + n]
     lvt = fs[ints[o + 24]:ints[o + 24] + dz]
