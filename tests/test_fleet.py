@@ -243,6 +243,8 @@ def test_c3d_fleet_writes_the_fleet_and_every_vessels_files(tmp_path, capsys):
 
     example = Path(__file__).parents[1] / "docs" / "examples" / "fleets" / "crossing.toml"
     assert len(load_fleet(example).vessels) == 3
+    assert main(["scenarios", "validate", str(example)]) == 0
+    assert "3 vessels (alpha, bravo, charlie)" in capsys.readouterr().out
     code = main(["fleet", str(example), "--controller", "pid", "--duration", "40", "--out", str(tmp_path)])
     assert code == 0
     shown = json.loads(capsys.readouterr().out)

@@ -26,7 +26,26 @@ def _show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _is_fleet_file(path: str) -> bool:
+    """Whether ``path`` is a TOML file with ``[[vessels]]`` tables (a fleet file)."""
+    import tomllib
+    from pathlib import Path
+
+    try:
+        return "vessels" in tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False  # load_scenario says what is wrong with it
+
+
 def _validate(args: argparse.Namespace) -> int:
+    if _is_fleet_file(args.file):
+        from c3d_asv.fleet.scenario import load_fleet
+
+        f = load_fleet(args.file)
+        changes = sum(len(v.changes) for v in f.vessels)
+        print(f"{args.file}: ok: fleet {f.name!r}, {f.duration_s:g} s, {len(f.vessels)} vessels "
+              f"({', '.join(f.vessel_names)}), {changes} change(s), safety radius {f.separation.safety_radius_m:g} m")
+        return 0
     s = load_scenario(args.file)
     goal = f"({s.goal[0]:g} m, {s.goal[1]:g} m, {math.degrees(s.goal[2]):g} deg)"
     print(f"{args.file}: ok: {s.name!r}, {s.duration_s:g} s, goal {goal}, "
@@ -41,6 +60,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     show = ssub.add_parser("show", help="print a scenario's TOML")
     show.add_argument("name", help="built-in name or path")
     show.set_defaults(func=_show)
-    val = ssub.add_parser("validate", help="validate a scenario file")
-    val.add_argument("file", help="path to a TOML scenario")
+    val = ssub.add_parser("validate", help="validate a scenario file or a fleet file")
+    val.add_argument("file", help="path to a TOML scenario or fleet file")
     val.set_defaults(func=_validate)
