@@ -36,7 +36,7 @@ def test_the_closest_approach_matches_a_fine_sampling_of_the_straight_tracks():
     for _ in range(50):
         p, w = rng.normal(scale=10.0, size=2), rng.normal(size=2)
         sampled = np.min(np.hypot(p[0] + w[0] * ts, p[1] + w[1] * ts))
-        assert closest_approach(p, w, 15.0) == pytest.approx(sampled, abs=1e-3)
+        assert closest_approach(p, w, horizon_s=15.0) == pytest.approx(sampled, abs=1e-3)
 
 
 def test_on_crossing_tracks_the_vessel_listed_second_waits_out_of_the_first_ones_track():

@@ -97,8 +97,23 @@ class SeparationParams:
             raise ScenarioError("fleet.enabled: must be true or false")
 
 
-def closest_approach(p: np.ndarray, w: np.ndarray, horizon_s: float) -> float:
-    """Closest distance over ``[0, horizon_s]`` of two points ``p`` apart (m) closing at ``w`` (m/s)."""
+def closest_approach(p: np.ndarray, w: np.ndarray, *, horizon_s: float) -> float:
+    """Closest distance of two vessels moving on at constant velocity (rule 2 of the module).
+
+    Parameters
+    ----------
+    p : ndarray (2,)
+        Position of one relative to the other, m.
+    w : ndarray (2,)
+        Velocity of one relative to the other, m/s.
+    horizon_s : float
+        How far ahead, s.
+
+    Returns
+    -------
+    float
+        :math:`|p + w t^*|` with :math:`t^* = \\mathrm{clip}(-p \\cdot w / |w|^2, 0, T)`, m.
+    """
     ww = float(w @ w)
     t = 0.0 if ww < 1e-12 else min(max(-float(p @ w) / ww, 0.0), horizon_s)
     return float(np.hypot(*(p + w * t)))
@@ -241,7 +256,7 @@ class SeparationRule:
                 if j == i or not known[j] or not self._has_way(j, i, on_station):
                     continue
                 radius = p.safety_radius_m * (p.clear_factor if current.other == j else 1.0)
-                if closest_approach(pos[i] - pos[j], vel[i] - vel[j], p.lookahead_s) < radius:
+                if closest_approach(pos[i] - pos[j], vel[i] - vel[j], horizon_s=p.lookahead_s) < radius:
                     conflict = j
                     break
             close = self._closest_closing(i, pos, vel, known)
