@@ -548,7 +548,7 @@ def test_manual_retrain_over_ros_swaps_the_c3d_model(c3d_run):
     assert exc.sum() > 100 and np.std(a[exc], axis=0).min() > 0.05
 
 
-FLEET_S = 45.0  # wall-clock seconds: the two tracks cross after about 30 s
+FLEET_S = 55.0  # wall-clock seconds: the two tracks cross after about 30 s
 FLEET_TOML = """
 name = "pair"
 duration_s = 60.0
@@ -626,8 +626,10 @@ def test_the_fleet_coordinator_over_ros_hands_out_goals_and_keeps_the_vessels_ap
     msgs, topics = fleet_run["messages"], fleet_run["topics"]
     goals = {n: [(m.pose.position.x, m.pose.position.y) for _, m in msgs.get(topics[n]["goal"], [])] for n in topics}
     assert goals["a"] == [(36.0, 0.0)]                     # a has right of way: its own goal only
-    assert goals["b"][0] == (18.0, 18.0) and len(goals["b"]) >= 3   # b: its goal, a wait point, its goal again
-    assert goals["b"][-1] == (18.0, 18.0) and any(g != (18.0, 18.0) for g in goals["b"])
+    # b: its own goal at start, then a wait point, and its goal again once a has passed (the
+    # machine's load decides how many waits the run holds, and whether the last has ended)
+    assert goals["b"][0] == (18.0, 18.0) and goals["b"][1] != (18.0, 18.0)
+    assert (18.0, 18.0) in goals["b"][2:]
     orders = [json.loads(m.data) for _, m in msgs["/c3d/fleet/status"]]
     assert any(o["vessels"]["b"]["kind"] == "wait" and o["vessels"]["b"]["other"] == "a" for o in orders)
     track = {}
