@@ -87,7 +87,7 @@ from typing import Any
 
 import numpy as np
 
-from c3d_asv.control.base import Event
+from c3d_asv.control.base import EXCITING, RETRAINING, STATION_KEEPING, Event  # states: beside the contract
 from c3d_asv.control.cascade import CascadeController, CascadeParams
 from c3d_asv.control.lqr import KoopmanLQRParams, solve_gain
 from c3d_asv.control.outer import OuterLoopParams
@@ -112,9 +112,6 @@ __all__ = [
     "detector_prime_data",
     "validate_in_simulation",
 ]
-
-# the supervisor's states (defined beside the controller contract, which the fleet reads too)
-from c3d_asv.control.base import EXCITING, RETRAINING, STATION_KEEPING  # noqa: E402
 
 _CACHE_FORMAT = "c3d-nominal-1"
 

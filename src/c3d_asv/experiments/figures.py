@@ -29,7 +29,7 @@ import numpy as np
 
 from c3d_asv.io import atomic_savefig
 
-__all__ = ["FigureSet", "make_figures", "plot_error_bars", "plot_before_after", "read_log"]
+__all__ = ["FigureSet", "make_figures", "plot_error_bars", "plot_before_after", "read_log", "save_plan_view"]
 
 _COLOURS = {"pid": "tab:gray", "c3d-nominal": "tab:blue", "c3d": "tab:red", "oracle": "tab:green"}
 
@@ -56,6 +56,21 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_plan_view(fig, ax, *, title: str, path: str | Path, title_size: float | None = None) -> Path:
+    """Finish a plan view (equal axes in east / north metres, legend, grid) and write it to
+    ``path`` atomically; the figure is closed."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(title, fontsize=title_size)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = atomic_savefig(fig, path, dpi=110)
+    _plt().close(fig)
+    return out
 
 
 def _colour(ctrl: str, i: int) -> str:
@@ -163,16 +178,7 @@ def plot_before_after(logs: dict[str, dict[str, np.ndarray]], *, goal: Sequence[
                                 label=f"{radius:g} m"))
     ax.plot([gx], [gy], marker="*", color="k", ms=12, ls="none", label="goal")
     ax.arrow(gx, gy, 1.5 * math.cos(gpsi), 1.5 * math.sin(gpsi), width=0.06, color="k")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_title(title, fontsize=10)
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    out = atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
-    return out
+    return save_plan_view(fig, ax, title=title, path=path, title_size=10)
 
 
 def _external(module: str, attr: str):

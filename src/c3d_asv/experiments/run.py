@@ -24,7 +24,8 @@ import numpy as np
 from c3d_asv.control.base import Controller, Event, press_manual_retrains
 from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.experiments.scenario import Scenario
-from c3d_asv.io import atomic_savefig, atomic_write_json, atomic_write_text
+from c3d_asv.experiments.figures import save_plan_view
+from c3d_asv.io import atomic_write_json, atomic_write_text
 
 __all__ = ["Episode", "RunResult", "run_scenario", "write_run", "plot_trajectory"]
 
@@ -126,6 +127,11 @@ class Episode:
         self._k = 0
         self._wall = 0.0
 
+    @property
+    def last_status(self) -> dict[str, Any]:
+        """The controller's status after the last period's command (empty before the first)."""
+        return self._status[-1] if self._status else {}
+
     def step(self) -> None:
         """Record this period, command on :attr:`obs` and (but for the last period) step the plant.
 
@@ -217,16 +223,8 @@ def plot_trajectory(result: RunResult, *, goal, path: str | Path, title: str | N
     mark(result.metrics.get("change_times_s", []), "X", "tab:orange", "change")
     mark(result.metrics.get("detection_times_s", []), "^", "tab:purple", "detection")
     mark(result.metrics.get("model_swaps_s", []), "s", "tab:brown", "model swap")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_title(title or f"{result.metrics.get('scenario')} / {result.metrics.get('controller')}")
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    out = atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
-    return out
+    return save_plan_view(fig, ax, path=path,
+                          title=title or f"{result.metrics.get('scenario')} / {result.metrics.get('controller')}")
 
 
 def write_run(result: RunResult, *, out_dir: str | Path, goal) -> Path:

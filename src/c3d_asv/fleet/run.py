@@ -22,9 +22,11 @@ import numpy as np
 
 from c3d_asv.control.base import EXCITING
 from c3d_asv.errors import ScenarioError
+from c3d_asv.experiments.figures import save_plan_view
 from c3d_asv.experiments.run import Episode, RunResult, write_run
 from c3d_asv.fleet.scenario import FleetScenario
-from c3d_asv.io import atomic_savefig, atomic_write_json
+from c3d_asv.io import atomic_write_json
+from c3d_asv.ros.convert import world_from_body  # (no ROS needed)
 
 __all__ = ["FleetResult", "run_fleet", "write_fleet", "separation_metrics"]
 
@@ -50,16 +52,9 @@ class FleetResult:
     orders: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _world_velocity(obs) -> tuple[float, float]:
-    psi = float(obs.eta[2])
-    u, v = float(obs.nu[0]), float(obs.nu[1])
-    c, s = math.cos(psi), math.sin(psi)
-    return c * u - s * v, s * u + c * v
-
-
-def _restricted(controller) -> bool:
-    """Whether the controller's last period was its random-walk excitation (it follows no goal)."""
-    return controller.status().get("state") == EXCITING
+def _restricted(episode: Episode) -> bool:
+    """Whether the vessel's last period was its random-walk excitation (it follows no goal)."""
+    return episode.last_status.get("state") == EXCITING
 
 
 def _set_goal(controller, goal) -> None:
@@ -142,8 +137,9 @@ def _run_periods(episodes: list[Episode], *, rule, names: list[str]) -> tuple[li
     for _ in range(episodes[0].n_steps + 1):
         t = float(episodes[0].obs.t)
         orders = rule.update(t=t, positions=[ep.obs.eta[:2] for ep in episodes],
-                             velocities=[_world_velocity(ep.obs) for ep in episodes],
-                             restricted=[_restricted(ep.controller) for ep in episodes])
+                             velocities=[world_from_body(float(ep.obs.nu[0]), float(ep.obs.nu[1]), float(ep.obs.eta[2]))
+                                         for ep in episodes],
+                             restricted=[_restricted(ep) for ep in episodes])
         for i, order in enumerate(orders):
             if order.goal != applied[i]:
                 _set_goal(episodes[i].controller, order.goal)
@@ -221,17 +217,9 @@ def plot_fleet(result: FleetResult, *, fleet: FleetScenario, path: str | Path) -
         xs = [result.runs[i].true_eta[k, 0] for i in idx]
         ys = [result.runs[i].true_eta[k, 1] for i in idx]
         ax.plot(xs, ys, "k--", lw=1.0, label=f"closest: {m['min_separation_m']:.1f} m at {m['min_separation_t_s']:.0f} s")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_title(f"{fleet.name} / {', '.join(sorted(set(m.get('controllers', []))))}"
-                 f" (safety radius {r:g} m{'' if m.get('separation', True) else ', no give-way'})")
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    out = atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
-    return out
+    return save_plan_view(fig, ax, path=path,
+                          title=f"{fleet.name} / {', '.join(sorted(set(m.get('controllers', []))))}"
+                                f" (safety radius {r:g} m{'' if m.get('separation', True) else ', no give-way'})")
 
 
 def write_fleet(result: FleetResult, *, fleet: FleetScenario, out_dir: str | Path) -> Path:

@@ -46,6 +46,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from c3d_asv.errors import ScenarioError
+from c3d_asv.vessel._checks import check_number
 
 __all__ = ["SeparationParams", "SeparationRule", "Order", "closest_approach"]
 
@@ -87,12 +88,7 @@ class SeparationParams:
         for name, lo, lo_open in (("safety_radius_m", 0.0, True), ("lookahead_s", 0.0, True),
                                   ("on_station_m", 0.0, True), ("clear_s", 0.0, False),
                                   ("clear_factor", 1.0, False), ("detour_factor", 1.0, False)):
-            v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) \
-                and (v > lo if lo_open else v >= lo)
-            if not ok:
-                rel = ">" if lo_open else ">="
-                raise ScenarioError(f"fleet.{name}: must be a finite number {rel} {lo:g}, got {v!r}")
+            check_number(f"fleet.{name}", getattr(self, name), lo, lo_open=lo_open)
         if not isinstance(self.enabled, bool):
             raise ScenarioError("fleet.enabled: must be true or false")
 
@@ -128,13 +124,18 @@ _ADVANCE = 0.5
 _STEP = math.pi / 4
 
 
-def _segment_distance(c, a, b) -> float:
-    """Distance of point ``c`` from the segment ``a``-``b``, m."""
+def _segment_foot(c, a, b) -> np.ndarray:
+    """The point of the segment ``a``-``b`` nearest to point ``c``."""
     c, a, b = (np.asarray(x, dtype=float) for x in (c, a, b))
     ab = b - a
     L2 = float(ab @ ab)
     s = 0.0 if L2 < 1e-12 else min(max(float((c - a) @ ab) / L2, 0.0), 1.0)
-    return float(np.hypot(*(c - (a + s * ab))))
+    return a + s * ab
+
+
+def _segment_distance(c, a, b) -> float:
+    """Distance of point ``c`` from the segment ``a``-``b``, m."""
+    return float(np.hypot(*(np.asarray(c, dtype=float) - _segment_foot(c, a, b))))
 
 
 def _waypoint(p, circle, psi: float) -> tuple[float, float, float]:
@@ -339,15 +340,13 @@ class SeparationRule:
             return Order(goal=_waypoint(pos[i], circle, psi), kind="detour", other=j, circle=circle)
         hold = pos[i].copy()                    # wait here, out of j's track (to where j is going now)
         a, b = pos[j], np.array(self.orders[j].goal[:2])
-        ab = b - a
-        L2 = float(ab @ ab)
-        s = 0.0 if L2 < 1e-12 else min(max(float((hold - a) @ ab) / L2, 0.0), 1.0)
-        foot = a + s * ab
+        foot = _segment_foot(hold, a, b)
         off = hold - foot
         dist = float(np.hypot(*off))
         if dist < far:
             if dist < 1e-9:                     # on the track: step to its starboard side
-                n = float(np.sqrt(L2))
+                ab = b - a
+                n = float(np.hypot(*ab))
                 off = np.array([ab[1], -ab[0]]) / n if n > 1e-9 else np.array([0.0, 1.0])
                 dist = 1.0
             hold = foot + off / dist * far

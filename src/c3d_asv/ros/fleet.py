@@ -24,6 +24,7 @@ import numpy as np
 
 from c3d_asv.control.base import EXCITING
 from c3d_asv.errors import C3DInputError
+from c3d_asv.ros.convert import world_from_body
 
 if TYPE_CHECKING:  # the fleet package is imported when a coordinator is made, not to list the options
     from c3d_asv.fleet.scenario import FleetScenario
@@ -109,10 +110,9 @@ class FleetCoordinatorCore:
         u, v = float(nu[0]), float(nu[1])
         if not all(math.isfinite(a) for a in (x, y, psi, u, v)):
             return
-        c, s = math.cos(psi), math.sin(psi)
         with self._lock:
             self._pos[i] = (x, y)
-            self._vel[i] = (c * u - s * v, s * u + c * v)
+            self._vel[i] = world_from_body(u, v, psi)
             self._seen[i] = float(now)
 
     def on_status(self, name: str, status: dict) -> None:
