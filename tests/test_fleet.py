@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -239,7 +240,6 @@ def test_vessels_of_a_fleet_feel_the_same_gusts_unless_told_otherwise(shared):
 
 def test_c3d_fleet_writes_the_fleet_and_every_vessels_files(tmp_path, capsys):
     from c3d_asv.fleet.scenario import load_fleet
-    from pathlib import Path
 
     example = Path(__file__).parents[1] / "docs" / "examples" / "fleets" / "crossing.toml"
     assert len(load_fleet(example).vessels) == 3
@@ -304,3 +304,34 @@ def test_the_ros_coordinator_reads_the_excitation_from_the_status_and_ages_out_a
         core.on_state("c", eta=(0.0, 0.0, 0.0), nu=(0.0, 0.0, 0.0), now=5.0)
     with pytest.raises(C3DInputError, match=r"\{name\}"):
         FleetTopics(goal="/c3d/goal")
+
+
+def test_a_fleet_vessel_takes_its_topics_under_its_name_unless_told_otherwise():
+    import argparse
+
+    from c3d_asv.ros.cli import add_nodes, _topics
+    from c3d_asv.ros.config import Topics
+
+    parser = argparse.ArgumentParser()
+    add_nodes(parser.add_subparsers(dest="node"))
+    args = parser.parse_args(["backseat", "--controller", "pid", "--vessel", "alpha",
+                              "--status-topic", "/ops/alpha_status"])
+    topics = _topics(args, vessel=args.vessel)
+    assert topics.odom == "/alpha/wamv/sensors/position/p3d_wamv"     # the coordinator's default format
+    assert topics.left_cmd == "/alpha/wamv/thrusters/left_thrust_cmd" and topics.goal == "/alpha/c3d/goal"
+    assert topics.status == "/ops/alpha_status"                       # a topic given is taken as given
+    assert _topics(parser.parse_args(["backseat", "--controller", "pid"])) == Topics()
+    from c3d_asv.ros.fleet import FleetTopics
+
+    assert FleetTopics().of("odom", "b") == Topics().namespaced("b").odom
+    for bad in ("", "a b", "a/b", "{name}", "1st"):
+        with pytest.raises(C3DInputError, match="vessel name"):
+            Topics().namespaced(bad)
+
+
+def test_a_fleets_frontseat_takes_a_log_folder_not_one_file(tmp_path, capsys):
+    example = Path(__file__).parents[1] / "docs" / "examples" / "fleets" / "crossing.toml"
+    code = main(["ros", "frontseat", str(example), "--log", str(tmp_path / "run.npz")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--log" in err[0] and "folder" in err[0]
+    assert not (tmp_path / "run.npz").exists()

@@ -548,7 +548,8 @@ def test_manual_retrain_over_ros_swaps_the_c3d_model(c3d_run):
     assert exc.sum() > 100 and np.std(a[exc], axis=0).min() > 0.05
 
 
-FLEET_S = 55.0  # wall-clock seconds: the two tracks cross after about 30 s
+FLEET_S = 55.0    # simulated seconds: the two tracks cross after about 30 s
+FLEET_SPEED = 2.0  # simulated seconds per wall second (three nodes plan on two cores)
 FLEET_TOML = """
 name = "pair"
 duration_s = 60.0
@@ -567,6 +568,7 @@ goal = { x_m = 18.0, y_m = 18.0, heading_deg = 90.0 }
 
 
 def _vessel_topics(name: str) -> dict[str, str]:
+    """A fleet vessel's topics as a user would spell them out (``--vessel`` gives them by default)."""
     return {"odom": f"/{name}/wamv/sensors/position/p3d_wamv", "left_cmd": f"/{name}/wamv/thrusters/left_thrust_cmd",
             "right_cmd": f"/{name}/wamv/thrusters/right_thrust_cmd", "goal": f"/{name}/c3d/goal",
             "status": f"/{name}/c3d/status"}
@@ -574,9 +576,10 @@ def _vessel_topics(name: str) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def fleet_run(tmp_path_factory):
-    """Two simulated WAM-Vs on crossing tracks over ROS on the wall clock: a frontseat (``--vessel``,
-    ``--no-goal``) and a PID backseat per vessel on its own topics, and the fleet coordinator
-    handing out the goals."""
+    """Two simulated WAM-Vs on crossing tracks over ROS under simulated time: one frontseat for
+    the whole fleet file (one /clock, the same gusts), a PID backseat per vessel started with
+    ``--vessel`` and nothing else (its topics under its name by default), and the fleet
+    coordinator handing out the goals."""
     _require_ros()
     from c3d_asv.ros.testing import RosMaster, ros_node_argv
 
@@ -584,33 +587,31 @@ def fleet_run(tmp_path_factory):
     fleet = work / "pair.toml"
     fleet.write_text(FLEET_TOML)
     bag = work / "fleet.bag"
+    logs = work / "logs"
     topics = {n: _vessel_topics(n) for n in ("a", "b")}
+    margins = ["--timeout", str(0.5 * FLEET_SPEED), "--max-future", str(0.5 * FLEET_SPEED)]
     with RosMaster(workdir=work) as master:
+        master.set_param("/use_sim_time", True)
         recorder = master.spawn(["rosbag", "record", "-O", str(bag), "/c3d/fleet/status",
                                  *(t for n in topics for t in (topics[n]["odom"], topics[n]["goal"]))], name="rosbag")
         master.wait_for(subscribed=[topics["a"]["goal"], topics["b"]["odom"]], by=recorder, timeout_s=30)
         children = [recorder]
-        for name, t in topics.items():
-            flags = [x for key, topic in t.items() for x in (f"--{key.replace('_', '-')}-topic", topic)]
+        for name in topics:
             children.append(master.spawn(ros_node_argv(
-                "backseat", "--controller", "pid", "--scenario", str(fleet), "--vessel", name, "--node-name",
-                f"backseat_{name}", "--retrain-topic", f"/{name}/c3d/retrain", "--model-topic", f"/{name}/c3d/model",
-                *flags), name=f"backseat_{name}"))
-        coordinator = master.spawn(ros_node_argv("fleet", str(fleet)), name="fleet")
+                "backseat", "--controller", "pid", "--scenario", str(fleet), "--vessel", name, "--sim-time",
+                *margins, "--node-name", f"backseat_{name}"), name=f"backseat_{name}"))
+        coordinator = master.spawn(ros_node_argv("fleet", str(fleet), "--sim-time"), name="fleet")
         children.append(coordinator)
         master.wait_for(subscribed=[topics["a"]["odom"], topics["b"]["odom"]], by=coordinator, timeout_s=60)
-        fronts = []
-        for name, t in topics.items():
-            flags = [x for key in ("odom", "left_cmd", "right_cmd") for x in (f"--{key.replace('_', '-')}-topic", t[key])]
-            fronts.append(master.spawn(ros_node_argv(
-                "frontseat", str(fleet), "--vessel", name, "--no-goal", "--seed", "1", "--duration", str(FLEET_S),
-                "--wait-for-backseat", "60", "--min-subscribers", "3", "--node-name", f"frontseat_{name}",
-                "--truth-topic", f"/{name}/c3d/truth", *flags), name=f"frontseat_{name}"))
-        children += fronts
+        front = master.spawn(ros_node_argv(
+            "frontseat", str(fleet), "--seed", "1", "--duration", str(FLEET_S), "--sim-time", "--speed",
+            str(FLEET_SPEED), "--wait-for-backseat", "60", "--min-subscribers", "3", "--log", str(logs)),
+            name="frontseat")
+        children.append(front)
         pids = master.pids()
-        codes = [f.wait(timeout_s=60 + 3 * FLEET_S) for f in fronts]
+        code = front.wait(timeout_s=60 + 3 * FLEET_S / FLEET_SPEED)
         outputs = {c.name: c.output() for c in children}
-        assert codes == [0, 0], f"frontseats exited with {codes}: {outputs}"
+        assert code == 0, f"the frontseat exited with {code}: {outputs}"
     from rosbags.rosbag1 import Reader
     from rosbags.typesys import Stores, get_typestore
 
@@ -619,7 +620,8 @@ def fleet_run(tmp_path_factory):
     with Reader(bag) as reader:
         for conn, ns, raw in reader.messages():
             msgs.setdefault(conn.topic, []).append((ns * 1e-9, store.deserialize_ros1(raw, conn.msgtype)))
-    return {"messages": msgs, "topics": topics, "pids": pids, "outputs": outputs}
+    runs = {n: dict(np.load(logs / f"{n}.npz")) for n in topics}
+    return {"messages": msgs, "topics": topics, "pids": pids, "outputs": outputs, "logs": runs}
 
 
 def test_the_fleet_coordinator_over_ros_hands_out_goals_and_keeps_the_vessels_apart(fleet_run):
@@ -632,16 +634,14 @@ def test_the_fleet_coordinator_over_ros_hands_out_goals_and_keeps_the_vessels_ap
     assert (18.0, 18.0) in goals["b"][2:]
     orders = [json.loads(m.data) for _, m in msgs["/c3d/fleet/status"]]
     assert any(o["vessels"]["b"]["kind"] == "wait" and o["vessels"]["b"]["other"] == "a" for o in orders)
-    track = {}
-    for n in topics:
-        rows = msgs[topics[n]["odom"]]
-        track[n] = (np.array([t for t, _ in rows]),
-                    np.array([(m.pose.pose.position.x, m.pose.pose.position.y) for _, m in rows]))
-    t = track["a"][0]
-    bx = np.interp(t, track["b"][0], track["b"][1][:, 0])
-    by = np.interp(t, track["b"][0], track["b"][1][:, 1])
-    sep = np.hypot(track["a"][1][:, 0] - bx, track["a"][1][:, 1] - by)
-    assert track["a"][1][-1, 0] > 18.0                     # a crossed b's track in the run
+    assert all(msgs[topics[n]["odom"]] for n in topics)  # each vessel's state on its own topic
+    a, b = fleet_run["logs"]["a"], fleet_run["logs"]["b"]
+    # one frontseat, one clock: both vessels stepped at the same simulated times, the whole run
+    assert np.array_equal(a["t"], b["t"]) and np.array_equal(a["stamp_ns"], b["stamp_ns"])
+    assert a["t"][-1] == pytest.approx(FLEET_S)
+    assert np.abs(a["commands"]).max() > 0.1 and np.abs(b["commands"]).max() > 0.1  # each driven by its backseat
+    sep = np.hypot(*(a["true_eta"][:, :2] - b["true_eta"][:, :2]).T)
+    assert a["true_eta"][-1, 0] > 18.0                     # a crossed b's track in the run
     assert sep.min() >= 5.0                                # without the rule they meet (< 3 m, tests/test_fleet.py)
 
 

@@ -26,21 +26,10 @@ def _show(args: argparse.Namespace) -> int:
     return 0
 
 
-def _is_fleet_file(path: str) -> bool:
-    """Whether ``path`` is a TOML file with ``[[vessels]]`` tables (a fleet file)."""
-    import tomllib
-    from pathlib import Path
-
-    try:
-        return "vessels" in tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return False  # load_scenario says what is wrong with it
-
-
 def _validate(args: argparse.Namespace) -> int:
-    if _is_fleet_file(args.file):
-        from c3d_asv.fleet.scenario import load_fleet
+    from c3d_asv.fleet.scenario import is_fleet_file, load_fleet
 
+    if is_fleet_file(args.file):
         f = load_fleet(args.file)
         changes = sum(len(v.changes) for v in f.vessels)
         print(f"{args.file}: ok: fleet {f.name!r}, {f.duration_s:g} s, {len(f.vessels)} vessels "

@@ -45,7 +45,7 @@ from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.scenario import Scenario, scenario_from_dict
 from c3d_asv.fleet.separation import SeparationParams, SeparationRule
 
-__all__ = ["FleetScenario", "fleet_from_dict", "load_fleet"]
+__all__ = ["FleetScenario", "fleet_from_dict", "is_fleet_file", "load_fleet"]
 
 #: Top-level keys of a fleet file; all but ``fleet`` and ``vessels`` are shared by every vessel.
 _SHARED = ("duration_s", "seed", "simulation", "environment", "metrics")
@@ -187,3 +187,12 @@ def load_fleet(path: str | Path) -> FleetScenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML ({str(exc).splitlines()[0]})") from None
     return fleet_from_dict(data, source=source)
+
+
+def is_fleet_file(path: str | Path) -> bool:
+    """Whether ``path`` is a TOML file with ``[[vessels]]`` tables (a fleet file); False for a
+    name, an unreadable file or bad TOML (loading it as a scenario then says what is wrong)."""
+    try:
+        return "vessels" in tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False

@@ -13,10 +13,13 @@ Examples::
     c3d ros frontseat nominal --publish-gps-imu --gps-datum -33.7227 150.674
     c3d ros backseat --controller c3d --scenario nominal --state-source gps_imu --datum -33.7227 150.674
     rostopic pub -1 /c3d/retrain std_msgs/Empty
-    c3d ros fleet docs/examples/fleets/crossing.toml     # plus a backseat per vessel:
-    c3d ros backseat --controller c3d --scenario docs/examples/fleets/crossing.toml --vessel alpha \
-        --odom-topic /alpha/wamv/sensors/position/p3d_wamv --goal-topic /alpha/c3d/goal \
-        --status-topic /alpha/c3d/status --left-cmd-topic /alpha/wamv/thrusters/left_thrust_cmd ...
+    c3d ros fleet docs/examples/fleets/crossing.toml --sim-time     # plus a backseat per vessel
+    c3d ros backseat --controller c3d --scenario docs/examples/fleets/crossing.toml --vessel alpha --sim-time
+    c3d ros frontseat docs/examples/fleets/crossing.toml --sim-time --speed 2   # the whole fleet, one /clock
+
+With ``--vessel NAME`` every topic not given defaults to its default under ``/NAME``
+(``/alpha/wamv/thrusters/left_thrust_cmd``, ``/alpha/c3d/goal``, ...), the names the fleet
+coordinator and a fleet's frontseat use.
 """
 
 from __future__ import annotations
@@ -49,15 +52,19 @@ def _topic_args(p: argparse.ArgumentParser, *, which: tuple[str, ...]) -> None:
     }
     for name in which:
         flag = "--" + name.replace("_", "-") + "-topic"
-        p.add_argument(flag, dest=f"topic_{name}", default=getattr(d, name),
-                       help=f"{helps[name]} (default {getattr(d, name)})")
+        p.add_argument(flag, dest=f"topic_{name}", default=None,
+                       help=f"{helps[name]} (default {getattr(d, name)}; with --vessel NAME, /NAME{getattr(d, name)})")
 
 
-def _topics(args: argparse.Namespace):
+def _topics(args: argparse.Namespace, *, vessel: str | None = None):
+    """The topics given on the command line; the others the defaults, under ``/{vessel}`` with ``--vessel``."""
+    from dataclasses import replace
+
     from c3d_asv.ros.config import Topics
 
-    values = {k[len("topic_"):]: v for k, v in vars(args).items() if k.startswith("topic_")}
-    return Topics(**values)
+    base = Topics() if vessel is None else Topics().namespaced(vessel)
+    given = {k[len("topic_"):]: v for k, v in vars(args).items() if k.startswith("topic_") and v is not None}
+    return replace(base, **given)
 
 
 def _scenario(path: str, vessel: str | None):
@@ -116,7 +123,7 @@ def _backseat(args: argparse.Namespace) -> int:
 
         plant = Simulator(control_dt=1.0 / rate)
     config = BackseatConfig(
-        topics=_topics(args), control_rate_hz=rate, mode=args.mode,
+        topics=_topics(args, vessel=args.vessel), control_rate_hz=rate, mode=args.mode,
         gate=GateSettings(timeout_s=args.timeout, max_future_s=args.max_future),
         watchdog_hz=args.watchdog_hz, status_rate_hz=args.status_hz, twist_frame=args.twist_frame,
         goal=goal, sim_time=args.sim_time, node_name=args.node_name,
@@ -129,21 +136,30 @@ def _backseat(args: argparse.Namespace) -> int:
 
 
 def _frontseat(args: argparse.Namespace) -> int:
+    from c3d_asv.fleet.scenario import is_fleet_file, load_fleet
     from c3d_asv.ros.config import FrontseatConfig
-    from c3d_asv.ros.frontseat import run_frontseat
+    from c3d_asv.ros.frontseat import run_fleet_frontseat, run_frontseat
     from c3d_asv.ros.runtime import require_ros
 
-    require_ros()
-    if args.log is not None and not str(args.log).endswith(".npz"):
+    fleet = args.vessel is None and is_fleet_file(args.scenario)
+    if fleet and args.log is not None:
+        if str(args.log).endswith(".npz"):
+            raise C3DInputError(f"--log: a fleet's frontseat writes one log per vessel, give a folder (got {args.log!r})")
+    elif args.log is not None and not str(args.log).endswith(".npz"):
         raise C3DInputError(f"--log: the run log is a NumPy archive, use a .npz name (got {args.log!r})")
-    scenario = _scenario(args.scenario, args.vessel)
+    require_ros()
     config = FrontseatConfig(
-        topics=_topics(args), speed=args.speed, sim_time=args.sim_time, cmd_timeout_s=args.cmd_timeout,
+        topics=_topics(args, vessel=args.vessel), speed=args.speed, sim_time=args.sim_time,
+        cmd_timeout_s=args.cmd_timeout,
         twist_frame=args.twist_frame, publish_goal=not args.no_goal, duration_s=args.duration,
         wait_for_backseat_s=args.wait_for_backseat,
         min_state_subscribers=args.min_subscribers, epoch_s=args.epoch, node_name=args.node_name,
         publish_gps_imu=args.publish_gps_imu, gps_datum=tuple(args.gps_datum),
     )
+    if fleet:
+        return run_fleet_frontseat(load_fleet(args.scenario), config, seed=args.seed, log_dir=args.log,
+                                   master_timeout_s=args.master_timeout)
+    scenario = _scenario(args.scenario, args.vessel)
     plant_seed = scenario.seed if args.seed is None else args.seed
     return run_frontseat(scenario, config, seed=plant_seed, log_path=args.log, master_timeout_s=args.master_timeout)
 
@@ -221,11 +237,13 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     b.set_defaults(func=_backseat)
 
     f = nodes.add_parser("frontseat", help="run the simulator behind VRX's topics")
-    f.add_argument("scenario", metavar="SCENARIO", help="built-in scenario name or TOML file")
+    f.add_argument("scenario", metavar="SCENARIO",
+                   help="built-in scenario name or TOML file; a fleet file: every vessel in this one node, on "
+                        "one clock, each on its topics under /NAME, in the same gusts, no goal published")
     f.add_argument("--vessel", default=None, metavar="NAME",
-                   help="SCENARIO is a fleet file: simulate this vessel of it (one frontseat per vessel, "
-                        "each with its own topics and --no-goal; without --sim-time, as only one node may "
-                        "publish /clock; each draws its own gusts)")
+                   help="SCENARIO is a fleet file: simulate only this vessel of it (one frontseat per vessel, "
+                        "each with --no-goal; without --sim-time, as only one node may publish /clock; each "
+                        "draws its own gusts)")
     f.add_argument("--seed", type=seed, default=None, help="simulator seed (default: the scenario's)")
     f.add_argument("--speed", type=positive_float, default=1.0,
                    help="simulated seconds per wall second (needs --sim-time unless 1)")
@@ -246,7 +264,8 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="also publish the measured state as GPS fix, GPS velocity and IMU messages")
     f.add_argument("--gps-datum", nargs=2, type=float, metavar=("LAT_DEG", "LON_DEG"),
                    default=(-33.7227, 150.6740), help="latitude, longitude of the simulator's origin, deg")
-    f.add_argument("--log", default=None, help="write the run (truth, measurements, commands) to this .npz")
+    f.add_argument("--log", default=None,
+                   help="write the run (truth, measurements, commands) to this .npz (a fleet: NAME.npz in this folder)")
     f.add_argument("--node-name", default="c3d_frontseat")
     f.add_argument("--master-timeout", type=positive_float, default=10.0, help="wait for the master, s")
     _topic_args(f, which=("odom", "left_cmd", "right_cmd", "goal", "truth", "gps_fix", "gps_vel", "imu"))

@@ -23,11 +23,16 @@ The goal is a ``geometry_msgs/PoseStamped`` in the local ENU frame (position x e
 m; heading from the orientation quaternion), not VRX's ``geographic_msgs/GeoPoseStamped``
 (latitude/longitude), which Debian does not package; a small relay that projects VRX's goal
 onto the local frame can publish it.
+
+A fleet's vessel has the same topics under its name (``/alpha/wamv/thrusters/left_thrust_cmd``,
+``/alpha/c3d/goal``, ...; :meth:`Topics.namespaced`): the frontseat of a fleet file publishes
+them, and a backseat or frontseat given ``--vessel NAME`` takes them by default.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 from c3d_asv.errors import C3DInputError
@@ -43,6 +48,10 @@ MODES = ("timer", "event")
 def _positive(name: str, value: float) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
         raise C3DInputError(f"{name}: must be a number > 0, got {value!r}")
+
+
+_TOPIC_FIELDS = ("odom", "left_cmd", "right_cmd", "goal", "retrain", "model", "status", "truth", "gps_fix", "gps_vel",
+                 "imu")
 
 
 @dataclass(frozen=True)
@@ -62,11 +71,23 @@ class Topics:
     imu: str = "/wamv/sensors/imu/imu/data"
 
     def __post_init__(self) -> None:
-        for name in ("odom", "left_cmd", "right_cmd", "goal", "retrain", "model", "status", "truth", "gps_fix",
-                     "gps_vel", "imu"):
+        for name in _TOPIC_FIELDS:
             value = getattr(self, name)
             if not isinstance(value, str) or not value or " " in value:
                 raise C3DInputError(f"topic {name}: must be a non-empty name without spaces, got {value!r}")
+
+    def namespaced(self, name: str) -> "Topics":
+        """These topics under ``/{name}``: a fleet's vessel (``/alpha/wamv/sensors/position/p3d_wamv``).
+
+        Examples
+        --------
+        >>> Topics().namespaced("alpha").left_cmd
+        '/alpha/wamv/thrusters/left_thrust_cmd'
+        """
+        if not isinstance(name, str) or re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", name) is None:
+            raise C3DInputError(f"vessel name: a ROS namespace must be letters, digits and underscores, starting "
+                                f"with a letter; got {name!r}")
+        return Topics(**{f: f"/{name}/{getattr(self, f).lstrip('/')}" for f in _TOPIC_FIELDS})
 
 
 @dataclass(frozen=True)

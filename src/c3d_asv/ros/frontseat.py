@@ -1,5 +1,9 @@
 """The frontseat: the project's simulator behind VRX's ROS 1 topics.
 
+One node simulates one vessel (:func:`run_frontseat`) or every vessel of a fleet file
+(:func:`run_fleet_frontseat`: each on its topics under its name, all stepped together, in
+the same gusts, under one ``/clock``).
+
 Per control period ``dt`` of the scenario (in simulated time; ``speed`` simulated seconds per
 wall second):
 
@@ -44,9 +48,10 @@ from pathlib import Path
 
 import numpy as np
 
+from c3d_asv.errors import C3DInputError
 from c3d_asv.ros.config import FrontseatConfig
 
-__all__ = ["run_frontseat", "ros_time_ns"]
+__all__ = ["run_frontseat", "run_fleet_frontseat", "ros_time_ns"]
 
 
 def ros_time_ns(*, epoch_ns: int, t: float) -> tuple[int, int]:
@@ -84,6 +89,95 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
     int
         0 when the duration was completed, 130 when interrupted first.
     """
+    boat = _Boat(scenario=scenario, plant=scenario.make_plant(), topics=config.topics, seed=seed,
+                 log_path=None if log_path is None else Path(log_path))
+    return _run([boat], config, duration_s=scenario.duration_s, master_timeout_s=master_timeout_s)
+
+
+def run_fleet_frontseat(fleet, config: FrontseatConfig, *, seed: int | None = None,
+                        log_dir: str | Path | None = None, master_timeout_s: float = 10.0) -> int:
+    """Run every vessel of a fleet file in one node, on one clock, until the duration ends.
+
+    The vessels share the water as in ``c3d fleet``: vessel ``i`` seeds its plant with
+    ``seed + i`` and, with the file's ``shared_weather``, all feel the same gusts. Each one's
+    topics are ``config.topics`` under its name (``/alpha/wamv/sensors/position/p3d_wamv``, ...;
+    :meth:`Topics.namespaced`), and under ``sim_time`` one ``/clock`` paces them all. No goal
+    is published: the fleet coordinator (``c3d ros fleet``) hands them out, and a backseat
+    started with ``--scenario FILE --vessel NAME`` already has its own.
+
+    Parameters
+    ----------
+    fleet : FleetScenario
+        From :func:`c3d_asv.fleet.load_fleet`.
+    config : FrontseatConfig
+        As for :func:`run_frontseat`; ``topics`` are the names each vessel's are made from,
+        ``publish_goal`` is ignored, ``min_state_subscribers`` counts per vessel.
+    seed : int, optional
+        Default: the file's seed.
+    log_dir : path, optional
+        Where to write each vessel's run log (``NAME.npz``, as :func:`run_frontseat` writes).
+    master_timeout_s : float
+        How long to wait for the ROS master, s.
+
+    Returns
+    -------
+    int
+        0 when the duration was completed, 130 when interrupted first.
+    """
+    base = fleet.seed if seed is None else int(seed)
+    boats = [_Boat(scenario=scn, plant=plant, topics=config.topics.namespaced(name), seed=base + i,
+                   log_path=None if log_dir is None else Path(log_dir) / f"{name}.npz", publish_goal=False)
+             for i, (name, scn, plant) in enumerate(zip(fleet.vessel_names, fleet.vessels,
+                                                        fleet.make_plants(seed=base)))]
+    return _run(boats, config, duration_s=fleet.duration_s, master_timeout_s=master_timeout_s)
+
+
+class _Boat:
+    """One simulated vessel of a frontseat: its plant, topics, latest commands and run log."""
+
+    def __init__(self, *, scenario, plant, topics, seed: int, log_path: Path | None,
+                 publish_goal: bool = True) -> None:
+        self.scenario = scenario
+        self.plant = plant
+        self.topics = topics
+        self.seed = int(seed)
+        self.log_path = log_path
+        self.publish_goal = publish_goal
+        self.cmd = {"left": [0.0, -math.inf], "right": [0.0, -math.inf]}  # value, simulated receive time
+        self.log = {k: [] for k in ("t", "stamp_ns", "true_eta", "true_nu", "meas_eta", "meas_nu", "commands",
+                                    "command_age_s", "published")}
+        self.last_sample = None
+        self.obs = None
+
+    def reset(self):
+        """Start the plant afresh (after a warm-up step: compiled code loads on the first one)."""
+        self.plant.reset(seed=self.seed, initial_pose=self.scenario.initial_pose)
+        self.plant.step(np.zeros(2))
+        self.obs = self.plant.reset(seed=self.seed, initial_pose=self.scenario.initial_pose)
+
+    def command(self, *, t_now: float, timeout_s: float) -> np.ndarray:
+        """The commands to apply from ``t_now`` (a command older than ``timeout_s`` is 0); logged."""
+        a = np.zeros(2)
+        ages = np.zeros(2)
+        for i, side in enumerate(("left", "right")):
+            value, t_rx = self.cmd[side]
+            ages[i] = t_now - t_rx
+            a[i] = value if (ages[i] <= timeout_s + 1e-9 and math.isfinite(value)) else 0.0
+        self.log["commands"].append(a.copy())
+        self.log["command_age_s"].append(ages)
+        return a
+
+    def write_log(self, late: int) -> None:
+        if self.log_path is None:
+            return
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self.log["commands"].append(np.zeros(2))
+        self.log["command_age_s"].append(np.full(2, np.nan))
+        _write_log(self.log_path, self.log, late)
+
+
+def _run(boats: list[_Boat], config: FrontseatConfig, *, duration_s: float, master_timeout_s: float) -> int:
+    """The frontseat node over one or more boats sharing the clock (see the module notes)."""
     from c3d_asv.ros.runtime import init_node, require_ros, sync_publisher
 
     rospy = require_ros()
@@ -94,64 +188,15 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
 
     from c3d_asv.ros.convert import quaternion_from_yaw, world_from_body
 
-    plant = scenario.make_plant()
-    dt = float(plant.control_dt)
-    duration = float(config.duration_s if config.duration_s is not None else scenario.duration_s)
+    dt = float(boats[0].plant.control_dt)
+    if any(abs(float(b.plant.control_dt) - dt) > 1e-12 for b in boats):
+        raise C3DInputError("simulation.control_dt_s: every vessel of a frontseat must have the same control period")
+    duration = float(config.duration_s if config.duration_s is not None else duration_s)
     n_steps = int(round(duration / dt))
-    topics = config.topics
 
     init_node(config.node_name, sim_time=config.sim_time, timeout_s=master_timeout_s)
     lock = threading.Lock()
     sim_t = [0.0]
-    cmd = {"left": [0.0, -math.inf], "right": [0.0, -math.inf]}  # value, simulated receive time
-
-    def on_cmd(side: str):
-        def callback(msg) -> None:
-            with lock:
-                cmd[side][0] = float(msg.data)
-                cmd[side][1] = sim_t[0]
-        return callback
-
-    odom_pub = sync_publisher(topics.odom, data_class=Odometry)  # the state leaves in this thread, at once
-    gps_pubs = None
-    if config.publish_gps_imu:
-        from geometry_msgs.msg import Vector3Stamped
-        from sensor_msgs.msg import Imu, NavSatFix, NavSatStatus
-
-        from c3d_asv.ros.gpsimu import Datum, geodetic_from_local
-
-        datum = Datum(*config.gps_datum)
-        gps_pubs = (sync_publisher(topics.gps_fix, data_class=NavSatFix),
-                    sync_publisher(topics.gps_vel, data_class=Vector3Stamped),
-                    sync_publisher(topics.imu, data_class=Imu))
-
-        def publish_gps_imu(t: float, eta, nu) -> None:
-            fix_pub, vel_pub, imu_pub = gps_pubs
-            st = stamp(t)
-            vx, vy = world_from_body(float(nu[0]), float(nu[1]), float(eta[2]))
-            vel = Vector3Stamped()
-            vel.header.stamp, vel.header.frame_id = st, config.frame_id
-            vel.vector.x, vel.vector.y = vx, vy
-            imu = Imu()
-            imu.header.stamp, imu.header.frame_id = st, config.child_frame_id
-            q = quaternion_from_yaw(float(eta[2]))
-            imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = q
-            imu.angular_velocity.z = float(nu[2])
-            fix = NavSatFix()
-            fix.header.stamp, fix.header.frame_id = st, config.child_frame_id
-            fix.status.status, fix.status.service = NavSatStatus.STATUS_FIX, NavSatStatus.SERVICE_GPS
-            fix.latitude, fix.longitude = geodetic_from_local(east=float(eta[0]), north=float(eta[1]), datum=datum)
-            fix.position_covariance_type = NavSatFix.COVARIANCE_TYPE_UNKNOWN
-            vel_pub.publish(vel)
-            imu_pub.publish(imu)
-            fix_pub.publish(fix)
-    truth_pub = rospy.Publisher(topics.truth, Odometry, queue_size=10)
-    # /clock synchronous too: it leaves before the state stamped with it (a queued /clock could
-    # arrive after the state, which the backseat would then see stamped ahead of its clock)
-    clock_pub = sync_publisher("/clock", data_class=Clock) if config.sim_time else None
-    goal_pub = rospy.Publisher(topics.goal, PoseStamped, queue_size=1, latch=True) if config.publish_goal else None
-    left_sub = rospy.Subscriber(topics.left_cmd, Float32, on_cmd("left"), queue_size=10, tcp_nodelay=True)
-    right_sub = rospy.Subscriber(topics.right_cmd, Float32, on_cmd("right"), queue_size=10, tcp_nodelay=True)
 
     # ROS time of simulated t = 0: fixed under simulated time; in wall mode, set when the run
     # starts (after waiting for the backseat), so that stamps follow the wall clock
@@ -179,32 +224,81 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
         m.twist.twist.angular.z = float(nu[2])
         return m
 
-    def publish_goal() -> None:
+    if config.publish_gps_imu:
+        from geometry_msgs.msg import Vector3Stamped
+        from sensor_msgs.msg import Imu, NavSatFix, NavSatStatus
+
+        from c3d_asv.ros.gpsimu import Datum, geodetic_from_local
+
+        datum = Datum(*config.gps_datum)
+
+    def publish_gps_imu(pubs, t: float, eta, nu) -> None:
+        fix_pub, vel_pub, imu_pub = pubs
+        st = stamp(t)
+        vx, vy = world_from_body(float(nu[0]), float(nu[1]), float(eta[2]))
+        vel = Vector3Stamped()
+        vel.header.stamp, vel.header.frame_id = st, config.frame_id
+        vel.vector.x, vel.vector.y = vx, vy
+        imu = Imu()
+        imu.header.stamp, imu.header.frame_id = st, config.child_frame_id
+        q = quaternion_from_yaw(float(eta[2]))
+        imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = q
+        imu.angular_velocity.z = float(nu[2])
+        fix = NavSatFix()
+        fix.header.stamp, fix.header.frame_id = st, config.child_frame_id
+        fix.status.status, fix.status.service = NavSatStatus.STATUS_FIX, NavSatStatus.SERVICE_GPS
+        fix.latitude, fix.longitude = geodetic_from_local(east=float(eta[0]), north=float(eta[1]), datum=datum)
+        fix.position_covariance_type = NavSatFix.COVARIANCE_TYPE_UNKNOWN
+        vel_pub.publish(vel)
+        imu_pub.publish(imu)
+        fix_pub.publish(fix)
+
+    def on_cmd(boat: _Boat, side: str):
+        def callback(msg) -> None:
+            with lock:
+                boat.cmd[side][0] = float(msg.data)
+                boat.cmd[side][1] = sim_t[0]
+        return callback
+
+    # per boat: the state leaves in this thread, at once (synchronous publishers)
+    for boat in boats:
+        topics = boat.topics
+        boat.odom_pub = sync_publisher(topics.odom, data_class=Odometry)
+        boat.gps_pubs = None
+        if config.publish_gps_imu:
+            boat.gps_pubs = (sync_publisher(topics.gps_fix, data_class=NavSatFix),
+                             sync_publisher(topics.gps_vel, data_class=Vector3Stamped),
+                             sync_publisher(topics.imu, data_class=Imu))
+        boat.truth_pub = rospy.Publisher(topics.truth, Odometry, queue_size=10)
+        boat.goal_pub = (rospy.Publisher(topics.goal, PoseStamped, queue_size=1, latch=True)
+                         if config.publish_goal and boat.publish_goal else None)
+        boat.subs = (rospy.Subscriber(topics.left_cmd, Float32, on_cmd(boat, "left"), queue_size=10, tcp_nodelay=True),
+                     rospy.Subscriber(topics.right_cmd, Float32, on_cmd(boat, "right"), queue_size=10,
+                                      tcp_nodelay=True))
+    # /clock synchronous too: it leaves before the state stamped with it (a queued /clock could
+    # arrive after the state, which the backseat would then see stamped ahead of its clock)
+    clock_pub = sync_publisher("/clock", data_class=Clock) if config.sim_time else None
+
+    def publish_goal(boat: _Boat) -> None:
+        goal = boat.scenario.goal
         g = PoseStamped()
         g.header.stamp = stamp(0.0)
         g.header.frame_id = config.frame_id
-        g.pose.position.x, g.pose.position.y = float(scenario.goal[0]), float(scenario.goal[1])
-        qx, qy, qz, qw = quaternion_from_yaw(float(scenario.goal[2]))
+        g.pose.position.x, g.pose.position.y = float(goal[0]), float(goal[1])
+        qx, qy, qz, qw = quaternion_from_yaw(float(goal[2]))
         g.pose.orientation.x, g.pose.orientation.y, g.pose.orientation.z, g.pose.orientation.w = qx, qy, qz, qw
-        goal_pub.publish(g)
+        boat.goal_pub.publish(g)
 
-    log = {k: [] for k in ("t", "stamp_ns", "true_eta", "true_nu", "meas_eta", "meas_nu", "commands",
-                           "command_age_s", "published")}
-    last_sample = [None]
-
-    def publish_all(obs) -> None:
-        t = float(obs.t)
-        truth = plant.truth
-        if clock_pub is not None:
-            clock_pub.publish(Clock(clock=stamp(t)))
+    def publish_boat(boat: _Boat, t: float) -> None:
+        obs, truth, log = boat.obs, boat.plant.truth, boat.log
         sample = (float(obs.pose_stamp), float(obs.velocity_stamp))
-        fresh = sample != last_sample[0] and math.isfinite(max(sample))
+        fresh = sample != boat.last_sample and math.isfinite(max(sample))
         if fresh:
-            odom_pub.publish(odometry(max(sample), obs.eta, obs.nu))
-            if gps_pubs is not None:
-                publish_gps_imu(max(sample), obs.eta, obs.nu)
-            last_sample[0] = sample
-        truth_pub.publish(odometry(t, truth.eta, truth.nu))
+            boat.odom_pub.publish(odometry(max(sample), obs.eta, obs.nu))
+            if boat.gps_pubs is not None:
+                publish_gps_imu(boat.gps_pubs, max(sample), obs.eta, obs.nu)
+            boat.last_sample = sample
+        boat.truth_pub.publish(odometry(t, truth.eta, truth.nu))
         log["t"].append(t)
         log["stamp_ns"].append(epoch[0] + int(round(t * 1e9)))
         log["true_eta"].append(np.asarray(truth.eta, dtype=float))
@@ -213,22 +307,30 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
         log["meas_nu"].append(np.asarray(obs.nu, dtype=float))
         log["published"].append(bool(fresh))
 
-    plant.reset(seed=seed, initial_pose=scenario.initial_pose)
-    plant.step(np.zeros(2))  # warm up (compiled code loads on the first step), then start afresh
-    obs = plant.reset(seed=seed, initial_pose=scenario.initial_pose)
-    if goal_pub is not None:
-        publish_goal()
+    def publish_all(t: float) -> None:
+        if clock_pub is not None:
+            clock_pub.publish(Clock(clock=stamp(t)))
+        for boat in boats:
+            publish_boat(boat, t)
+
+    def connected(boat: _Boat) -> bool:
+        state_subs = boat.odom_pub.get_num_connections()
+        if boat.gps_pubs is not None:  # a gps_imu backseat counts once, when connected to all three
+            state_subs += min(p.get_num_connections() for p in boat.gps_pubs)
+        # under simulated time every subscriber also needs /clock before the first state: a
+        # node that gets states without it reads time 0 and sees them stamped in the future
+        clock_subs = clock_pub.get_num_connections() if clock_pub is not None else state_subs
+        return min(state_subs, clock_subs) >= config.min_state_subscribers \
+            and all(s.get_num_connections() >= 1 for s in boat.subs)
+
+    for boat in boats:
+        boat.reset()
+        if boat.goal_pub is not None:
+            publish_goal(boat)
     if config.wait_for_backseat_s > 0:
         deadline = time.monotonic() + config.wait_for_backseat_s
         while not rospy.is_shutdown() and time.monotonic() < deadline:
-            state_subs = odom_pub.get_num_connections()
-            if gps_pubs is not None:  # a gps_imu backseat counts once, when connected to all three
-                state_subs += min(p.get_num_connections() for p in gps_pubs)
-            # under simulated time every subscriber also needs /clock before the first state: a
-            # node that gets states without it reads time 0 and sees them stamped in the future
-            clock_subs = clock_pub.get_num_connections() if clock_pub is not None else state_subs
-            if min(state_subs, clock_subs) >= config.min_state_subscribers and left_sub.get_num_connections() >= 1 \
-                    and right_sub.get_num_connections() >= 1:
+            if all(connected(b) for b in boats):
                 break
             time.sleep(0.02)
         else:
@@ -240,7 +342,7 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
     if not config.sim_time:
         epoch[0] = time.time_ns()
     wall0 = time.monotonic()
-    publish_all(obs)
+    publish_all(float(boats[0].obs.t))
     completed = True
     for k in range(n_steps):
         target = wall0 + (k + 1) * period
@@ -262,24 +364,16 @@ def run_frontseat(scenario, config: FrontseatConfig, *, seed: int, log_path: str
                 epoch[0] += int(lag * 1e9)
         with lock:
             t_now = sim_t[0]
-            a = np.zeros(2)
-            ages = np.zeros(2)
-            for i, side in enumerate(("left", "right")):
-                value, t_rx = cmd[side]
-                ages[i] = t_now - t_rx
-                a[i] = value if (ages[i] <= config.cmd_timeout_s + 1e-9 and math.isfinite(value)) else 0.0
-        log["commands"].append(a.copy())
-        log["command_age_s"].append(ages)
-        obs = plant.step(a)
+            commands = [b.command(t_now=t_now, timeout_s=config.cmd_timeout_s) for b in boats]
+        for boat, a in zip(boats, commands):
+            boat.obs = boat.plant.step(a)
         with lock:
-            sim_t[0] = float(obs.t)
-        publish_all(obs)
+            sim_t[0] = float(boats[0].obs.t)
+        publish_all(sim_t[0])
     if completed:
         time.sleep(0.3)  # let the last messages leave the publishers' queues before the node exits
-    log["commands"].append(np.zeros(2))
-    log["command_age_s"].append(np.full(2, np.nan))
-    if log_path is not None:
-        _write_log(Path(log_path), log, late)
+    for boat in boats:
+        boat.write_log(late)
     return 0 if completed else 130
 
 
