@@ -53,6 +53,9 @@ HULL_DRAG = "[[changes]]\nkind = \"hull_drag\"\ntime_s = 70.0\n"
     "extra, field",
     [
         ("[vessel]\noverrides = { mass = -3.0 }\n", "vessel.mass"),
+        # a point off the hull (once a traceback: xg**2 overflowed in the inertia check)
+        ("[vessel]\noverrides = { xg = 1e300 }\n", "vessel.overrides.xg: must lie within the waterline length"),
+        ("[vessel]\noverrides = { engine_y = -6.0 }\n", "|engine_y| <= 4.9 m"),
         ("[[changes]]\nkind = \"explode\"\ntime_s = 1.0\n", "changes.0.kind"),
         ("[[changes]]\nkind = \"motor_efficiency\"\ntime_s = 1.0\nside = \"port\"\n", "changes.0.factor"),
         ("[[changes]]\nkind = \"motor_efficiency\"\ntime_s = 1.0\nside = \"up\"\nfactor = 0.5\n", "changes.0.side"),

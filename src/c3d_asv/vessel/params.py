@@ -185,7 +185,8 @@ class VesselParams:
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ScenarioError(f"vessel.{name}: must be a finite number, got {value!r}")
         # M_RB must be positive definite: Iz > m (xg^2 + yg^2) (Iz about the origin).
-        if self.izz <= self.mass * (self.xg**2 + self.yg**2):
+        arm = math.hypot(self.xg, self.yg)
+        if self.izz <= self.mass * arm * arm:
             raise ScenarioError(
                 "vessel.izz: must exceed mass * (xg^2 + yg^2) (inertia about the body origin)"
             )
@@ -197,6 +198,13 @@ class VesselParams:
             if key not in known or key in ("curve",):
                 raise ScenarioError(f"vessel.overrides.{key}: unknown parameter; allowed: "
                                     + ", ".join(sorted(known - {'curve', 'name'})))
+        length = values.get("waterline_length", self.waterline_length)
+        for name in ("xg", "yg", "engine_x", "engine_y"):  # a point on the hull
+            value = values.get(name)
+            if value is not None and isinstance(value, (int, float)) and isinstance(length, (int, float)) \
+                    and not abs(value) <= abs(length):
+                raise ScenarioError(f"vessel.overrides.{name}: must lie within the waterline length of the body "
+                                    f"origin, |{name}| <= {length:g} m, got {value!r}")
         return replace(self, **values)
 
 
