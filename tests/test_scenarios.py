@@ -52,10 +52,15 @@ HULL_DRAG = "[[changes]]\nkind = \"hull_drag\"\ntime_s = 70.0\n"
 @pytest.mark.parametrize(
     "extra, field",
     [
-        ("[vessel]\noverrides = { mass = -3.0 }\n", "vessel.mass"),
-        # a point off the hull (once a traceback: xg**2 overflowed in the inertia check)
-        ("[vessel]\noverrides = { xg = 1e300 }\n", "vessel.overrides.xg: must lie within the waterline length"),
-        ("[vessel]\noverrides = { engine_y = -6.0 }\n", "|engine_y| <= 4.9 m"),
+        ("[vessel]\noverrides = { mass = -3.0 }\n", "vessel.overrides.mass: must be in [0.5, 1000000.0]"),
+        # values that once gave tracebacks or a diverging simulation (xg**2 overflowed in the
+        # inertia check; mass 1e-300 and x_u 1e300 made the run NaN; a delay of 1e300 s)
+        ("[vessel]\noverrides = { xg = 1e300 }\n", "vessel.overrides.xg: must be in [-500.0, 500.0]"),
+        ("[vessel]\noverrides = { mass = 1e-300 }\n", "vessel.overrides.mass: must be in [0.5"),
+        ("[vessel]\noverrides = { x_u = 1e300 }\n", "vessel.overrides.x_u: must be in [0.0, 10000000.0]"),
+        ("[vessel]\noverrides = { input_delay_s = 1e300 }\n", "vessel.overrides.input_delay_s: must be in [0.0, 10.0]"),
+        ("[vessel]\noverrides = { engine_y = -6.0 }\n", "|engine_y| <= 4.9 m"),   # off the hull
+        ("[vessel]\noverrides = { name = nan }\n", "vessel.overrides.name: unknown parameter"),
         ("[[changes]]\nkind = \"explode\"\ntime_s = 1.0\n", "changes.0.kind"),
         ("[[changes]]\nkind = \"motor_efficiency\"\ntime_s = 1.0\nside = \"port\"\n", "changes.0.factor"),
         ("[[changes]]\nkind = \"motor_efficiency\"\ntime_s = 1.0\nside = \"up\"\nfactor = 0.5\n", "changes.0.side"),

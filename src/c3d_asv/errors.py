@@ -15,6 +15,7 @@ __all__ = [
     "DegenerateDataError",
     "DetectorInputError",
     "CommandError",
+    "SimulationDivergedError",
     "NotFittedError",
     "RiccatiError",
 ]
@@ -46,6 +47,11 @@ class DetectorInputError(C3DInputError):
 
 class CommandError(C3DInputError):
     """A thruster command is not finite or has the wrong shape."""
+
+
+class SimulationDivergedError(C3DInputError):
+    """The plant's true state stopped being finite: a vessel whose mass, inertia and damping the
+    physics step cannot integrate (a smaller ``[simulation] physics_dt_s`` helps), or a plant's bug."""
 
 
 class NotFittedError(RuntimeError):

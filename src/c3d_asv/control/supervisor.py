@@ -91,7 +91,8 @@ from c3d_asv.control.base import EXCITING, RETRAINING, STATION_KEEPING, Event  #
 from c3d_asv.control.cascade import CascadeController, CascadeParams
 from c3d_asv.control.lqr import KoopmanLQRParams, solve_gain
 from c3d_asv.control.outer import OuterLoopParams
-from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError, RiccatiError, ScenarioError
+from c3d_asv.errors import (C3DInputError, DegenerateDataError, ModelFileError, RiccatiError, ScenarioError,
+                             SimulationDivergedError)
 from c3d_asv.io import source_digest
 
 __all__ = [
@@ -301,7 +302,13 @@ def nominal_data(*, vessel, training: NominalTraining, control_dt: float = 0.1, 
     n = int(round(training.duration_s / control_dt))
     cmds = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
     sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt)
-    return collect(sim, cmds, seed=training.seed)
+    data = collect(sim, cmds, seed=training.seed)
+    if not (np.isfinite(sim.truth.eta).all() and np.isfinite(sim.truth.nu).all()):
+        raise SimulationDivergedError(
+            "nominal model: the random-walk simulation of the vessel diverged (its true state is not finite): the "
+            "physics step cannot integrate this vessel's mass, inertia and damping; try a smaller "
+            "[simulation] physics_dt_s")
+    return data
 
 
 def nominal_model(*, vessel, training: NominalTraining = NominalTraining(), control_dt: float = 0.1,

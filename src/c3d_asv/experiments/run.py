@@ -14,6 +14,9 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from c3d_asv.control.base import Controller, Event, press_manual_retrains
+from c3d_asv.errors import SimulationDivergedError
 from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.experiments.scenario import Scenario
 from c3d_asv.experiments.figures import save_plan_view
@@ -140,6 +144,11 @@ class Episode:
         wall0 = time.perf_counter()
         truth = self.plant.truth
         self._t[k], self._te[k], self._tn[k], self._me[k], self._mn[k] = obs.t, truth.eta, truth.nu, obs.eta, obs.nu
+        if not (np.isfinite(self._te[k]).all() and np.isfinite(self._tn[k]).all()):
+            raise SimulationDivergedError(
+                f"simulation: the vessel's true state is not finite at t = {float(obs.t):.2f} s (the physics step "
+                f"cannot integrate this vessel's mass, inertia and damping: try a smaller [simulation] physics_dt_s; "
+                f"or the plant diverged)")
         press_manual_retrains(controller, self._manual, t=obs.t)
         a = np.asarray(controller.command(obs), dtype=float)
         if a.shape != (2,) or not np.all(np.isfinite(a)):
@@ -228,10 +237,21 @@ def plot_trajectory(result: RunResult, *, goal, path: str | Path, title: str | N
 
 
 def write_run(result: RunResult, *, out_dir: str | Path, goal) -> Path:
-    """Write ``metrics.json``, ``log.csv`` and ``trajectory.png`` into ``out_dir`` (atomically)."""
+    """Write ``metrics.json``, ``log.csv`` and ``trajectory.png`` into ``out_dir``.
+
+    All three are made in a staging folder inside ``out_dir`` first and then renamed into
+    place, ``metrics.json`` last: a run that cannot be written (a metric that is not finite, a
+    figure that fails) leaves an earlier run in ``out_dir`` as it was.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "log.csv", _log_csv(result))
-    plot_trajectory(result, goal=goal, path=out / "trajectory.png")
-    atomic_write_json(out / "metrics.json", result.metrics)
+    staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
+    try:
+        atomic_write_json(staging / "metrics.json", result.metrics)
+        atomic_write_text(staging / "log.csv", _log_csv(result))
+        plot_trajectory(result, goal=goal, path=staging / "trajectory.png")
+        for name in ("log.csv", "trajectory.png", "metrics.json"):
+            os.replace(staging / name, out / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return out

@@ -15,7 +15,7 @@ import numpy as np
 from c3d_asv.errors import ScenarioError
 from c3d_asv.vessel._checks import check_number
 
-__all__ = ["GLFCurve", "ThrustCurve", "VesselParams", "wamv16", "PRESETS"]
+__all__ = ["GLFCurve", "ThrustCurve", "VesselParams", "OVERRIDE_RANGES", "wamv16", "PRESETS"]
 
 
 @dataclass(frozen=True)
@@ -192,20 +192,36 @@ class VesselParams:
             )
 
     def with_overrides(self, **values: float) -> "VesselParams":
-        """A copy with some fields replaced (unknown names raise ScenarioError)."""
+        """A copy with some fields replaced, each checked against :data:`OVERRIDE_RANGES`
+        (unknown names or values out of range raise ScenarioError naming the field and the range)."""
         known = set(self.__dataclass_fields__)
         for key in values:
-            if key not in known or key in ("curve",):
+            if key not in known or key in ("curve", "name"):
                 raise ScenarioError(f"vessel.overrides.{key}: unknown parameter; allowed: "
                                     + ", ".join(sorted(known - {'curve', 'name'})))
+        for key, value in values.items():
+            lo, hi = OVERRIDE_RANGES[key]
+            check_number(f"vessel.overrides.{key}", value, lo, hi)
         length = values.get("waterline_length", self.waterline_length)
         for name in ("xg", "yg", "engine_x", "engine_y"):  # a point on the hull
             value = values.get(name)
-            if value is not None and isinstance(value, (int, float)) and isinstance(length, (int, float)) \
-                    and not abs(value) <= abs(length):
+            if value is not None and not abs(value) <= length:
                 raise ScenarioError(f"vessel.overrides.{name}: must lie within the waterline length of the body "
                                     f"origin, |{name}| <= {length:g} m, got {value!r}")
         return replace(self, **values)
+
+
+#: Allowed range of each ``[vessel] overrides`` field, SI units: from a 0.5 kg model boat to a
+#: 1000 t vessel, damping up to 10^7, delays and lags up to 10 s (a scenario file's values; the
+#: rigid body a change makes, a load added, may leave them).
+OVERRIDE_RANGES: dict[str, tuple[float, float]] = {
+    "mass": (0.5, 1e6), "izz": (1e-3, 1e9),
+    "xg": (-500.0, 500.0), "yg": (-500.0, 500.0), "engine_x": (-500.0, 500.0), "engine_y": (-500.0, 500.0),
+    **{k: (0.0, 1e7) for k in ("x_u", "x_uu", "y_v", "y_vv", "n_r", "n_rr")},
+    "propeller_offset": (0.0, 50.0), "input_delay_s": (0.0, 10.0), "thrust_lag_s": (0.0, 10.0),
+    "hull_y": (0.0, 100.0), "wind_cx": (0.0, 1e4), "wind_cy": (0.0, 1e4), "wind_cn": (0.0, 1e4),
+    "waterline_length": (0.2, 500.0),
+}
 
 
 def wamv16() -> VesselParams:
