@@ -683,7 +683,7 @@ def test_lag_history_lengthens_the_command_register_by_the_thrust_lag():
             NominalTraining(lag_history=bad)
     s = ControllerSettings().with_overrides({"nominal": {"lag_history": 1.5, "duration_s": 300}})
     assert s.nominal.lag_history == 1.5 and s.nominal.duration_s == 300.0
-    with pytest.raises(ScenarioError, match="controller.nominal: nominal.lag_history: must be a finite number >= 0"):
+    with pytest.raises(ScenarioError, match="controller.nominal: nominal.lag_history: must be a number in \[0, 10\]"):
         ControllerSettings().with_overrides({"nominal": {"lag_history": -1}})
     with pytest.raises(ScenarioError, match="controller.nominal.dkr: not settable"):
         ControllerSettings().with_overrides({"nominal": {"dkr": 3}})

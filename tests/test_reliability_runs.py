@@ -1,14 +1,18 @@
-"""A run that cannot be made says so in one line and loses nothing that was there.
+"""A run, a controller or a model that cannot be made says so in one line and loses nothing.
 
 A vessel whose mass and damping the physics step cannot integrate makes the simulation
 diverge: the run stops with :class:`SimulationDivergedError` (one line, exit 2) instead of
-writing metrics that are not finite, and an earlier run in the same folder stays as it was.
+writing metrics that are not finite, and an earlier run in the same folder stays as it was. LQR weights the Riccati equation cannot
+take are refused on load; a gain that does not exist names the settings table. A linear model
+file with numbers that are not finite or out of range is a ModelFileError.
 """
 
 from __future__ import annotations
 
 import hashlib
+import re
 
+import numpy as np
 import pytest
 
 from c3d_asv.cli import main
@@ -60,3 +64,87 @@ def _write(tmp_path, text):
     path = tmp_path / "s.toml"
     path.write_text(text)
     return path
+
+
+def test_weights_with_no_stabilising_gain_name_the_settings_table(monkeypatch):
+    import c3d_asv.control.lqr as lqr
+    from c3d_asv.errors import RiccatiError, ScenarioError
+    from c3d_asv.vessel import Simulator
+
+    def no_gain(*args, **kwargs):
+        raise RiccatiError("discrete Riccati equation has no stabilising solution: (test)")
+
+    monkeypatch.setattr(lqr, "solve_gain", no_gain)
+    with pytest.raises(ScenarioError, match=r"^controller\.oracle_lqr: these weights give oracle no stabilising"):
+        make_controller("oracle", plant=Simulator())
+
+
+@pytest.mark.parametrize("weights, message", [
+    ({"q_i": [1e-300, 1e-300]}, "lqr.q_i: must be positive definite, its eigenvalues >= 1e-09"),
+    ({"q_i": [1e300, 1e300]}, "lqr.q_i: every entry must lie in [-1e+09, 1e+09]"),
+    ({"r": [1e-12, 1.0]}, "lqr.r: must be positive definite"),
+])
+def test_weights_the_riccati_equation_cannot_take_are_refused_on_load(weights, message):
+    from c3d_asv.control.lqr import KoopmanLQRParams
+    from c3d_asv.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match=re.escape(message)):
+        KoopmanLQRParams(**weights)
+
+
+def _linear_model_file(tmp_path, **change):
+    """A DMDc model file fitted on the simulator, with some of its arrays replaced."""
+    from c3d_asv.excitation import RandomWalk, RandomWalkParams
+    from c3d_asv.koopman import DMDc, collect
+    from c3d_asv.vessel import Simulator
+
+    cmds = RandomWalk(RandomWalkParams()).generate(n_steps=300, control_dt=0.1, seed=3)
+    data = collect(Simulator(), cmds, seed=3)
+    good = DMDc().fit(data).save(tmp_path / "good.npz")
+    with np.load(good, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays.update(change)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    data.save(tmp_path / "data.npz")
+    return bad
+
+
+@pytest.mark.parametrize("name, change, message", [
+    ("nan", lambda a: {"A": np.where(np.eye(len(a["A"])) > 0, np.nan, a["A"])}, "A must hold finite numbers"),
+    ("scale0", lambda a: {"scale": np.zeros(3)}, "scale must be > 0"),
+    ("delay", lambda a: {"input_delay_steps": np.array(10**9)}, "input_delay_steps must be an integer in [0, 50]"),
+])
+def test_a_linear_model_file_with_bad_numbers_is_refused(name, change, message, tmp_path, capsys):
+    from c3d_asv.errors import ModelFileError
+    from c3d_asv.koopman.io import load_model
+
+    probe = _linear_model_file(tmp_path)
+    with np.load(probe, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    bad = _linear_model_file(tmp_path, **change(arrays))
+    with pytest.raises(ModelFileError, match=re.escape(message)):
+        load_model(bad)
+    assert main(["evaluate", str(bad), str(tmp_path / "data.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0] and message in err[0]
+
+
+def test_a_data_file_given_as_a_bag_and_a_plant_that_raises_are_one_line(tmp_path, capsys, monkeypatch):
+    from c3d_asv.errors import DataError
+    from c3d_asv.ros.bags import read_states
+
+    not_a_bag = tmp_path / "data.bag"
+    not_a_bag.write_bytes(b"#ROSBAG V2.0\n\xae\xff" + bytes(range(256)) * 4)   # not text past the magic
+    with pytest.raises(DataError, match="not a readable ROS 1 bag"):
+        read_states(not_a_bag, odom_topic="/wamv/sensors/position/p3d_wamv")
+    (tmp_path / "boom_plant.py").write_text("class Boat:\n    def __init__(self, **kw):\n"
+                                            "        raise RuntimeError('hull not found')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('name = "b"\nduration_s = 5.0\n[goal]\nx_m = 1.0\ny_m = 1.0\n'
+                        '[vessel]\nplant = "boom_plant:Boat"\nplant_kwargs = { size = 2 }\n')
+    assert main(["run", str(scenario), "--controller", "pid", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["c3d: error: vessel.plant: boom_plant:Boat(size) raised RuntimeError: hull not found"]
+    assert not (tmp_path / "out").exists()

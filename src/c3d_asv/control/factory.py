@@ -25,7 +25,7 @@ from c3d_asv.control.supervisor import (
     nominal_model,
     training_key,
 )
-from c3d_asv.errors import ScenarioError
+from c3d_asv.errors import RiccatiError, ScenarioError
 from c3d_asv.vessel import Environment
 
 __all__ = ["ControllerSettings", "CONTROLLER_NAMES", "OVERRIDABLE_PARTS", "make_controller"]
@@ -203,8 +203,19 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
     Raises
     ------
     ScenarioError
-        Unknown name.
+        Unknown name; LQR weights (``lqr``, ``oracle_lqr``) that give no stabilising gain
+        for the controller's model.
     """
+    try:
+        return _make(name, plant=plant, vessel=vessel, settings=settings, cache_dir=cache_dir)
+    except RiccatiError as exc:
+        part = "oracle_lqr" if name == "oracle" else "lqr"
+        raise ScenarioError(f"controller.{part}: these weights give {name} no stabilising LQR gain "
+                            f"for its model ({exc})") from None
+
+
+def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir):
+    """:func:`make_controller`'s body."""
     if name not in CONTROLLER_NAMES:
         raise ScenarioError(f"controller: must be one of {', '.join(CONTROLLER_NAMES)}; got {name!r}")
     if not isinstance(settings, ControllerSettings):

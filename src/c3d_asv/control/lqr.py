@@ -157,7 +157,16 @@ def _matrix(name: str, value, n: int) -> np.ndarray:
         raise ScenarioError(f"lqr.{name}: must be finite")
     if not np.allclose(arr, arr.T, atol=1e-12):
         raise ScenarioError(f"lqr.{name}: must be symmetric")
+    if np.abs(arr).max() > _WEIGHT_MAX:
+        raise ScenarioError(f"lqr.{name}: every entry must lie in [-{_WEIGHT_MAX:g}, {_WEIGHT_MAX:g}], "
+                            f"got {np.abs(arr).max():g}")
     return arr
+
+
+#: Largest weight entry, and smallest eigenvalue of the weights that must be positive definite:
+#: beyond these the Riccati equation is too badly scaled to solve in double precision.
+_WEIGHT_MAX = 1e9
+_WEIGHT_MIN = 1e-9
 
 
 @dataclass(frozen=True)
@@ -249,12 +258,12 @@ class KoopmanLQRParams:
         r = _matrix("r", self.r, 2)
         if np.linalg.eigvalsh(_matrix("r_rate", self.r_rate, 2)).min() < -1e-12:
             raise ScenarioError("lqr.r_rate: must be positive semi-definite")
-        if np.linalg.eigvalsh(qi).min() <= 0.0:
-            raise ScenarioError("lqr.q_i: must be positive definite")
+        if np.linalg.eigvalsh(qi).min() < _WEIGHT_MIN:
+            raise ScenarioError(f"lqr.q_i: must be positive definite, its eigenvalues >= {_WEIGHT_MIN:g}")
         if np.linalg.eigvalsh(q).min() < -1e-12:
             raise ScenarioError("lqr.q: must be positive semi-definite")
-        if np.linalg.eigvalsh(r).min() <= 0.0:
-            raise ScenarioError("lqr.r: must be positive definite")
+        if np.linalg.eigvalsh(r).min() < _WEIGHT_MIN:
+            raise ScenarioError(f"lqr.r: must be positive definite, its eigenvalues >= {_WEIGHT_MIN:g}")
         for name in ("a_min", "a_max", "integrator_limit", "stability_margin"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):

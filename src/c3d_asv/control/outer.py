@@ -449,6 +449,11 @@ class OuterLoopParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ScenarioError(f"outer.{name}: must be a number, got {value!r}")
+        for name, sign in (("u_min", -1.0), ("u_max", 1.0), ("r_min", -1.0), ("r_max", 1.0)):
+            value = getattr(self, name)
+            if not (value * sign > 0.0 and math.isfinite(value)):
+                rel = "< 0" if sign < 0 else "> 0"
+                raise ScenarioError(f"outer.{name}: must be finite and {rel}, got {value!r}")
         for name in ("k_x", "k_psi", "d_bar", "singular_eps", "d_eps", "slowdown_power"):
             value = getattr(self, name)
             if not (0.0 < value < math.inf):
@@ -488,11 +493,6 @@ class OuterLoopParams:
             raise ScenarioError(f"outer.lateral_accel_max: must be > 0, got {self.lateral_accel_max!r}")
         if not (0.0 <= self.hysteresis < math.inf):
             raise ScenarioError(f"outer.hysteresis: must be finite and >= 0, got {self.hysteresis!r}")
-        for name, sign in (("u_min", -1.0), ("u_max", 1.0), ("r_min", -1.0), ("r_max", 1.0)):
-            value = getattr(self, name)
-            if not value * sign > 0.0:
-                rel = "< 0" if sign < 0 else "> 0"
-                raise ScenarioError(f"outer.{name}: must be {rel}, got {value!r}")
         if self.d_eps >= self.d_bar:
             raise ScenarioError("outer.d_eps: must be smaller than outer.d_bar")
         if self.near_line not in ("heading", "goal"):

@@ -206,8 +206,8 @@ class NominalTraining:
 
     def __post_init__(self) -> None:
         v = self.duration_s
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
-            raise ScenarioError(f"nominal.duration_s: must be a finite number > 0, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= 14400.0):
+            raise ScenarioError(f"nominal.duration_s: must be a number in (0, 14400] s, got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ScenarioError(f"nominal.seed: must be an integer >= 0, got {self.seed!r}")
         if self.input_map not in ("monotone", "linear"):
@@ -215,8 +215,8 @@ class NominalTraining:
         if not isinstance(self.delay_from_vessel, bool):
             raise ScenarioError("nominal.delay_from_vessel: must be true or false")
         v = self.lag_history
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < math.inf):
-            raise ScenarioError(f"nominal.lag_history: must be a finite number >= 0, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 10.0):
+            raise ScenarioError(f"nominal.lag_history: must be a number in [0, 10] lag time constants, got {v!r}")
 
     def resolved(self, *, vessel=None, control_dt: float = 0.1):
         """``(DKRParams, RandomWalkParams)`` with defaults filled in (see ``dkr``)."""
@@ -231,7 +231,16 @@ class NominalTraining:
             lag = float(getattr(vessel, "thrust_lag_s", 0.0) or 0.0)
             delay = delay_periods(vessel=vessel, control_dt=control_dt) \
                 + math.ceil(self.lag_history * lag / float(control_dt) - 1e-9)
+            if delay > _MAX_HISTORY:
+                raise ScenarioError(
+                    f"vessel.input_delay_s: the nominal model would carry {delay} past commands (the delay, plus "
+                    f"[controller.nominal] lag_history {self.lag_history:g} thrust lags, at a control period of "
+                    f"{control_dt:g} s); at most {_MAX_HISTORY}: a shorter delay or lag_history, or a longer period")
         return DKRParams(input_map=self.input_map, input_delay_steps=delay), rw
+
+
+#: Most past commands the nominal model's lifted state may carry (``DKRParams.input_delay_steps``).
+_MAX_HISTORY = 50
 
 
 def delay_periods(*, vessel, control_dt: float) -> int:

@@ -336,6 +336,8 @@ def _import_plant(path: str, kwargs: dict[str, Any]):
         plant = cls(**kwargs)
     except TypeError as exc:
         raise ScenarioError(f"vessel.plant_kwargs: {path} rejected them ({exc})") from None
+    except Exception as exc:  # the user's constructor: whatever it raises is about its arguments or itself
+        raise ScenarioError(f"vessel.plant: {path}({', '.join(kwargs)}) raised {type(exc).__name__}: {exc}") from None
     for attr in ("reset", "step", "truth", "control_dt"):
         if not hasattr(plant, attr):
             raise ScenarioError(f"vessel.plant: {path} does not follow the Plant contract (no {attr!r})")

@@ -33,6 +33,9 @@ from c3d_asv.io import atomic_write
 
 __all__ = ["TransitionSet", "collect", "Plant", "CSV_HEADER", "NPZ_FORMAT"]
 
+#: Largest |u|, |v| (m/s) and |r| (rad/s) a transition may hold.
+_NU_MAX = 100.0
+
 CSV_HEADER: tuple[str, ...] = (
     "t", "u", "v", "r", "a_port", "a_stbd", "u_next", "v_next", "r_next", "episode",
 )
@@ -114,6 +117,11 @@ class TransitionSet:
             if bad.any():
                 row = int(np.nonzero(bad.reshape(n, -1).any(axis=1) if arr.ndim > 1 else bad)[0][0])
                 raise DataError(f"{source}: non-finite value in {name} at row {row}")
+        for name, arr in (("nu", nu), ("nu_next", nu_next)):
+            if arr.size and np.abs(arr).max() > _NU_MAX:   # no vessel: a unit or scaling mistake
+                row = int(np.nonzero(np.abs(arr).max(axis=1) > _NU_MAX)[0][0])
+                raise DataError(f"{source}: {name} at row {row} is {arr[row].tolist()}: velocities must lie in "
+                                f"[-{_NU_MAX:g}, {_NU_MAX:g}] (m/s, rad/s)")
         if a.size and np.abs(a).max() > 1.0 + 1e-9:
             row = int(np.nonzero(np.abs(a).max(axis=1) > 1.0 + 1e-9)[0][0])
             raise DataError(f"{source}: command outside [-1, 1] at row {row}: {a[row].tolist()}")

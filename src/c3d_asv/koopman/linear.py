@@ -86,8 +86,9 @@ class DMDc(PredictorMixin):
     def __init__(self, *, ridge: float = 0.0, affine: bool = False, input_delay_steps: int = 0) -> None:
         self.ridge = float(ridge)
         self.affine = bool(affine)
-        if isinstance(input_delay_steps, bool) or not isinstance(input_delay_steps, int) or input_delay_steps < 0:
-            raise C3DInputError(f"input_delay_steps must be an integer >= 0, got {input_delay_steps!r}")
+        if isinstance(input_delay_steps, bool) or not isinstance(input_delay_steps, int) \
+                or not 0 <= input_delay_steps <= 50:
+            raise C3DInputError(f"input_delay_steps must be an integer in [0, 50], got {input_delay_steps!r}")
         self.input_delay_steps = input_delay_steps
         self._A = self._B = self._C = self._d = None
         self._scale = None
@@ -332,7 +333,16 @@ def load_linear(path: str | os.PathLike) -> DMDc:
         model = {"dmdc": DMDc, "edmdc": EDMDc}[kind]._from_arrays(arrays)
     except KeyError as exc:
         raise ModelFileError(f"{path}: missing or unknown entry {exc}") from None
+    except (C3DInputError, TypeError, ValueError) as exc:
+        raise ModelFileError(f"{path}: bad model parameters ({exc})") from None
     r = model._A.shape[0] if model._A.ndim == 2 else -1
     if model._A.shape != (r, r) or model._B.shape != (r, 2) or model._C.shape != (3, r):
         raise ModelFileError(f"{path}: inconsistent matrix shapes A {model._A.shape}, B {model._B.shape}, C {model._C.shape}")
+    if np.shape(model._scale) != (3,) or np.shape(model._d) not in ((r,), (r, 1)):
+        raise ModelFileError(f"{path}: inconsistent shapes of scale {np.shape(model._scale)} or d {np.shape(model._d)}")
+    for name, value in (("A", model._A), ("B", model._B), ("C", model._C), ("d", model._d), ("scale", model._scale)):
+        if not np.issubdtype(np.asarray(value).dtype, np.number) or not np.all(np.isfinite(value)):
+            raise ModelFileError(f"{path}: {name} must hold finite numbers")
+    if not np.all(model._scale > 0):
+        raise ModelFileError(f"{path}: scale must be > 0, got {np.asarray(model._scale).tolist()}")
     return model

@@ -51,12 +51,15 @@ def _open(path: Path):
         hint = " (an unfinished recording: run 'rosbag reindex' on the .bag.active file)" \
             if Path(str(path) + ".active").is_file() else ""
         raise DataError(f"{path}: no such bag file{hint}")
+    # a file that is no bag may fail to parse in other ways than ReaderError (a header that is no
+    # text, a length past the end)
+    errors = (ReaderError, UnicodeDecodeError, ValueError, KeyError, IndexError, EOFError)
     try:
         reader = Reader(path)
         reader.open()
-    except ReaderError as exc:
-        raise DataError(f"{path}: not a readable ROS 1 bag ({exc})") from None
-    return reader, get_typestore(Stores.ROS1_NOETIC), ReaderError
+    except errors as exc:
+        raise DataError(f"{path}: not a readable ROS 1 bag ({type(exc).__name__}: {exc})") from None
+    return reader, get_typestore(Stores.ROS1_NOETIC), errors
 
 
 def bag_topics(path: str | Path) -> dict[str, str]:
