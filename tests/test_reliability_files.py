@@ -448,6 +448,25 @@ def test_a_malicious_or_corrupt_cache_entry_is_rebuilt_not_executed(tmp_path):
         assert DeepKoopman.load(entry).A.shape == model.A.shape  # and the cache is sound again
 
 
+# ------------------------------------------------------------------------------ output files
+def test_an_os_error_while_writing_is_one_line_naming_the_file(tmp_path, capsys, monkeypatch):
+    """The output paths are checked before a command starts; what still fails on writing (a full
+    disk) reaches ``c3d``'s main as an OSError: one line naming the file, exit code 2, and the
+    earlier file is kept (the writes are atomic)."""
+    import errno
+
+    out = tmp_path / "d.npz"
+    out.write_bytes(b"earlier")
+
+    def full_disk(self, path):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(TransitionSet, "save", full_disk)
+    assert main(["collect", "nominal", "--duration", "3", "--out", str(out)]) == 2
+    assert _one_line_error(capsys, "d.npz").strip() == f"c3d: error: {out}: No space left on device"
+    assert out.read_bytes() == b"earlier"
+
+
 # ------------------------------------------------------------------------------ a real process
 def test_the_c3d_process_prints_one_line_and_exits_2(good, tmp_path):
     """Through a real ``python -m c3d_asv.cli`` process: no traceback reaches the user."""

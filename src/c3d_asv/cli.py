@@ -2,7 +2,11 @@
 
 Each sub-command lives beside the layer it serves and registers itself through a
 ``register(subparsers)`` function listed in :data:`COMMAND_MODULES`. Errors caused by user
-input (:class:`~c3d_asv.errors.C3DInputError`) are printed as one line with exit code 2.
+input (:class:`~c3d_asv.errors.C3DInputError`) are printed as one line with exit code 2, and
+so are the command line's own (a bad option or value: :class:`~c3d_asv.cli_types.OneLineParser`).
+An ``OSError`` that reaches :func:`main` (a file that could not be read or written) is one
+line naming the file, exit code 2; the commands check their output paths before they start
+(:func:`~c3d_asv.cli_types.output_folder`), so this is the last resort, not the check.
 """
 
 from __future__ import annotations
@@ -12,7 +16,9 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from c3d_asv.cli_types import OneLineParser
 from c3d_asv.errors import C3DInputError
+from c3d_asv.io import describe_os_error
 
 __all__ = ["main", "build_parser"]
 
@@ -29,7 +35,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 def build_parser() -> argparse.ArgumentParser:
     """Build the argument parser with every registered sub-command."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="c3d",
         description="Station keeping for ASVs with change point detection and deep Koopman learning.",
     )
@@ -50,6 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except BrokenPipeError:
         return 0
+    except OSError as exc:  # after BrokenPipeError, one of its kind
+        print(f"c3d: error: {describe_os_error(exc)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("c3d: interrupted", file=sys.stderr)
         return 130

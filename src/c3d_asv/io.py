@@ -12,7 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_savefig", "source_digest"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_savefig", "source_digest",
+           "output_problem", "describe_os_error"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -92,3 +93,61 @@ def atomic_savefig(fig, path: str | Path, **kwargs: Any) -> Path:
     path = Path(path)
     fmt = path.suffix.lstrip(".") or "png"
     return atomic_write(path, lambda fh: fig.savefig(fh, format=fmt, **kwargs))
+
+
+def output_problem(path: str | Path, *, folder: bool) -> str | None:
+    """Why ``path`` cannot be written as an output folder (``folder=True``) or file, or None.
+
+    Checked without leaving anything behind: an existing ``path`` must be a folder (a file, if
+    ``folder`` is false); otherwise its nearest existing ancestor must be a folder. Where the
+    output will be written (the folder itself, or the file's folder) is probed by creating and
+    removing a temporary folder there, which also catches read-only and virtual file systems
+    (``/proc``), whatever the process's privileges.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output folder or file.
+    folder : bool
+        Whether ``path`` is a folder (created with its parents if missing) or a file
+        (written atomically, its folder created if missing).
+
+    Returns
+    -------
+    str or None
+        A short reason, with the operating system's words where it refused, or None if the
+        output can be written.
+    """
+    path = Path(path)
+    if os.path.lexists(path):
+        if folder and not path.is_dir():
+            return "exists and is not a folder"
+        if not folder and path.is_dir():
+            return "is a folder, not a file"
+        where = path if folder else path.absolute().parent
+    else:
+        where = path.absolute().parent
+        while not os.path.lexists(where) and where != where.parent:
+            where = where.parent
+        if not where.is_dir():
+            return f"cannot be created: {where} is a file, not a folder"
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".c3d-probe-", dir=where))
+    except OSError as exc:
+        return f"cannot be written: {where}: {exc.strerror or exc}"
+    return None
+
+
+def describe_os_error(exc: OSError) -> str:
+    """One line for an ``OSError``: the file(s) it names and the operating system's reason.
+
+    Examples
+    --------
+    >>> describe_os_error(PermissionError(13, "Permission denied", "/x/y"))
+    '/x/y: Permission denied'
+    >>> describe_os_error(OSError("no space"))
+    'no space'
+    """
+    files = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+    reason = exc.strerror or str(exc)
+    return f"{files}: {reason}" if files else " ".join(reason.split())

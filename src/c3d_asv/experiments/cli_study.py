@@ -17,9 +17,9 @@ import json
 import sys
 from pathlib import Path
 
-from c3d_asv.cli_types import (named_factory, names, nonnegative_float, nonnegative_int, positive_float, positive_int,
-                               seed, seed_list)
-from c3d_asv.errors import ScenarioError
+from c3d_asv.cli_types import (duration, named_factory, names, nonnegative_float, nonnegative_seed_count, output_file,
+                               output_folder, positive_int, seed, seed_count, seed_list)
+from c3d_asv.errors import C3DInputError, ScenarioError
 
 __all__ = ["register"]
 
@@ -103,8 +103,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pid, c3d-nominal, c3d or oracle, or your own as MODULE:FUNCTION (see reproduce "
                         "--add-controller; FUNCTION gets its own name)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the plant noise (default 0)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--duration", type=positive_float, default=None, help="override the scenario's duration, s")
+    p.add_argument("--out", required=True, type=output_folder, help="output folder")
+    p.add_argument("--duration", type=duration, default=None,
+                   help="override the scenario's duration, s (at most 86400, one day)")
     p.add_argument("--detector-weather", choices=("tuning", "operating"), default=None,
                    help="c3d: calibrate the change detector in the tuning problems' breezes or in the "
                         "scenario's own wind, gusts, waves and current (default: the scenario file's "
@@ -120,20 +121,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
     q = sub.add_parser("reproduce", help="the paper's study: tests x controllers x seeds, report and figures")
-    q.add_argument("--seeds", type=positive_int, default=None,
-                   help="number of evaluation seeds, 0..N-1 (default 10; 1 with --quick)")
+    q.add_argument("--seeds", type=seed_count, default=None,
+                   help="number of evaluation seeds, 0..N-1 (default 10; 1 with --quick; below 1000, where the "
+                        "tuning seeds start)")
     q.add_argument("--jobs", type=positive_int, default=None, help="local worker processes (default: all cores)")
-    q.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
+    q.add_argument("--out", type=output_folder, default="results", help="output folder (default results/)")
     q.add_argument("--quick", action="store_true", help="CI mode: one seed, runs of 80 s")
     q.add_argument("--executor", choices=("local", "dask"), default="local", help="where runs execute")
     q.add_argument("--scheduler", default=None, help="Dask scheduler address (with --executor dask)")
     q.add_argument("--tests", type=names, default=None, help="comma-separated subset of tests (default: all 8)")
-    q.add_argument("--controllers", type=names, default=None, help="comma-separated subset of controllers")
+    q.add_argument("--controllers", type=names, default=None,
+                   help="comma-separated subset of controllers: pid, c3d-nominal, c3d, oracle and the added ones")
     q.add_argument("--add-controller", type=named_factory, action="append", default=[], metavar="NAME=MODULE:FUNCTION",
                    help="your own controller beside the project's, on the same tests and seeds: "
                         "FUNCTION(name, *, scenario, plant, seed, quick) returns it (MODULE importable, "
-                        "e.g. on PYTHONPATH; repeatable)")
-    q.add_argument("--duration", type=positive_float, default=None, help="override every run's duration, s")
+                        "e.g. on PYTHONPATH; repeatable). NAME: letters, digits, -, _, ., not a built-in's; "
+                        "FUNCTION is tried once on the first test before the study starts")
+    q.add_argument("--duration", type=duration, default=None,
+                   help="override every run's duration, s (at most 86400, one day)")
     q.add_argument("--artefact-seeds", type=seed_list, default=(0,),
                    help="comma-separated seeds whose runs also write log.csv and trajectory.png (default 0)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -143,18 +148,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("scenario", help="built-in scenario name or scenario file (.toml): its vessel is used")
     t.add_argument("--part", required=True, choices=("outer", "lqr", "oracle_lqr", "pid"),
                    help="outer and lqr are scored with c3d-nominal, oracle_lqr with the oracle, pid with the PID")
-    t.add_argument("--seeds", type=nonnegative_int, default=12,
+    t.add_argument("--seeds", type=nonnegative_seed_count, default=12,
                    help="random tuning problems on the nominal vessel, seeds from 1000 (default 12)")
-    t.add_argument("--changed", type=nonnegative_int, default=0,
+    t.add_argument("--changed", type=nonnegative_seed_count, default=0,
                    help="problems on randomly changed vessels, seeds from 1100 (default 0)")
-    t.add_argument("--launch", type=nonnegative_int, default=0,
+    t.add_argument("--launch", type=nonnegative_seed_count, default=0,
                    help="problems on vessels changed on shore and retrained by hand, seeds from 1200 (default 0)")
     t.add_argument("--passes", type=positive_int, default=2, help="sweeps over the fields (default 2)")
-    t.add_argument("--holdout", type=nonnegative_int, default=12,
+    t.add_argument("--holdout", type=nonnegative_seed_count, default=12,
                    help="nominal problems not searched on (seeds from 1500) that score the start and the result "
                         "afterwards (default 12; 0: none)")
     t.add_argument("--fields", type=names, default=None, help="comma-separated subset of the part's searched fields")
-    t.add_argument("--out", type=Path, default=None,
+    t.add_argument("--out", type=output_file, default=None,
                    help="write the [controller.PART] table there (TOML, to paste into the scenario file)")
     t.add_argument("--quiet", action="store_true", help="no line per evaluation on stderr")
     t.set_defaults(func=_tune)

@@ -197,7 +197,7 @@ class _Supervisor(_Strict):
 class _ScenarioFile(_Strict):
     name: str = Field(min_length=1, max_length=200)
     description: str = ""
-    duration_s: float = Field(gt=0.0, le=1e6, allow_inf_nan=False)
+    duration_s: float = Field(gt=0.0, le=86400.0, allow_inf_nan=False)  # one day, as c3d run --duration
     seed: int = Field(0, ge=0, le=2**32 - 1)
     vessel: _Vessel = _Vessel()
     simulation: _Simulation = _Simulation()
@@ -236,7 +236,7 @@ class Scenario:
     ----------
     name, description : str
     duration_s : float
-        Run length, s.
+        Run length, s (at most 86400, one day).
     seed : int
         Default seed.
     initial_pose, goal : tuple[float, float, float]

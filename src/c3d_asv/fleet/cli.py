@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from c3d_asv.cli_types import positive_float, seed
+from c3d_asv.cli_types import duration, output_folder, seed
 
 __all__ = ["register"]
 
@@ -54,7 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="every vessel's controller: pid, c3d-nominal, c3d or oracle, or your own as MODULE:FUNCTION "
                         "(as for c3d run)")
     p.add_argument("--seed", type=seed, default=None, help="vessel i seeds its plant with SEED + i (default: the file's)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--duration", type=positive_float, default=None, help="override the file's duration, s")
+    p.add_argument("--out", required=True, type=output_folder, help="output folder")
+    p.add_argument("--duration", type=duration, default=None,
+                   help="override the file's duration, s (at most 86400, one day)")
     p.add_argument("--no-give-way", action="store_true", help="no vessel gives way (to measure the rule)")
     p.set_defaults(func=_fleet)

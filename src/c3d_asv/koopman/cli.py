@@ -19,7 +19,8 @@ import json
 import sys
 from pathlib import Path
 
-from c3d_asv.cli_types import nonnegative_int, positive_float, positive_int_list, seed
+from c3d_asv.cli_types import (duration, excitation_std, nonnegative_int, output_file, positive_float,
+                               positive_int_list, seed)
 from c3d_asv.errors import C3DInputError, DataError
 
 __all__ = ["register", "BAG_READER"]
@@ -43,7 +44,7 @@ def _collect(args: argparse.Namespace) -> int:
     from c3d_asv.experiments.scenario import load_scenario
     from c3d_asv.koopman.data import collect
 
-    out = _check_out(args.out, (".npz", ".csv"), "output")
+    out = _check_out(args.out, (".npz", ".csv"), "--out")
     if args.from_bag is not None:
         data = _read_bag(args.from_bag, args.control_dt)
         data.save(out)
@@ -81,7 +82,7 @@ def _train(args: argparse.Namespace) -> int:
     from c3d_asv.koopman.dkr import DeepKoopman, DKRParams
     from c3d_asv.koopman.linear import DMDc, EDMDc, EDMDcParams
 
-    out = _check_out(args.out, (), "model")
+    out = _check_out(args.out, (), "--out")
     if (args.data is None) == (args.from_bag is None):
         raise C3DInputError("train: give exactly one of DATA or --from-bag BAG")
     data = TransitionSet.load(args.data) if args.data is not None else _read_bag(args.from_bag, args.control_dt)
@@ -116,6 +117,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from c3d_asv.koopman.io import load_model
     from c3d_asv.koopman.metrics import prediction_report
 
+    plot = _check_out(args.plot, (".png", ".pdf", ".svg"), "--plot") if args.plot else None
     model = load_model(args.model)
     data = TransitionSet.load(args.data)
     longest = max((e - s for s, e in data.segments()), default=0)
@@ -125,10 +127,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     rep = prediction_report(model, data, horizons=hs)
     rep["horizons"] = {str(h): v for h, v in rep["horizons"].items()}
     rep["model"] = str(args.model)
-    if args.plot:
+    if plot is not None:
         from c3d_asv.koopman.plots import plot_predictions
 
-        plot = _check_out(args.plot, (".png", ".pdf", ".svg"), "plot")
         plot_predictions(model, data, path=plot, horizon=max(hs))
         rep["plot"] = str(plot)
     print(json.dumps(rep, indent=None if args.json else 2))
@@ -140,6 +141,7 @@ def _identify(args: argparse.Namespace) -> int:
     from c3d_asv.excitation.step_response import fit_step_response, run_step_test
     from c3d_asv.experiments.scenario import load_scenario
 
+    plot = _check_out(args.plot, (".png", ".pdf", ".svg"), "--plot") if args.plot else None
     scenario = load_scenario(args.scenario)
     plant = scenario.make_plant(changes=False, faults=False)
     test = run_step_test(plant, command=args.command, duration_s=args.duration, seed=scenario.seed,
@@ -150,10 +152,9 @@ def _identify(args: argparse.Namespace) -> int:
     out = {"scenario": scenario.name, "fit": fit.to_dict(),
            "random_walk": {"corner_hz": rw.corner_hz, "std": rw.std, "hold_s": rw.hold_s,
                            "bandwidth_hz": rw.bandwidth_hz()}}
-    if args.plot:
+    if plot is not None:
         from c3d_asv.excitation.plots import plot_step_response
 
-        plot = _check_out(args.plot, (".png", ".pdf", ".svg"), "plot")
         plot_step_response(test, fit, path=plot)
         out["plot"] = str(plot)
     print(json.dumps(out))
@@ -164,14 +165,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add ``collect``, ``train``, ``evaluate`` and ``identify`` to the ``c3d`` command."""
     p = sub.add_parser("collect", help="record random-walk transitions on a scenario's plant")
     p.add_argument("scenario", nargs="?", default=None, help="built-in scenario name or TOML file")
-    p.add_argument("--duration", type=positive_float, default=None, help="length of the recording, s")
+    p.add_argument("--duration", type=duration, default=None,
+                   help="length of the recording, s (at most 86400, one day)")
     p.add_argument("--from-bag", default=None, metavar="BAG",
                    help="turn a recorded ROS bag (state and thrust topics) into transitions instead")
     p.add_argument("--control-dt", type=positive_float, default=0.1, help="control period for --from-bag, s")
-    p.add_argument("--out", required=True, help="output file (.npz or .csv)")
+    p.add_argument("--out", required=True, type=output_file, help="output file (.npz or .csv)")
     p.add_argument("--seed", type=seed, default=None, help="seed (default: the scenario's)")
     p.add_argument("--corner-hz", type=positive_float, default=0.2, help="random-walk corner frequency, Hz")
-    p.add_argument("--std", type=positive_float, default=0.55, help="random-walk standard deviation")
+    p.add_argument("--std", type=excitation_std, default=0.55,
+                   help="random-walk standard deviation of the commands (in [-1, 1]) before saturation, in "
+                        "(0, 2] (default 0.55: about 7 %% of the samples saturate)")
     p.add_argument("--nominal", action="store_true", help="leave out the scenario's changes and faults")
     p.set_defaults(func=_collect)
 
@@ -179,7 +183,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("data", nargs="?", default=None, help="transition file (.npz or .csv)")
     p.add_argument("--from-bag", default=None, metavar="BAG", help="read transitions from a ROS bag instead")
     p.add_argument("--control-dt", type=positive_float, default=0.1, help="control period for --from-bag, s")
-    p.add_argument("--out", required=True, help="model file to write")
+    p.add_argument("--out", required=True, type=output_file, help="model file to write")
     p.add_argument("--model", choices=("dkr", "dmdc", "edmdc"), default="dkr")
     p.add_argument("--epochs", type=nonnegative_int, default=None, help="DKR: maximum epochs")
     p.add_argument("--max-wall-s", type=positive_float, default=None, help="DKR: wall-clock limit, s")
@@ -196,13 +200,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("model", help="model file written by c3d train")
     p.add_argument("data", help="transition file (.npz or .csv)")
     p.add_argument("--horizons", type=positive_int_list, default=(1, 10, 50, 100), help="steps, comma separated")
-    p.add_argument("--plot", default=None, help="figure of predicted against measured velocities")
+    p.add_argument("--plot", type=output_file, default=None,
+                   help="figure of predicted against measured velocities (.png, .pdf or .svg)")
     p.add_argument("--json", action="store_true", help="compact JSON on one line")
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser("identify", help="step-response identification (two poles and a delay)")
     p.add_argument("scenario", help="built-in scenario name or TOML file")
     p.add_argument("--command", type=float, default=1.0, help="step command in (0, 1]")
-    p.add_argument("--duration", type=positive_float, default=40.0, help="recording after the step, s")
-    p.add_argument("--plot", default=None, help="figure: step response and Bode plot")
+    p.add_argument("--duration", type=duration, default=40.0,
+                   help="recording after the step, s (at most 86400, one day)")
+    p.add_argument("--plot", type=output_file, default=None,
+                   help="figure: step response and Bode plot (.png, .pdf or .svg)")
     p.set_defaults(func=_identify)

@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from c3d_asv.cli_types import nonnegative_float, positive_float, positive_int, seed
+from c3d_asv.cli_types import OneLineParser, duration, nonnegative_float, positive_float, positive_int, seed
 from c3d_asv.errors import C3DInputError
 
 __all__ = ["register", "main", "add_nodes"]
@@ -174,13 +174,20 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m c3d_asv.ros backseat|frontseat ...``: the same nodes, without loading the other commands."""
     import sys
 
-    parser = argparse.ArgumentParser(prog="c3d ros", description="ROS 1 nodes of c3d-asv")
+    from c3d_asv.io import describe_os_error
+
+    parser = OneLineParser(prog="c3d ros", description="ROS 1 nodes of c3d-asv")
     add_nodes(parser.add_subparsers(dest="node", required=True, metavar="NODE"))
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except C3DInputError as exc:
         print(f"c3d: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+    except OSError as exc:
+        print(f"c3d: error: {describe_os_error(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
@@ -248,7 +255,8 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     f.add_argument("--speed", type=positive_float, default=1.0,
                    help="simulated seconds per wall second (needs --sim-time unless 1)")
     f.add_argument("--sim-time", action="store_true", help="publish /clock and stamp with simulated time")
-    f.add_argument("--duration", type=positive_float, default=None, help="simulated s (default: scenario's)")
+    f.add_argument("--duration", type=duration, default=None,
+                   help="simulated s, at most 86400 (default: scenario's)")
     f.add_argument("--cmd-timeout", type=positive_float, default=1.0,
                    help="a command older than this is taken as 0, simulated s (VRX: 1.0)")
     f.add_argument("--twist-frame", choices=("world", "body"), default="world",
