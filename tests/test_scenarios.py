@@ -96,6 +96,67 @@ def test_bad_files_give_one_line_naming_the_field(tmp_path, capsys, extra, field
     assert "Traceback" not in err
 
 
+def test_a_run_longer_than_a_day_is_refused_in_one_line(tmp_path, capsys):
+    """``duration_s`` has the bound of ``c3d run --duration``: one day (the run log holds every step)."""
+    f = tmp_path / "long.toml"
+    f.write_text(GOOD.replace("duration_s = 30.0", "duration_s = 1e9"))
+    assert main(["scenarios", "validate", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "duration_s" in err[0] and "86400" in err[0]
+    f.write_text(GOOD.replace("duration_s = 30.0", "duration_s = 86400.0"))
+    assert load_scenario(f).duration_s == 86400.0
+
+
+def _error_line(capsys) -> str:
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("c3d: error: ") and "Traceback" not in err[0], err
+    return err[0]
+
+
+def test_show_refuses_what_is_neither_a_built_in_nor_a_text_file(tmp_path, capsys):
+    folder = tmp_path / "folder.toml"
+    folder.mkdir()
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(bytes(range(256)))
+    nul = tmp_path / "nul.toml"
+    nul.write_bytes(b"name = \"x\"\x00\n")
+    for arg, says in (("bogusname", "neither a built-in scenario (motor, "), (str(folder), "not a file"),
+                      (str(binary), "not a UTF-8 text file"), (str(nul), "not a text file")):
+        assert main(["scenarios", "show", arg]) == 2
+        line = _error_line(capsys)
+        assert arg in line and says in line, line
+    assert main(["scenarios", "show", "nominal"]) == 0 and 'name = "nominal"' in capsys.readouterr().out
+
+
+FLEET_WITHOUT_VESSELS = """
+name = "harbour"
+duration_s = 100.0
+[fleet]
+safety_radius_m = 6.0
+"""
+
+
+def test_a_fleet_file_without_vessels_is_called_one(tmp_path, capsys):
+    """A ``[fleet]`` table without ``[[vessels]]``: the fleet loader's message, not a scenario's
+    ``goal: Field required``."""
+    f = tmp_path / "fleet.toml"
+    f.write_text(FLEET_WITHOUT_VESSELS)
+    assert main(["scenarios", "validate", str(f)]) == 2
+    line = _error_line(capsys)
+    assert "vessels: must be one or more [[vessels]] tables" in line and "goal" not in line
+
+
+def test_the_backseat_asks_for_a_vessel_of_a_fleet_file(capsys):
+    from c3d_asv.ros.runtime import ros_available
+
+    if not ros_available():
+        pytest.skip("the backseat checks for ROS first")
+    crossing = Path(__file__).resolve().parents[1] / "docs" / "examples" / "fleets" / "crossing.toml"
+    assert main(["ros", "backseat", "--controller", "pid", "--scenario", str(crossing)]) == 2
+    line = _error_line(capsys)
+    assert "is a fleet file" in line and "--vessel NAME" in line and "alpha, bravo, charlie" in line
+
+
 def test_hull_drag_file_loads_with_the_other_factors_at_one(tmp_path):
     from c3d_asv.vessel import HullDrag
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
+from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.scenario import builtin_names, builtin_text, load_scenario
 
 __all__ = ["register"]
@@ -20,9 +22,22 @@ def _list(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     if args.name in builtin_names():
         print(builtin_text(args.name), end="")
-    else:
-        with open(args.name, encoding="utf-8") as fh:
-            print(fh.read(), end="")
+        return 0
+    path = Path(args.name)
+    if not path.exists():
+        raise ScenarioError(f"scenarios show: {args.name!r} is neither a built-in scenario "
+                            f"({', '.join(builtin_names())}) nor a file")
+    if not path.is_file():
+        raise ScenarioError(f"scenarios show: {args.name}: not a file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"scenarios show: {args.name}: not a UTF-8 text file (byte {exc.start})") from None
+    except OSError as exc:
+        raise ScenarioError(f"scenarios show: {args.name}: cannot read ({exc.strerror or exc})") from None
+    if "\x00" in text:
+        raise ScenarioError(f"scenarios show: {args.name}: not a text file (it holds NUL bytes)")
+    print(text, end="")
     return 0
 
 

@@ -190,9 +190,12 @@ def load_fleet(path: str | Path) -> FleetScenario:
 
 
 def is_fleet_file(path: str | Path) -> bool:
-    """Whether ``path`` is a TOML file with ``[[vessels]]`` tables (a fleet file); False for a
-    name, an unreadable file or bad TOML (loading it as a scenario then says what is wrong)."""
+    """Whether ``path`` is a TOML file with ``[[vessels]]`` tables or a ``[fleet]`` table (a
+    fleet file, perhaps one that lacks its vessels: :func:`load_fleet` then says so); False for
+    a name, an unreadable file or bad TOML (loading it as a scenario then says what is wrong).
+    A scenario file has neither key."""
     try:
-        return "vessels" in tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return False
+    return "vessels" in data or "fleet" in data

@@ -69,11 +69,16 @@ def _topics(args: argparse.Namespace, *, vessel: str | None = None):
 
 def _scenario(path: str, vessel: str | None):
     """The scenario ``path``, or with ``vessel`` the scenario of that vessel of the fleet file ``path``."""
+    from c3d_asv.fleet.scenario import is_fleet_file, load_fleet
+
     if vessel is None:
         from c3d_asv.experiments.scenario import load_scenario
 
+        if is_fleet_file(path):
+            fleet = load_fleet(path)
+            raise C3DInputError(f"--scenario {path} is a fleet file: give --vessel NAME, one of "
+                                f"{', '.join(fleet.vessel_names)}")
         return load_scenario(path)
-    from c3d_asv.fleet.scenario import load_fleet
 
     fleet = load_fleet(path)
     if vessel not in fleet.vessel_names:
