@@ -86,3 +86,33 @@ def own_factory(name: str, *, scenario, plant, seed: int, quick: bool = False) -
     """A user's own controller for ``--add-controller`` (a stand-in with its own gain)."""
     del scenario, plant, seed, quick
     return StandIn(name=name, gain=0.2)
+
+
+# Broken factories for the up-front checks of --controller and --add-controller.
+NOT_A_FACTORY = 5
+
+
+def raising_factory(name: str, *, scenario, plant, seed: int, quick: bool = False):
+    """A factory that fails."""
+    raise RuntimeError("factory failed on purpose")
+
+
+def none_factory(name: str, *, scenario, plant, seed: int, quick: bool = False):
+    """A factory that forgets to return its controller."""
+    return None
+
+
+class _NoCommand:
+    name = "no-command"
+    events: list = []
+
+    def reset(self, *, goal) -> None:
+        pass
+
+    def status(self) -> dict:
+        return {}
+
+
+def lacking_factory(name: str, *, scenario, plant, seed: int, quick: bool = False):
+    """A factory whose controller has no ``command``."""
+    return _NoCommand()

@@ -66,8 +66,9 @@ def _require_ros() -> None:
 # Built by the backseat process from "test_ros_nodes:<name>" (this folder is put on PYTHONPATH).
 
 
-def oracle_nominal():
-    """The cascade on the true model of the nominal vessel (the scenario has no changes)."""
+def oracle_nominal(name: str = "oracle", *, scenario=None, plant=None, seed: int = 0, quick: bool = False):
+    """The cascade on the true model of the nominal vessel (the scenario has no changes); a
+    factory with the signature the backseat calls (its arguments unused)."""
     from c3d_asv.control.oracle import OracleController
     from c3d_asv.experiments.scenario import load_scenario
 
@@ -77,7 +78,8 @@ def oracle_nominal():
 class VersionedOracle:
     """The oracle with a model version that ``trigger_retrain`` advances (records the C3D events)."""
 
-    def __init__(self) -> None:
+    def __init__(self, name: str = "versioned-oracle", *, scenario=None, plant=None, seed: int = 0,
+                 quick: bool = False) -> None:
         self.inner = oracle_nominal()
         self.name = "versioned-oracle"
         self.events: list[Event] = []

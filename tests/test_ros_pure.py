@@ -694,6 +694,36 @@ def test_backseat_controllers_take_the_velocity_lowpass_and_reject_bad_values(ca
     assert "--velocity-lowpass" in capsys.readouterr().err.strip().splitlines()[-1]
 
 
+def test_backseat_calls_a_users_factory_as_c3d_run_does(monkeypatch):
+    """``--controller MODULE:FUNCTION``: ``FUNCTION(name, *, scenario, plant, seed=0, quick=False)``
+    (before, ``FUNCTION()``: a factory written for ``c3d run`` failed with a traceback), and a
+    factory that raises or returns no controller is one line naming --controller."""
+    import study_support
+
+    from c3d_asv.experiments.scenario import load_scenario
+    from c3d_asv.ros.backseat import resolve_controller
+    from c3d_asv.vessel import Simulator
+
+    seen = {}
+
+    def spy(name, *, scenario, plant, seed, quick):
+        seen.update(name=name, scenario=scenario, plant=plant, seed=seed, quick=quick)
+        return study_support.own_factory(name, scenario=scenario, plant=plant, seed=seed, quick=quick)
+
+    monkeypatch.setattr(study_support, "spy_factory", spy, raising=False)
+    plant, scenario = Simulator(), load_scenario("nominal")
+    ctrl = resolve_controller("study_support:spy_factory", plant=plant, scenario=scenario)
+    assert ctrl.name == "spy_factory"
+    assert seen == {"name": "spy_factory", "scenario": scenario, "plant": plant, "seed": 0, "quick": False}
+    resolve_controller("study_support:spy_factory", plant=plant)
+    assert seen["scenario"] is None
+    for spec, says in (("study_support:raising_factory", "raising_factory raised RuntimeError: factory failed"),
+                       ("study_support:lacking_factory", "without command(obs)"), (":", "expected package")):
+        with pytest.raises(C3DInputError, match="--controller") as exc:
+            resolve_controller(spec, plant=plant)
+        assert says in str(exc.value) and "\n" not in str(exc.value)
+
+
 def test_backseat_controllers_take_the_scenario_files_controller_tables():
     """``c3d ros backseat --scenario FILE`` builds its controller from the file's
     ``[controller.*]`` settings (here the outer loop's surge limit and the oracle's weights),

@@ -239,3 +239,59 @@ def test_run_command_takes_a_users_own_controller(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--velocity-lowpass" in err[0]
     assert not (tmp_path / "lowpass").exists()
+
+
+def _error_line(capsys) -> str:
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("c3d: error: ") and "Traceback" not in err[0], err
+    return err[0]
+
+
+@pytest.mark.parametrize("spec, says", [
+    (":", "expected package.module:function"),
+    ("study_support:", "expected package.module:function"),
+    ("study_support:nothere", "no 'nothere' in its module"),
+    ("study_support:NOT_A_FACTORY", "NOT_A_FACTORY is an int, not a function"),
+    ("study_support:raising_factory", "raising_factory raised RuntimeError: factory failed on purpose"),
+    ("study_support:none_factory", "none_factory returned None, not a controller"),
+    ("study_support:lacking_factory", "lacking_factory returned a _NoCommand without command(obs)"),
+])
+def test_run_command_checks_a_users_controller_before_the_run(spec, says, tmp_path, capsys):
+    """``--controller MODULE:FUNCTION``: the form, a callable, a factory that does not raise and a
+    result with the Controller contract, each in one line naming --controller; nothing written."""
+    assert main(["run", "nominal", "--controller", spec, "--duration", "5", "--out", str(tmp_path / "o")]) == 2
+    line = _error_line(capsys)
+    assert f"--controller {spec}" in line and says in line, line
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--controllers", "pid,bogus"], "--controllers: unknown 'bogus'; known: pid, c3d-nominal, c3d, oracle"),
+    (["--add-controller", "mine=study_support:nothere"], "--add-controller mine=study_support:nothere: cannot import"),
+    (["--add-controller", "mine=study_support:NOT_A_FACTORY"], "not a function"),
+    (["--add-controller", "mine=study_support:raising_factory"], "raising_factory raised RuntimeError"),
+    (["--add-controller", "mine=study_support:lacking_factory"], "without command(obs)"),
+    (["--add-controller", "pid=study_support:own_factory"], "'pid' is a built-in controller"),
+])
+def test_reproduce_refuses_a_controller_it_could_only_fail_on_before_any_run(argv, says, tmp_path, capsys):
+    """Before this check the study ran, each run of the controller failed and the command said
+    "1 failed" (the reason only in error.json); a user's ``pid=...`` silently replaced the PID.
+    Now: one line, exit code 2, the earlier results untouched and no run started."""
+    out = tmp_path / "study"
+    out.mkdir()
+    (out / "results.json").write_text('{"earlier": true}')
+    assert main(["reproduce", "--quick", "--tests", "nominal", "--jobs", "1", "--no-progress", *argv,
+                 "--out", str(out)]) == 2
+    line = _error_line(capsys)
+    assert says in line, line
+    assert (out / "results.json").read_text() == '{"earlier": true}' and not (out / "runs").exists()
+
+
+@pytest.mark.parametrize("name", ["a/b", "../up", ".hidden", "x y"])
+def test_reproduce_refuses_an_added_name_unfit_for_a_folder(name, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--add-controller", f"{name}=study_support:own_factory", "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "argument --add-controller:" in err[0] and repr(name) in err[0]
+    assert not (tmp_path / "o").exists()

@@ -36,14 +36,14 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     plant = scenario.make_plant()
     if ":" in args.controller:  # a user's own controller, MODULE:FUNCTION as for reproduce --add-controller
-        from c3d_asv.experiments.study import resolve_factory
+        from c3d_asv.experiments.study import make_own_controller
 
         if args.detector_weather is not None or args.detector_logs is not None or args.velocity_lowpass:
             raise ScenarioError("--detector-weather, --detector-logs and --velocity-lowpass: apply to the built-in "
                                 "controllers only; set them in your controller factory")
 
-        controller = resolve_factory(args.controller)(args.controller.partition(":")[2], scenario=scenario,
-                                                      plant=plant, seed=args.seed, quick=False)
+        controller = make_own_controller(args.controller, args.controller.partition(":")[2], scenario=scenario,
+                                         plant=plant, seed=args.seed, quick=False)
     else:
         controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False,
                                       detector_weather=args.detector_weather, detector_logs=args.detector_logs,
@@ -74,6 +74,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         artefact_seeds=args.artefact_seeds,
         quick=bool(args.quick),
     )
+    _check_controllers(config, added=extra, named=args.controllers or ())
     executor = make_executor(args.executor, jobs=args.jobs, scheduler=args.scheduler)
     outcome = run_study(config, out_dir=args.out, executor=executor, progress=not args.no_progress)
     passed = sum(1 for g in _goals(outcome) if g["pass"] is True)
@@ -84,6 +85,39 @@ def _reproduce(args: argparse.Namespace) -> int:
     for msg in outcome.figure_problems:
         print(f"figure not made: {msg}", file=sys.stderr)
     return 1 if outcome.failures else 0
+
+
+def _check_controllers(config, *, added: tuple[tuple[str, str], ...], named: tuple[str, ...]) -> None:
+    """Refuse, before any run, a controller the study could only fail on.
+
+    ``--controllers`` must name built-in or added controllers; an ``--add-controller`` NAME
+    must not be a built-in's (it would replace it under the built-in's name); its factory must
+    import, be callable, and build a controller with the contract, tried once here for the
+    first test and seed (``quick=True``: a check, not a run).
+
+    Raises
+    ------
+    C3DInputError
+        One line naming the option and what is wrong.
+    """
+    from c3d_asv.control.factory import CONTROLLER_NAMES
+    from c3d_asv.experiments.study import load_tests, make_own_controller
+
+    for name, path in added:
+        if name in CONTROLLER_NAMES:
+            raise C3DInputError(f"--add-controller {name}={path}: {name!r} is a built-in controller; give yours "
+                                f"another name (built-in: {', '.join(CONTROLLER_NAMES)})")
+    known = (*CONTROLLER_NAMES, *(name for name, _ in added))
+    unknown = [name for name in named if name not in known]
+    if unknown:
+        raise C3DInputError(f"--controllers: unknown {', '.join(map(repr, unknown))}; known: {', '.join(known)}"
+                            + ("" if added else " (add your own with --add-controller NAME=MODULE:FUNCTION)"))
+    if not added:
+        return
+    scenario = load_tests(config.tests[:1])[0]
+    for name, path in added:
+        make_own_controller(path, name, scenario=scenario, plant=scenario.make_plant(), seed=config.seeds[0],
+                            quick=True, what=f"--add-controller {name}={path}")
 
 
 def _goals(outcome) -> list[dict]:

@@ -48,6 +48,8 @@ from c3d_asv.io import atomic_write, atomic_write_json, source_digest
 
 __all__ = [
     "resolve_factory",
+    "make_own_controller",
+    "controller_problem",
     "PAPER_TESTS",
     "PAPER_CONTROLLERS",
     "PAPER_GROUPS",
@@ -189,8 +191,11 @@ class StudyConfig:
 
 
 def _factory_path(path: object) -> bool:
-    """Whether ``path`` reads ``package.module:function``."""
-    return isinstance(path, str) and path.count(":") == 1 and all(path.split(":"))
+    """Whether ``path`` reads ``package.module:function`` (dotted Python names, one colon)."""
+    if not isinstance(path, str) or path.count(":") != 1:
+        return False
+    module, _, attr = path.partition(":")
+    return attr.isidentifier() and all(part.isidentifier() for part in module.split("."))
 
 
 def quick_config(*, seeds: int = 1, duration_s: float = 80.0) -> StudyConfig:
@@ -350,30 +355,143 @@ def plan_runs(config: StudyConfig, *, scenarios: Sequence[Scenario] | None = Non
 _FACTORIES: dict[str, Callable[..., Any]] = {}
 
 
-def resolve_factory(path: str) -> Callable[..., Any]:
+def resolve_factory(path: str, *, what: str | None = None) -> Callable[..., Any]:
     """The controller factory ``"package.module:function"`` (imported once per process).
+
+    Parameters
+    ----------
+    path : str
+        ``package.module:function``.
+    what : str, optional
+        How messages name it (e.g. ``"--controller mypkg.ctl:make"``; default
+        ``"controller factory 'PATH'"``).
 
     Raises
     ------
     C3DInputError
-        If the module or the function cannot be found.
+        If ``path`` does not read so, the module or the function cannot be found, or the
+        function is not callable.
     """
     fn = _FACTORIES.get(path)
     if fn is None:
+        what = what or f"controller factory {path!r}"
+        if not _factory_path(path):
+            raise C3DInputError(f"{what}: expected package.module:function (dotted Python names either side of "
+                                f"one ':'), got {path!r}")
         attr = path.partition(":")[2]
-        fn = getattr(_factory_module(path), attr, None)
+        fn = getattr(_factory_module(path, what=what), attr, None)
         if fn is None:
-            raise C3DInputError(f"controller factory {path!r}: cannot import (no {attr!r} in its module)")
+            raise C3DInputError(f"{what}: cannot import (no {attr!r} in its module)")
+        if not callable(fn):
+            raise C3DInputError(f"{what}: {attr} is {_a(type(fn).__name__)}, not a function (it must be called "
+                                f"as {attr}(name, *, scenario, plant, seed, quick))")
         _FACTORIES[path] = fn
     return fn
 
 
-def _factory_module(path: str):
+def _factory_module(path: str, *, what: str | None = None):
     """The module of a factory ``"package.module:function"``."""
     try:
         return importlib.import_module(path.partition(":")[0])
     except ImportError as exc:
-        raise C3DInputError(f"controller factory {path!r}: cannot import ({exc})") from None
+        raise C3DInputError(f"{what or f'controller factory {path!r}'}: cannot import ({exc})") from None
+
+
+#: What a controller must offer (:class:`c3d_asv.control.base.Controller`): attributes, then methods.
+_CONTRACT_ATTRIBUTES = ("name", "events")
+_CONTRACT_METHODS = ("reset", "command", "status")
+
+
+def controller_problem(controller: Any) -> str | None:
+    """What ``controller`` lacks of the Controller contract, or None if it has it all.
+
+    The contract (:class:`c3d_asv.control.base.Controller`): ``name`` (a string), ``events``
+    (a list), ``reset(*, goal)``, ``command(obs)`` and ``status()``. Signatures are checked
+    where Python can read them; nothing is called.
+
+    Returns
+    -------
+    str or None
+        E.g. ``"a Foo without events (a list), reset(*, goal)"``.
+    """
+    import inspect
+
+    if controller is None:
+        return "None, not a controller"
+    missing = []
+    name = getattr(controller, "name", None)
+    if not isinstance(name, str):
+        missing.append("name (a string)")
+    if not isinstance(getattr(controller, "events", None), list):
+        missing.append("events (a list)")
+    calls = {"reset": ((), {"goal": (0.0, 0.0, 0.0)}, "reset(*, goal)"), "command": ((None,), {}, "command(obs)"),
+             "status": ((), {}, "status()")}
+    for method in _CONTRACT_METHODS:
+        fn = getattr(controller, method, None)
+        args, kwargs, shown = calls[method]
+        if not callable(fn):
+            missing.append(shown)
+            continue
+        try:
+            signature = inspect.signature(fn)
+        except (TypeError, ValueError):  # a builtin without a readable signature: take it as it is
+            continue
+        try:
+            signature.bind(*args, **kwargs)
+        except TypeError:
+            missing.append(shown)
+    if not missing:
+        return None
+    return f"{_a(type(controller).__name__)} without {', '.join(missing)}"
+
+
+def _a(noun: str) -> str:
+    """``noun`` with its indefinite article."""
+    return f"{'an' if noun[:1].lower() in 'aeiou' else 'a'} {noun}"
+
+
+def make_own_controller(path: str, name: str, *, scenario: Scenario | None, plant, seed: int, quick: bool,
+                        what: str | None = None):
+    """Build a user's controller with the factory ``path`` and check it has the contract.
+
+    Calls ``FUNCTION(name, *, scenario=scenario, plant=plant, seed=seed, quick=quick)`` (the
+    signature of :class:`StudyConfig`'s ``controller_factory``).
+
+    Parameters
+    ----------
+    path : str
+        ``package.module:function``.
+    name : str
+        The name the controller is asked to take.
+    scenario : Scenario or None
+        The test (None where there is none, e.g. a ROS backseat without ``--scenario``).
+    plant : Plant
+        The plant of the run (its ``control_dt``; the backseat's never steps).
+    seed : int
+    quick : bool
+    what : str, optional
+        How messages name the factory (default: ``"--controller PATH"``).
+
+    Raises
+    ------
+    C3DInputError
+        One line: the factory cannot be found, raised (its exception's type and message), or
+        returned something without the Controller contract (what is missing).
+    """
+    what = what or f"--controller {path}"
+    factory = resolve_factory(path, what=what)
+    function = path.partition(":")[2]
+    try:
+        controller = factory(name, scenario=scenario, plant=plant, seed=seed, quick=quick)
+    except Exception as exc:  # noqa: BLE001 - the user's code: its failure is reported in one line
+        message = " ".join(str(exc).split())
+        raise C3DInputError(f"{what}: {function} raised {type(exc).__name__}" + (f": {message}" if message else "")
+                            ) from None
+    problem = controller_problem(controller)
+    if problem is not None:
+        raise C3DInputError(f"{what}: {function} returned {problem} (a controller has name, events, "
+                            f"reset(*, goal), command(obs), status(): c3d_asv.control.base.Controller)")
+    return controller
 
 
 def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: bool = False,

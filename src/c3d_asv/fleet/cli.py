@@ -20,7 +20,7 @@ _SHOWN = ("min_separation_m", "min_separation_pair", "min_clearance_m", "time_be
 
 
 def _fleet(args: argparse.Namespace) -> int:
-    from c3d_asv.experiments.study import build_controller, resolve_factory
+    from c3d_asv.experiments.study import build_controller, make_own_controller
     from c3d_asv.fleet.run import run_fleet, write_fleet
     from c3d_asv.fleet.scenario import load_fleet
 
@@ -29,8 +29,8 @@ def _fleet(args: argparse.Namespace) -> int:
     plants, controllers = fleet.make_plants(seed=base), []
     for i, (scenario, plant) in enumerate(zip(fleet.vessels, plants)):
         if ":" in args.controller:  # a user's own controller, as for c3d run
-            make = resolve_factory(args.controller)
-            ctrl = make(args.controller.partition(":")[2], scenario=scenario, plant=plant, seed=base + i, quick=False)
+            ctrl = make_own_controller(args.controller, args.controller.partition(":")[2], scenario=scenario,
+                                       plant=plant, seed=base + i, quick=False)
         else:
             ctrl = build_controller(args.controller, scenario=scenario, plant=plant, seed=base + i)
         controllers.append(ctrl)

@@ -333,15 +333,22 @@ class BackseatCore:
 # ---------------------------------------------------------------------------------- controllers
 def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector_weather: str | None = None,
                        velocity_lowpass_s: float | None = None, settings=None,
-                       detector_logs: str | None = None) -> Controller:
-    """Build a controller from a name or from ``"package.module:callable"``.
+                       detector_logs: str | None = None, scenario=None) -> Controller:
+    """Build a controller from a name or from ``"package.module:function"``.
 
     Parameters
     ----------
     spec : str
         A name known to :func:`c3d_asv.control.factory.make_controller` (``pid``,
-        ``c3d-nominal``, ``c3d``, ``oracle``), or ``"package.module:callable"``, called with no
-        arguments.
+        ``c3d-nominal``, ``c3d``, ``oracle``), or ``"package.module:function"``, a factory
+        called as ``c3d run`` and ``c3d reproduce --add-controller`` call it:
+        ``function(name, *, scenario, plant, seed, quick)`` with ``name`` the function's name,
+        ``scenario`` the backseat's (None without ``--scenario``), ``plant`` as below,
+        ``seed=0`` and ``quick=False``. What it returns must have the Controller contract
+        (:class:`~c3d_asv.control.base.Controller`), checked before the node starts.
+    scenario : Scenario, optional
+        The backseat's ``--scenario`` (for a fleet file, its ``--vessel``'s), given to a
+        ``package.module:function`` factory.
     plant : Plant, optional
         What the factory needs to know about the vessel: its ``control_dt`` and nominal
         ``base_params`` (the backseat passes the scenario's simulator, or a default WAM-V 16
@@ -370,15 +377,16 @@ def resolve_controller(spec: str, *, plant=None, realtime: bool = True, detector
         If the spec cannot be imported or built, or the result is not a Controller.
     """
     import dataclasses
-    import importlib
 
     if ":" in spec:
-        module_name, _, attr = spec.partition(":")
-        try:
-            factory = getattr(importlib.import_module(module_name), attr)
-        except (ImportError, AttributeError) as exc:
-            raise C3DInputError(f"--controller: cannot import {spec!r} ({type(exc).__name__}: {exc})") from None
-        controller = factory()
+        if plant is None:
+            from c3d_asv.vessel import Simulator
+
+            plant = Simulator()
+        from c3d_asv.experiments.study import make_own_controller
+
+        controller = make_own_controller(spec, spec.partition(":")[2], scenario=scenario, plant=plant, seed=0,
+                                         quick=False, what=f"--controller {spec}")
     else:
         try:
             from c3d_asv.control.factory import ControllerSettings, make_controller

@@ -110,6 +110,7 @@ def _backseat(args: argparse.Namespace) -> int:
     goal = None
     plant = None
     settings = None
+    scenario = None
     if args.scenario is not None:
         scenario = _scenario(args.scenario, args.vessel)
         goal = scenario.goal
@@ -136,7 +137,7 @@ def _backseat(args: argparse.Namespace) -> int:
     )
     controller = resolve_controller(args.controller, plant=plant, realtime=True,
                                     detector_weather=args.detector_weather, detector_logs=args.detector_logs,
-                                    velocity_lowpass_s=args.velocity_lowpass, settings=settings)
+                                    velocity_lowpass_s=args.velocity_lowpass, settings=settings, scenario=scenario)
     return run_backseat(controller, config, master_timeout_s=args.master_timeout)
 
 
@@ -203,7 +204,9 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
 
     b = nodes.add_parser("backseat", help="run a controller as a ROS node (state in, thrust out)")
     b.add_argument("--controller", required=True,
-                   help="pid, c3d-nominal, c3d, oracle (c3d_asv.control.factory), or 'package.module:callable'")
+                   help="pid, c3d-nominal, c3d, oracle (c3d_asv.control.factory), or your own as "
+                        "package.module:function, called as for c3d run: function(name, *, scenario, plant, seed, "
+                        "quick) with name the function's, --scenario's scenario (else None), seed 0, quick false")
     b.add_argument("--goal", nargs=3, type=float, metavar=("X_M", "Y_M", "HEADING_DEG"),
                    help="initial goal (else --scenario's, else wait for the goal topic)")
     b.add_argument("--scenario", help="take the initial goal, the vessel and the control period from this "
