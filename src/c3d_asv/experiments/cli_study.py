@@ -17,9 +17,9 @@ import json
 import sys
 from pathlib import Path
 
-from c3d_asv.cli_types import (named_factory, names, nonnegative_float, nonnegative_int, positive_float, positive_int,
-                               seed, seed_list)
-from c3d_asv.errors import ScenarioError
+from c3d_asv.cli_types import (duration, named_factory, names, nonnegative_float, nonnegative_seed_count, output_file,
+                               output_folder, positive_int, seed, seed_count, seed_list)
+from c3d_asv.errors import C3DInputError, ScenarioError
 
 __all__ = ["register"]
 
@@ -36,14 +36,14 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     plant = scenario.make_plant()
     if ":" in args.controller:  # a user's own controller, MODULE:FUNCTION as for reproduce --add-controller
-        from c3d_asv.experiments.study import resolve_factory
+        from c3d_asv.experiments.study import make_own_controller
 
         if args.detector_weather is not None or args.detector_logs is not None or args.velocity_lowpass:
             raise ScenarioError("--detector-weather, --detector-logs and --velocity-lowpass: apply to the built-in "
                                 "controllers only; set them in your controller factory")
 
-        controller = resolve_factory(args.controller)(args.controller.partition(":")[2], scenario=scenario,
-                                                      plant=plant, seed=args.seed, quick=False)
+        controller = make_own_controller(args.controller, args.controller.partition(":")[2], scenario=scenario,
+                                         plant=plant, seed=args.seed, quick=False)
     else:
         controller = build_controller(args.controller, scenario=scenario, plant=plant, seed=args.seed, quick=False,
                                       detector_weather=args.detector_weather, detector_logs=args.detector_logs,
@@ -74,6 +74,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         artefact_seeds=args.artefact_seeds,
         quick=bool(args.quick),
     )
+    _check_controllers(config, added=extra, named=args.controllers or ())
     executor = make_executor(args.executor, jobs=args.jobs, scheduler=args.scheduler)
     outcome = run_study(config, out_dir=args.out, executor=executor, progress=not args.no_progress)
     passed = sum(1 for g in _goals(outcome) if g["pass"] is True)
@@ -84,6 +85,39 @@ def _reproduce(args: argparse.Namespace) -> int:
     for msg in outcome.figure_problems:
         print(f"figure not made: {msg}", file=sys.stderr)
     return 1 if outcome.failures else 0
+
+
+def _check_controllers(config, *, added: tuple[tuple[str, str], ...], named: tuple[str, ...]) -> None:
+    """Refuse, before any run, a controller the study could only fail on.
+
+    ``--controllers`` must name built-in or added controllers; an ``--add-controller`` NAME
+    must not be a built-in's (it would replace it under the built-in's name); its factory must
+    import, be callable, and build a controller with the contract, tried once here for the
+    first test and seed (``quick=True``: a check, not a run).
+
+    Raises
+    ------
+    C3DInputError
+        One line naming the option and what is wrong.
+    """
+    from c3d_asv.control.factory import CONTROLLER_NAMES
+    from c3d_asv.experiments.study import load_tests, make_own_controller
+
+    for name, path in added:
+        if name in CONTROLLER_NAMES:
+            raise C3DInputError(f"--add-controller {name}={path}: {name!r} is a built-in controller; give yours "
+                                f"another name (built-in: {', '.join(CONTROLLER_NAMES)})")
+    known = (*CONTROLLER_NAMES, *(name for name, _ in added))
+    unknown = [name for name in named if name not in known]
+    if unknown:
+        raise C3DInputError(f"--controllers: unknown {', '.join(map(repr, unknown))}; known: {', '.join(known)}"
+                            + ("" if added else " (add your own with --add-controller NAME=MODULE:FUNCTION)"))
+    if not added:
+        return
+    scenario = load_tests(config.tests[:1])[0]
+    for name, path in added:
+        make_own_controller(path, name, scenario=scenario, plant=scenario.make_plant(), seed=config.seeds[0],
+                            quick=True, what=f"--add-controller {name}={path}")
 
 
 def _goals(outcome) -> list[dict]:
@@ -103,8 +137,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pid, c3d-nominal, c3d or oracle, or your own as MODULE:FUNCTION (see reproduce "
                         "--add-controller; FUNCTION gets its own name)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the plant noise (default 0)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--duration", type=positive_float, default=None, help="override the scenario's duration, s")
+    p.add_argument("--out", required=True, type=output_folder, help="output folder")
+    p.add_argument("--duration", type=duration, default=None,
+                   help="override the scenario's duration, s (at most 86400, one day)")
     p.add_argument("--detector-weather", choices=("tuning", "operating"), default=None,
                    help="c3d: calibrate the change detector in the tuning problems' breezes or in the "
                         "scenario's own wind, gusts, waves and current (default: the scenario file's "
@@ -120,20 +155,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
     q = sub.add_parser("reproduce", help="the paper's study: tests x controllers x seeds, report and figures")
-    q.add_argument("--seeds", type=positive_int, default=None,
-                   help="number of evaluation seeds, 0..N-1 (default 10; 1 with --quick)")
+    q.add_argument("--seeds", type=seed_count, default=None,
+                   help="number of evaluation seeds, 0..N-1 (default 10; 1 with --quick; below 1000, where the "
+                        "tuning seeds start)")
     q.add_argument("--jobs", type=positive_int, default=None, help="local worker processes (default: all cores)")
-    q.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
+    q.add_argument("--out", type=output_folder, default="results", help="output folder (default results/)")
     q.add_argument("--quick", action="store_true", help="CI mode: one seed, runs of 80 s")
     q.add_argument("--executor", choices=("local", "dask"), default="local", help="where runs execute")
     q.add_argument("--scheduler", default=None, help="Dask scheduler address (with --executor dask)")
     q.add_argument("--tests", type=names, default=None, help="comma-separated subset of tests (default: all 8)")
-    q.add_argument("--controllers", type=names, default=None, help="comma-separated subset of controllers")
+    q.add_argument("--controllers", type=names, default=None,
+                   help="comma-separated subset of controllers: pid, c3d-nominal, c3d, oracle and the added ones")
     q.add_argument("--add-controller", type=named_factory, action="append", default=[], metavar="NAME=MODULE:FUNCTION",
                    help="your own controller beside the project's, on the same tests and seeds: "
                         "FUNCTION(name, *, scenario, plant, seed, quick) returns it (MODULE importable, "
-                        "e.g. on PYTHONPATH; repeatable)")
-    q.add_argument("--duration", type=positive_float, default=None, help="override every run's duration, s")
+                        "e.g. on PYTHONPATH; repeatable). NAME: letters, digits, -, _, ., not a built-in's; "
+                        "FUNCTION is tried once on the first test before the study starts")
+    q.add_argument("--duration", type=duration, default=None,
+                   help="override every run's duration, s (at most 86400, one day)")
     q.add_argument("--artefact-seeds", type=seed_list, default=(0,),
                    help="comma-separated seeds whose runs also write log.csv and trajectory.png (default 0)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -143,18 +182,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("scenario", help="built-in scenario name or scenario file (.toml): its vessel is used")
     t.add_argument("--part", required=True, choices=("outer", "lqr", "oracle_lqr", "pid"),
                    help="outer and lqr are scored with c3d-nominal, oracle_lqr with the oracle, pid with the PID")
-    t.add_argument("--seeds", type=nonnegative_int, default=12,
+    t.add_argument("--seeds", type=nonnegative_seed_count, default=12,
                    help="random tuning problems on the nominal vessel, seeds from 1000 (default 12)")
-    t.add_argument("--changed", type=nonnegative_int, default=0,
+    t.add_argument("--changed", type=nonnegative_seed_count, default=0,
                    help="problems on randomly changed vessels, seeds from 1100 (default 0)")
-    t.add_argument("--launch", type=nonnegative_int, default=0,
+    t.add_argument("--launch", type=nonnegative_seed_count, default=0,
                    help="problems on vessels changed on shore and retrained by hand, seeds from 1200 (default 0)")
     t.add_argument("--passes", type=positive_int, default=2, help="sweeps over the fields (default 2)")
-    t.add_argument("--holdout", type=nonnegative_int, default=12,
+    t.add_argument("--holdout", type=nonnegative_seed_count, default=12,
                    help="nominal problems not searched on (seeds from 1500) that score the start and the result "
                         "afterwards (default 12; 0: none)")
     t.add_argument("--fields", type=names, default=None, help="comma-separated subset of the part's searched fields")
-    t.add_argument("--out", type=Path, default=None,
+    t.add_argument("--out", type=output_file, default=None,
                    help="write the [controller.PART] table there (TOML, to paste into the scenario file)")
     t.add_argument("--quiet", action="store_true", help="no line per evaluation on stderr")
     t.set_defaults(func=_tune)

@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from c3d_asv.cli_types import positive_float, seed
+from c3d_asv.cli_types import duration, output_folder, seed
 
 __all__ = ["register"]
 
@@ -20,7 +20,7 @@ _SHOWN = ("min_separation_m", "min_separation_pair", "min_clearance_m", "time_be
 
 
 def _fleet(args: argparse.Namespace) -> int:
-    from c3d_asv.experiments.study import build_controller, resolve_factory
+    from c3d_asv.experiments.study import build_controller, make_own_controller
     from c3d_asv.fleet.run import run_fleet, write_fleet
     from c3d_asv.fleet.scenario import load_fleet
 
@@ -29,8 +29,8 @@ def _fleet(args: argparse.Namespace) -> int:
     plants, controllers = fleet.make_plants(seed=base), []
     for i, (scenario, plant) in enumerate(zip(fleet.vessels, plants)):
         if ":" in args.controller:  # a user's own controller, as for c3d run
-            make = resolve_factory(args.controller)
-            ctrl = make(args.controller.partition(":")[2], scenario=scenario, plant=plant, seed=base + i, quick=False)
+            ctrl = make_own_controller(args.controller, args.controller.partition(":")[2], scenario=scenario,
+                                       plant=plant, seed=base + i, quick=False)
         else:
             ctrl = build_controller(args.controller, scenario=scenario, plant=plant, seed=base + i)
         controllers.append(ctrl)
@@ -54,7 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="every vessel's controller: pid, c3d-nominal, c3d or oracle, or your own as MODULE:FUNCTION "
                         "(as for c3d run)")
     p.add_argument("--seed", type=seed, default=None, help="vessel i seeds its plant with SEED + i (default: the file's)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--duration", type=positive_float, default=None, help="override the file's duration, s")
+    p.add_argument("--out", required=True, type=output_folder, help="output folder")
+    p.add_argument("--duration", type=duration, default=None,
+                   help="override the file's duration, s (at most 86400, one day)")
     p.add_argument("--no-give-way", action="store_true", help="no vessel gives way (to measure the rule)")
     p.set_defaults(func=_fleet)

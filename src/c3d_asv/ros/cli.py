@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from c3d_asv.cli_types import nonnegative_float, positive_float, positive_int, seed
+from c3d_asv.cli_types import OneLineParser, duration, nonnegative_float, positive_float, positive_int, seed
 from c3d_asv.errors import C3DInputError
 
 __all__ = ["register", "main", "add_nodes"]
@@ -69,11 +69,16 @@ def _topics(args: argparse.Namespace, *, vessel: str | None = None):
 
 def _scenario(path: str, vessel: str | None):
     """The scenario ``path``, or with ``vessel`` the scenario of that vessel of the fleet file ``path``."""
+    from c3d_asv.fleet.scenario import is_fleet_file, load_fleet
+
     if vessel is None:
         from c3d_asv.experiments.scenario import load_scenario
 
+        if is_fleet_file(path):
+            fleet = load_fleet(path)
+            raise C3DInputError(f"--scenario {path} is a fleet file: give --vessel NAME, one of "
+                                f"{', '.join(fleet.vessel_names)}")
         return load_scenario(path)
-    from c3d_asv.fleet.scenario import load_fleet
 
     fleet = load_fleet(path)
     if vessel not in fleet.vessel_names:
@@ -105,6 +110,7 @@ def _backseat(args: argparse.Namespace) -> int:
     goal = None
     plant = None
     settings = None
+    scenario = None
     if args.scenario is not None:
         scenario = _scenario(args.scenario, args.vessel)
         goal = scenario.goal
@@ -131,7 +137,7 @@ def _backseat(args: argparse.Namespace) -> int:
     )
     controller = resolve_controller(args.controller, plant=plant, realtime=True,
                                     detector_weather=args.detector_weather, detector_logs=args.detector_logs,
-                                    velocity_lowpass_s=args.velocity_lowpass, settings=settings)
+                                    velocity_lowpass_s=args.velocity_lowpass, settings=settings, scenario=scenario)
     return run_backseat(controller, config, master_timeout_s=args.master_timeout)
 
 
@@ -174,13 +180,20 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m c3d_asv.ros backseat|frontseat ...``: the same nodes, without loading the other commands."""
     import sys
 
-    parser = argparse.ArgumentParser(prog="c3d ros", description="ROS 1 nodes of c3d-asv")
+    from c3d_asv.io import describe_os_error
+
+    parser = OneLineParser(prog="c3d ros", description="ROS 1 nodes of c3d-asv")
     add_nodes(parser.add_subparsers(dest="node", required=True, metavar="NODE"))
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except C3DInputError as exc:
         print(f"c3d: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+    except OSError as exc:
+        print(f"c3d: error: {describe_os_error(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
@@ -191,7 +204,9 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
 
     b = nodes.add_parser("backseat", help="run a controller as a ROS node (state in, thrust out)")
     b.add_argument("--controller", required=True,
-                   help="pid, c3d-nominal, c3d, oracle (c3d_asv.control.factory), or 'package.module:callable'")
+                   help="pid, c3d-nominal, c3d, oracle (c3d_asv.control.factory), or your own as "
+                        "package.module:function, called as for c3d run: function(name, *, scenario, plant, seed, "
+                        "quick) with name the function's, --scenario's scenario (else None), seed 0, quick false")
     b.add_argument("--goal", nargs=3, type=float, metavar=("X_M", "Y_M", "HEADING_DEG"),
                    help="initial goal (else --scenario's, else wait for the goal topic)")
     b.add_argument("--scenario", help="take the initial goal, the vessel and the control period from this "
@@ -248,7 +263,8 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
     f.add_argument("--speed", type=positive_float, default=1.0,
                    help="simulated seconds per wall second (needs --sim-time unless 1)")
     f.add_argument("--sim-time", action="store_true", help="publish /clock and stamp with simulated time")
-    f.add_argument("--duration", type=positive_float, default=None, help="simulated s (default: scenario's)")
+    f.add_argument("--duration", type=duration, default=None,
+                   help="simulated s, at most 86400 (default: scenario's)")
     f.add_argument("--cmd-timeout", type=positive_float, default=1.0,
                    help="a command older than this is taken as 0, simulated s (VRX: 1.0)")
     f.add_argument("--twist-frame", choices=("world", "body"), default="world",
