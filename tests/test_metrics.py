@@ -62,6 +62,27 @@ def test_a_detection_after_a_rejected_refit_is_a_repeat_not_a_false_alarm():
     assert (m["false_alarms"], m["repeat_detections"]) == (0, 1)
 
 
+def test_a_change_during_the_refit_or_after_a_put_back_model_is_not_a_false_alarm():
+    """A refit's data end when its retrain starts: a change between that and the swap is
+    news to the new model. The nominal model put back after a failed probation predates
+    every change. (Measured by a fuzzing run: a load 0.2 s after the excitation ended and a
+    motor that died 5 s after the swap were counted as false alarms.)"""
+    t, eta = straight_line()
+    refit = [Event(5.0, "detection"),
+             Event(23.0, "retrain_done", {"accepted": True, "start_s": 20.0, "version": 1}),
+             Event(23.0, "model_swap", {"version": "retrain-1"}),
+             Event(30.0, "detection")]
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=refit, change_times_s=[2.0, 21.0])
+    assert (m["false_alarms"], m["repeat_detections"]) == (0, 0)
+    assert m["detection_delay_s"] == pytest.approx(3.0)                # the first change's delay
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=refit, change_times_s=[2.0])
+    assert (m["false_alarms"], m["repeat_detections"]) == (1, 0)      # no change after 20 s
+    put_back = refit[:3] + [Event(43.0, "probation_failed"), Event(43.0, "model_swap", {"version": "nominal"}),
+                            Event(50.0, "detection")]
+    m = compute_metrics(t=t, eta=eta, goal=(20.0, 0.0, 0.0), events=put_back, change_times_s=[2.0])
+    assert (m["false_alarms"], m["repeat_detections"]) == (0, 1)      # the nominal model predates 2 s
+
+
 def test_final_window_is_the_last_sixty_seconds_for_every_controller():
     """The late-run errors cover the last 60 s whatever the paper's window does: the same
     interval with and without a model swap, and also for a run that never arrives."""

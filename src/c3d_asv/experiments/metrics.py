@@ -23,10 +23,12 @@
   a_{k-1}|`, and their mean magnitude, both thrusters, from the first time within 2 m to the
   end of the run (command units, full thrust = 1): how hard the controller works its motors
   while it holds station;
-- ``false_alarms``: detections with no change of the vessel since the last model swap (or
-  since the start); ``repeat_detections``: detections of a change already detected, with no
-  model swap in between (the refit was rejected or never ran, so the model in use still
-  predates the change): true alarms, not counted as false ones.
+- ``false_alarms``: detections with no change of the vessel since the data of the model in use
+  end (a refit's data end when its retrain starts, so a change during the refit is news to
+  it; the nominal model's, put back after a failed probation, before every change);
+  ``repeat_detections``: detections of a change already detected, with no model swap in
+  between (the refit was rejected or never ran, so the model in use still predates the
+  change): true alarms, not counted as false ones.
 """
 
 from __future__ import annotations
@@ -108,16 +110,18 @@ def compute_metrics(
         if e.kind == "retrain_done"
     ]
     changes = sorted(float(c) for c in change_times_s)
-    # A detection is true if a change happened after the last model swap before it: the
-    # model in use was fitted before that change. The first detection of a change gives its
-    # delay; a later one with no swap in between (the refit was rejected, or never ran) is a
-    # repeat of a true alarm. A detection with no change since the last swap is a false alarm.
+    # A detection is true if a change happened after the data of the model in use end: the
+    # model was fitted before that change. The first detection of a change gives its delay;
+    # a later one with no swap in between (the refit was rejected, or never ran) is a repeat of
+    # a true alarm. A detection with no change since those data is a false alarm.
+    data_end = _model_data_ends(events)
     false_alarms = 0
     repeats = 0
     delays = []
     claimed: set[float] = set()
     for td in detections:
-        anchor = max((s for s in swaps if s < td), default=-math.inf)
+        last = max((i for i, s in enumerate(swaps) if s < td), default=None)  # the model in use at td
+        anchor = -math.inf if last is None else data_end[last]
         since = [c for c in changes if anchor < c <= td + 1e-9]
         new = [c for c in since if c not in claimed]
         if new:
@@ -192,3 +196,28 @@ def compute_metrics(
     if t[-1] < t0 + window_s - 1e-6:
         out["reason"] = f"run ended {t0 + window_s - t[-1]:.1f} s before the {window_s:g} s window closed"
     return out
+
+
+def _model_data_ends(events) -> list[float]:
+    """For each ``model_swap`` event, when the data of the model it swapped in end, s.
+
+    A refit ``retrain-N`` was fitted on data up to its retrain's start (the end of the
+    excitation): a change after that, even one before the swap, is news to it. The nominal
+    model (put back after a failed probation) predates every change. A model installed from
+    a file (no retrain of that version): the swap's own time.
+    """
+    starts = {e.detail.get("version"): float(e.detail.get("start_s", e.t))
+              for e in events if e.kind == "retrain_done" and isinstance(e.detail, dict)}
+    ends = []
+    for e in events:
+        if e.kind != "model_swap":
+            continue
+        version = e.detail.get("version") if isinstance(e.detail, dict) else None
+        if version == "nominal":
+            ends.append(-math.inf)
+        elif isinstance(version, str) and version.startswith("retrain-") and version[8:].isdigit() \
+                and int(version[8:]) in starts:
+            ends.append(starts[int(version[8:])])
+        else:
+            ends.append(float(e.t))
+    return ends
