@@ -335,3 +335,11 @@ def test_a_fleets_frontseat_takes_a_log_folder_not_one_file(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--log" in err[0] and "folder" in err[0]
     assert not (tmp_path / "run.npz").exists()
+
+
+def test_a_fleet_file_given_where_a_scenario_is_expected_says_so(tmp_path, capsys):
+    example = Path(__file__).parents[1] / "docs" / "examples" / "fleets" / "crossing.toml"
+    assert main(["run", str(example), "--controller", "pid", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "a fleet file" in err[0] and "c3d fleet" in err[0]
+    assert not (tmp_path / "out").exists()

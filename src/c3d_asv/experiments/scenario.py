@@ -471,4 +471,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML ({str(exc).splitlines()[0]})") from None
+    if isinstance(data, dict) and ("vessels" in data or "fleet" in data):
+        raise ScenarioError(f"{source}: a fleet file ([[vessels]], [fleet]), not a scenario file: run it with "
+                            f"c3d fleet, or pick one vessel with --vessel NAME where the command takes it")
     return scenario_from_dict(data, source=source)
