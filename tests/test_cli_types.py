@@ -113,6 +113,11 @@ def test_the_ros_entry_point_prints_one_line_too():
     (["tune", "nominal", "--part", "outer", "--seeds", "99999999999"], "--seeds", "[0, 10000]"),
     (["tune", "nominal", "--part", "outer", "--holdout", "10001"], "--holdout", "[0, 10000]"),
     (["collect", "nominal", "--duration", "20", "--std", "1e300", "--out", "d.npz"], "--std", "(0, 2]"),
+    (["tune", "nominal", "--part", "outer", "--passes", "5000"], "--passes", "[1, 1000]"),
+    (["train", "d.npz", "--out", "m.pt", "--epochs", "1000000"], "--epochs", "[0, 100000]"),
+    (["train", "d.npz", "--out", "m.pt", "--input-delay-steps", "1000000000"], "--input-delay-steps", "[0, 50]"),
+    (["ros", "backseat", "--controller", "pid", "--rate", "1e9"], "--rate", "(0, 1000]"),
+    (["ros", "fleet", "f.toml", "--rate", "0"], "--rate", "(0, 1000]"),
 ])
 def test_absurd_sizes_are_refused_naming_the_option_and_the_range(argv, option, allowed, capsys, tmp_path,
                                                                   monkeypatch):
@@ -128,6 +133,8 @@ def test_absurd_sizes_are_refused_naming_the_option_and_the_range(argv, option, 
 def test_bounds_are_inclusive():
     assert ct.duration("86400") == 86400.0 and ct.seed_count("10000") == 10000
     assert ct.nonnegative_seed_count("0") == 0 and ct.excitation_std("2") == 2.0
+    assert ct.pass_count("1000") == 1000 and ct.epoch_count("0") == 0 and ct.delay_steps("50") == 50
+    assert ct.rate_hz("1000") == 1000.0
 
 
 # The outputs every command writes, as (argv before the path, option, folder or file).

@@ -136,6 +136,26 @@ def nonnegative_int(text: str) -> int:
     return _integer(text, low=0)
 
 
+def pass_count(text: str) -> int:
+    """Passes of a search: a whole number in [1, 1000]."""
+    return _integer(text, low=1, high=1001, high_text="1000]", closed=True)
+
+
+def delay_steps(text: str) -> int:
+    """Past commands a model's lifted state carries: a whole number in [0, 50]."""
+    return _integer(text, low=0, high=51, high_text="50]", closed=True)
+
+
+def epoch_count(text: str) -> int:
+    """Epochs of a training: a whole number in [0, 100000]."""
+    return _integer(text, low=0, high=100_001, high_text="100000]", closed=True)
+
+
+def rate_hz(text: str) -> float:
+    """A control or node rate, Hz: a finite number in (0, 1000]."""
+    return _bounded(text, high=1000.0, what=" (Hz)")
+
+
 def duration(text: str) -> float:
     """A run's duration, s: a finite number in (0, :data:`MAX_DURATION_S`] (one day)."""
     return _bounded(text, high=MAX_DURATION_S, what=" (s; at most one day)")

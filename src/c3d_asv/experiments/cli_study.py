@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from c3d_asv.cli_types import (duration, named_factory, names, nonnegative_float, nonnegative_seed_count, output_file,
-                               output_folder, positive_int, seed, seed_count, seed_list)
+                               output_folder, pass_count, positive_int, seed, seed_count, seed_list)
 from c3d_asv.errors import C3DInputError, ScenarioError
 
 __all__ = ["register"]
@@ -188,7 +188,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="problems on randomly changed vessels, seeds from 1100 (default 0)")
     t.add_argument("--launch", type=nonnegative_seed_count, default=0,
                    help="problems on vessels changed on shore and retrained by hand, seeds from 1200 (default 0)")
-    t.add_argument("--passes", type=positive_int, default=2, help="sweeps over the fields (default 2)")
+    t.add_argument("--passes", type=pass_count, default=2, help="sweeps over the fields (default 2)")
     t.add_argument("--holdout", type=nonnegative_seed_count, default=12,
                    help="nominal problems not searched on (seeds from 1500) that score the start and the result "
                         "afterwards (default 12; 0: none)")

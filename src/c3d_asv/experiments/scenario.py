@@ -392,7 +392,10 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         sim = f.simulation
         n = sim.control_dt_s / sim.physics_dt_s
         if abs(n - round(n)) > 1e-6:
-            raise ScenarioError("simulation.control_dt_s: must be a whole multiple of physics_dt_s")
+            k = max(1, math.ceil(sim.control_dt_s / sim.physics_dt_s - 1e-9))
+            raise ScenarioError(f"simulation.control_dt_s: must be a whole multiple of physics_dt_s "
+                                f"({sim.control_dt_s:g} s and {sim.physics_dt_s:g} s; e.g. physics_dt_s = "
+                                f"{sim.control_dt_s / k:.6g} for {k} physics steps a period)")
         env = Environment(
             wind=Wind(**f.environment.wind.model_dump()),
             waves=WaveDrift(**f.environment.waves.model_dump()),

@@ -19,7 +19,7 @@ import json
 import sys
 from pathlib import Path
 
-from c3d_asv.cli_types import (duration, excitation_std, nonnegative_int, output_file, positive_float,
+from c3d_asv.cli_types import (delay_steps, duration, epoch_count, excitation_std, output_file, positive_float,
                                positive_int_list, seed)
 from c3d_asv.errors import C3DInputError, DataError
 
@@ -185,13 +185,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--control-dt", type=positive_float, default=0.1, help="control period for --from-bag, s")
     p.add_argument("--out", required=True, type=output_file, help="model file to write")
     p.add_argument("--model", choices=("dkr", "dmdc", "edmdc"), default="dkr")
-    p.add_argument("--epochs", type=nonnegative_int, default=None, help="DKR: maximum epochs")
+    p.add_argument("--epochs", type=epoch_count, default=None, help="DKR: maximum epochs")
     p.add_argument("--max-wall-s", type=positive_float, default=None, help="DKR: wall-clock limit, s")
     p.add_argument("--seed", type=seed, default=0, help="DKR: initialisation seed")
     p.add_argument("--degree", type=int, choices=(2, 3, 4), default=2, help="EDMDc: polynomial degree")
     p.add_argument("--input-map", choices=("linear", "monotone"), default="linear",
                    help="DKR: B a (eq. (3)) or B h(a) with a learned monotone h per thruster")
-    p.add_argument("--input-delay-steps", type=nonnegative_int, default=0,
+    p.add_argument("--input-delay-steps", type=delay_steps, default=0,
                    help="past commands in the lifted state (round(input delay / control period))")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.set_defaults(func=_train)

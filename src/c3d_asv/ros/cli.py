@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from c3d_asv.cli_types import OneLineParser, duration, nonnegative_float, positive_float, positive_int, seed
+from c3d_asv.cli_types import OneLineParser, duration, nonnegative_float, positive_float, positive_int, rate_hz, seed
 from c3d_asv.errors import C3DInputError
 
 __all__ = ["register", "main", "add_nodes"]
@@ -226,7 +226,7 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                         "back, s (0: off; default: --scenario's [controller.cascade] setting, else 0)")
     b.add_argument("--mode", choices=("timer", "event"), default="timer",
                    help="timer: command on each control tick (default); event: on each state message")
-    b.add_argument("--rate", type=positive_float, default=None,
+    b.add_argument("--rate", type=rate_hz, default=None,
                    help="control rate, Hz (default: the scenario's, else 10)")
     b.add_argument("--timeout", type=positive_float, default=0.5,
                    help="no valid state for this long -> zero thrust, s on the node's clock (default 0.5; "
@@ -236,8 +236,8 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                    help="largest accepted lead of a state stamp over the clock, s on the node's clock "
                         "(default 0.5; scale it as --timeout under accelerated simulated time: the /clock "
                         "and the state topics arrive on separate threads)")
-    b.add_argument("--watchdog-hz", type=positive_float, default=20.0, help="fail-safe check rate, Hz")
-    b.add_argument("--status-hz", type=positive_float, default=2.0, help="status rate, Hz")
+    b.add_argument("--watchdog-hz", type=rate_hz, default=20.0, help="fail-safe check rate, Hz")
+    b.add_argument("--status-hz", type=rate_hz, default=2.0, help="status rate, Hz")
     b.add_argument("--twist-frame", choices=("world", "body"), default="world",
                    help="frame of the Odometry linear twist (VRX p3d: world; REP 103: body)")
     b.add_argument("--state-source", choices=("odometry", "gps_imu"), default="odometry",
@@ -300,7 +300,7 @@ def add_nodes(nodes: argparse._SubParsersAction) -> None:
                                                             f"(default {t.status})")
     g.add_argument("--fleet-status-topic", default=t.fleet_status,
                    help=f"the orders as JSON, std_msgs/String (default {t.fleet_status})")
-    g.add_argument("--rate", type=positive_float, default=10.0, help="rule rate, Hz (default 10)")
+    g.add_argument("--rate", type=rate_hz, default=10.0, help="rule rate, Hz (default 10)")
     g.add_argument("--timeout", type=positive_float, default=1.0,
                    help="a vessel's state older than this is a lost fix, s (default 1)")
     g.add_argument("--twist-frame", choices=("world", "body"), default="world",
