@@ -148,3 +148,24 @@ def test_a_data_file_given_as_a_bag_and_a_plant_that_raises_are_one_line(tmp_pat
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["c3d: error: vessel.plant: boom_plant:Boat(size) raised RuntimeError: hull not found"]
     assert not (tmp_path / "out").exists()
+
+
+def test_a_controller_that_raises_mid_run_is_one_line_naming_it_and_the_time(tmp_path, capsys, monkeypatch):
+    (tmp_path / "brittle_ctl.py").write_text(
+        "import numpy as np\n"
+        "class Brittle:\n"
+        "    events = []\n"
+        "    def __init__(self, name):\n        self.name, self.k = name, 0\n"
+        "    def reset(self, *, goal):\n        self.k = 0\n"
+        "    def status(self):\n        return {}\n"
+        "    def command(self, obs):\n"
+        "        self.k += 1\n"
+        "        if self.k > 30:\n            raise KeyError('gain table')\n"
+        "        return np.zeros(2)\n"
+        "def make(name, *, scenario, plant, seed, quick):\n    return Brittle(name)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "out"
+    assert main(["run", "nominal", "--controller", "brittle_ctl:make", "--duration", "10", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "controller make: failed at t = 3.00 s: KeyError: 'gain table'" in err[0], err
+    assert not (out / "metrics.json").exists()

@@ -16,6 +16,7 @@ __all__ = [
     "DetectorInputError",
     "CommandError",
     "SimulationDivergedError",
+    "ControllerFailedError",
     "NotFittedError",
     "RiccatiError",
 ]
@@ -52,6 +53,12 @@ class CommandError(C3DInputError):
 class SimulationDivergedError(C3DInputError):
     """The plant's true state stopped being finite: a vessel whose mass, inertia and damping the
     physics step cannot integrate (a smaller ``[simulation] physics_dt_s`` helps), or a plant's bug."""
+
+
+class ControllerFailedError(C3DInputError):
+    """A controller's ``command`` or ``status`` raised during a simulated run (a controller of
+    one's own that breaks its contract); the message names the controller, the time and the
+    exception, which is chained as the cause."""
 
 
 class NotFittedError(RuntimeError):

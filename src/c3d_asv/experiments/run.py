@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from c3d_asv.control.base import Controller, Event, press_manual_retrains
-from c3d_asv.errors import SimulationDivergedError
+from c3d_asv.errors import ControllerFailedError, SimulationDivergedError
 from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.experiments.scenario import Scenario
 from c3d_asv.experiments.figures import save_plan_view
@@ -150,12 +150,17 @@ class Episode:
                 f"cannot integrate this vessel's mass, inertia and damping: try a smaller [simulation] physics_dt_s; "
                 f"or the plant diverged)")
         press_manual_retrains(controller, self._manual, t=obs.t)
-        a = np.asarray(controller.command(obs), dtype=float)
+        try:
+            a = np.asarray(controller.command(obs), dtype=float)
+            status = controller.status()
+        except Exception as exc:  # a controller of one's own; the run cannot go on without its command
+            raise ControllerFailedError(f"controller {getattr(controller, 'name', '?')}: failed at t = "
+                                        f"{float(obs.t):.2f} s: {type(exc).__name__}: {exc}") from exc
         if a.shape != (2,) or not np.all(np.isfinite(a)):
             self._invalid += 1
             a = np.zeros(2)
         self._cmds[k] = a
-        self._status.append(controller.status())
+        self._status.append(status)
         if k < self.n_steps:
             self.obs = self.plant.step(a)
         self._k = k + 1
