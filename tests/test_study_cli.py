@@ -202,6 +202,16 @@ def test_tune_command_refuses_an_unknown_field_in_one_line(capsys):
     assert len(err) == 1 and "warp" in err[0] and "k_x" in err[0]
 
 
+@pytest.mark.parametrize("option, count, says", [("--seeds", "501", "--seeds: at most 500"),
+                                                 ("--changed", "401", "--changed: at most 400"),
+                                                 ("--launch", "301", "--launch: at most 300"),
+                                                 ("--holdout", "501", "--holdout: at most 500")])
+def test_tune_refuses_searched_seeds_that_would_reach_the_held_out_ones(option, count, says, capsys):
+    assert main(["tune", "nominal", "--part", "outer", option, count, "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0]
+
+
 def test_reproduce_runs_a_users_own_controller_beside_the_projects(tmp_path, capsys):
     """--add-controller NAME=MODULE:FUNCTION: the user's factory makes NAME, the project's the
     others, on the same tests and seeds; results, summary and report carry it."""

@@ -204,6 +204,14 @@ def _tune(args: argparse.Namespace) -> int:
     from c3d_asv.experiments.tune import toml_table, tune_part
     from c3d_asv.io import atomic_write
 
+    # the searched problems (from 1000, 1100, 1200) must stay below the held-out ones (1500-1999)
+    for option, first, count in (("--seeds", 1000, args.seeds), ("--changed", 1100, args.changed),
+                                 ("--launch", 1200, args.launch), ("--holdout", 1500, args.holdout)):
+        last = 2000 if option == "--holdout" else 1500
+        if first + count > last:
+            raise C3DInputError(f"{option}: at most {last - first} (its tuning seeds start at {first} and must stay "
+                                f"below {last}{', where the held-out ones start' if last == 1500 else ''}), "
+                                f"got {count}")
     scenario = load_scenario(args.scenario)
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     result = tune_part(scenario, part=args.part, seeds=range(1000, 1000 + args.seeds),
