@@ -148,6 +148,9 @@ class _Boat:
                                     "command_age_s", "published")}
         self.last_sample = None
         self.obs = None
+        # its ROS ends, made once the node is up (_run)
+        self.odom_pub = self.truth_pub = self.goal_pub = self.gps_pubs = None
+        self.subs: tuple = ()
 
     def reset(self):
         """Start the plant afresh (after a warm-up step: compiled code loads on the first one)."""
