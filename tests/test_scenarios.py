@@ -297,6 +297,30 @@ def test_held_out_benchmark_files_load_with_distinct_names():
     assert not {sc.name for sc in scenarios} & set(builtin_names())
 
 
+def test_the_sweep_benchmark_draws_valid_scenarios_that_span_what_it_says(tmp_path):
+    """``benchmarks/sweep.py``: 40 drawn files are valid scenarios, the vessels span small to
+    large, some start on the goal, some run longer for a far goal, and every change kind and
+    some sensor faults appear (the README quotes what it measured on them)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "sweep", Path(__file__).resolve().parents[1] / "benchmarks" / "sweep.py")
+    sweep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweep)
+    scenarios = []
+    for k in range(40):
+        path = tmp_path / f"s{k}.toml"
+        path.write_text(sweep.scenario(k, duration_s=200.0))
+        scenarios.append(load_scenario(path))
+    masses = [sc.params.mass for sc in scenarios]
+    assert min(masses) < 100.0 < 600.0 < max(masses)
+    assert any(sc.goal[:2] == (0.0, 0.0) for sc in scenarios)
+    assert any(sc.duration_s > 200.0 for sc in scenarios)
+    kinds = {type(c).__name__ for sc in scenarios for c in sc.changes}
+    assert len(kinds) == 5 and any(sc.faults for sc in scenarios)
+    assert {sc.name for sc in scenarios} == {f"sweep{k:03d}" for k in range(40)}
+
+
 EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "docs" / "examples").glob("*.toml"))
 
 
