@@ -142,8 +142,11 @@ def pass_count(text: str) -> int:
 
 
 def delay_steps(text: str) -> int:
-    """Past commands a model's lifted state carries: a whole number in [0, 50]."""
-    return _integer(text, low=0, high=51, high_text="50]", closed=True)
+    """Past commands a model's lifted state carries: a whole number in [0, ``MAX_INPUT_DELAY_STEPS``]
+    (imported when the option is given: the models' layer loads the learning libraries)."""
+    from c3d_asv.koopman.base import MAX_INPUT_DELAY_STEPS as most
+
+    return _integer(text, low=0, high=most + 1, high_text=f"{most}]", closed=True)
 
 
 def epoch_count(text: str) -> int:

@@ -10,7 +10,7 @@ import numpy as np
 from c3d_asv.errors import ScenarioError
 from c3d_asv.vessel.observation import Observation
 
-__all__ = ["Controller", "Event", "checked_goal", "press_manual_retrains", "STATION_KEEPING", "EXCITING",
+__all__ = ["Controller", "Event", "contract_problem", "checked_goal", "press_manual_retrains", "STATION_KEEPING", "EXCITING",
            "RETRAINING"]
 
 #: States of the C3D supervisor (``status()["state"]``). Under ``EXCITING`` it follows its
@@ -71,6 +71,52 @@ class Controller(Protocol):
     def command(self, obs: Observation) -> np.ndarray: ...
 
     def status(self) -> dict[str, Any]: ...
+
+
+def contract_problem(controller: Any) -> str | None:
+    """What ``controller`` lacks of the :class:`Controller` contract, or None if it has it all.
+
+    ``name`` (a string), ``events`` (a list), ``reset(*, goal)``, ``command(obs)`` and
+    ``status()``; signatures are checked where Python can read them, nothing is called.
+
+    Returns
+    -------
+    str or None
+        E.g. ``"a Foo without events (a list), reset(*, goal)"``.
+
+    Examples
+    --------
+    >>> contract_problem(object())
+    'an object without name (a string), events (a list), reset(*, goal), command(obs), status()'
+    """
+    import inspect
+
+    if controller is None:
+        return "None, not a controller"
+    missing = []
+    if not isinstance(getattr(controller, "name", None), str):
+        missing.append("name (a string)")
+    if not isinstance(getattr(controller, "events", None), list):
+        missing.append("events (a list)")
+    calls = (("reset", (), {"goal": (0.0, 0.0, 0.0)}, "reset(*, goal)"), ("command", (None,), {}, "command(obs)"),
+             ("status", (), {}, "status()"))
+    for method, args, kwargs, shown in calls:
+        fn = getattr(controller, method, None)
+        if not callable(fn):
+            missing.append(shown)
+            continue
+        try:
+            signature = inspect.signature(fn)
+        except (TypeError, ValueError):  # a builtin without a readable signature: take it as it is
+            continue
+        try:
+            signature.bind(*args, **kwargs)
+        except TypeError:
+            missing.append(shown)
+    if not missing:
+        return None
+    noun = type(controller).__name__
+    return f"{'an' if noun[:1].lower() in 'aeiou' else 'a'} {noun} without {', '.join(missing)}"
 
 
 def checked_goal(goal) -> tuple[float, float, float]:

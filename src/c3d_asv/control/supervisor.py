@@ -231,16 +231,14 @@ class NominalTraining:
             lag = float(getattr(vessel, "thrust_lag_s", 0.0) or 0.0)
             delay = delay_periods(vessel=vessel, control_dt=control_dt) \
                 + math.ceil(self.lag_history * lag / float(control_dt) - 1e-9)
-            if delay > _MAX_HISTORY:
+            from c3d_asv.koopman.base import MAX_INPUT_DELAY_STEPS
+
+            if delay > MAX_INPUT_DELAY_STEPS:
                 raise ScenarioError(
                     f"vessel.input_delay_s: the nominal model would carry {delay} past commands (the delay, plus "
                     f"[controller.nominal] lag_history {self.lag_history:g} thrust lags, at a control period of "
-                    f"{control_dt:g} s); at most {_MAX_HISTORY}: a shorter delay or lag_history, or a longer period")
+                    f"{control_dt:g} s); at most {MAX_INPUT_DELAY_STEPS}: a shorter delay or lag_history, or a longer period")
         return DKRParams(input_map=self.input_map, input_delay_steps=delay), rw
-
-
-#: Most past commands the nominal model's lifted state may carry (``DKRParams.input_delay_steps``).
-_MAX_HISTORY = 50
 
 
 def delay_periods(*, vessel, control_dt: float) -> int:

@@ -199,25 +199,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.set_defaults(func=_tune)
 
 
+#: The first tuning seed of each kind of ``c3d tune`` problem (its option's name).
+_TUNE_FIRST_SEED = {"seeds": 1000, "changed": 1100, "launch": 1200, "holdout": 1500}
+
+
 def _tune(args: argparse.Namespace) -> int:
     from c3d_asv.experiments.scenario import load_scenario
     from c3d_asv.experiments.tune import toml_table, tune_part
     from c3d_asv.io import atomic_write
 
-    # the searched problems (from 1000, 1100, 1200) must stay below the held-out ones (1500-1999)
-    for option, first, count in (("--seeds", 1000, args.seeds), ("--changed", 1100, args.changed),
-                                 ("--launch", 1200, args.launch), ("--holdout", 1500, args.holdout)):
-        last = 2000 if option == "--holdout" else 1500
+    # each kind of problem's seeds: from its first, and the searched ones below the held-out ones
+    seeds = {}
+    for option, count in (("seeds", args.seeds), ("changed", args.changed), ("launch", args.launch),
+                          ("holdout", args.holdout)):
+        first = _TUNE_FIRST_SEED[option]
+        last = 2000 if option == "holdout" else _TUNE_FIRST_SEED["holdout"]
         if first + count > last:
-            raise C3DInputError(f"{option}: at most {last - first} (its tuning seeds start at {first} and must stay "
-                                f"below {last}{', where the held-out ones start' if last == 1500 else ''}), "
+            raise C3DInputError(f"--{option}: at most {last - first} (its tuning seeds start at {first} and must stay "
+                                f"below {last}{', where the held-out ones start' if option != 'holdout' else ''}), "
                                 f"got {count}")
+        seeds[option] = range(first, first + count)
     scenario = load_scenario(args.scenario)
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
-    result = tune_part(scenario, part=args.part, seeds=range(1000, 1000 + args.seeds),
-                       changed_seeds=range(1100, 1100 + args.changed), launch_seeds=range(1200, 1200 + args.launch),
-                       passes=args.passes, fields=args.fields, holdout_seeds=range(1500, 1500 + args.holdout),
-                       log=log)
+    result = tune_part(scenario, part=args.part, seeds=seeds["seeds"], changed_seeds=seeds["changed"],
+                       launch_seeds=seeds["launch"], passes=args.passes, fields=args.fields,
+                       holdout_seeds=seeds["holdout"], log=log)
     command = (f"c3d tune {args.scenario} --part {args.part} --seeds {args.seeds} --changed {args.changed} "
                f"--launch {args.launch} --passes {args.passes} --holdout {args.holdout}"
                + (f" --fields {','.join(args.fields)}" if args.fields else ""))

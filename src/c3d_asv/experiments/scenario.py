@@ -65,7 +65,7 @@ from c3d_asv.vessel import (
 )
 from c3d_asv.vessel.sensors import CHANNELS, FAULT_KINDS
 
-__all__ = ["Scenario", "load_scenario", "builtin_names", "scenario_from_dict", "MetricSettings"]
+__all__ = ["Scenario", "load_scenario", "builtin_names", "scenario_from_dict", "is_fleet_table", "MetricSettings"]
 
 _Finite = Field(allow_inf_nan=False)
 
@@ -452,6 +452,12 @@ def builtin_text(name: str) -> str:
     return path.read_text(encoding="utf-8")
 
 
+def is_fleet_table(data: Any) -> bool:
+    """Whether a parsed TOML file is a fleet file's (``[[vessels]]`` or ``[fleet]``; a scenario
+    file has neither key)."""
+    return isinstance(data, dict) and ("vessels" in data or "fleet" in data)
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a built-in scenario by name, or a TOML file by path.
 
@@ -474,7 +480,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML ({str(exc).splitlines()[0]})") from None
-    if isinstance(data, dict) and ("vessels" in data or "fleet" in data):
+    if is_fleet_table(data):
         raise ScenarioError(f"{source}: a fleet file ([[vessels]], [fleet]), not a scenario file: run it with "
                             f"c3d fleet, or pick one vessel with --vessel NAME where the command takes it")
     return scenario_from_dict(data, source=source)

@@ -49,7 +49,6 @@ from c3d_asv.io import atomic_write, atomic_write_json, source_digest
 __all__ = [
     "resolve_factory",
     "make_own_controller",
-    "controller_problem",
     "PAPER_TESTS",
     "PAPER_CONTROLLERS",
     "PAPER_GROUPS",
@@ -397,54 +396,6 @@ def _factory_module(path: str, *, what: str | None = None):
         raise C3DInputError(f"{what or f'controller factory {path!r}'}: cannot import ({exc})") from None
 
 
-#: What a controller must offer (:class:`c3d_asv.control.base.Controller`): attributes, then methods.
-_CONTRACT_ATTRIBUTES = ("name", "events")
-_CONTRACT_METHODS = ("reset", "command", "status")
-
-
-def controller_problem(controller: Any) -> str | None:
-    """What ``controller`` lacks of the Controller contract, or None if it has it all.
-
-    The contract (:class:`c3d_asv.control.base.Controller`): ``name`` (a string), ``events``
-    (a list), ``reset(*, goal)``, ``command(obs)`` and ``status()``. Signatures are checked
-    where Python can read them; nothing is called.
-
-    Returns
-    -------
-    str or None
-        E.g. ``"a Foo without events (a list), reset(*, goal)"``.
-    """
-    import inspect
-
-    if controller is None:
-        return "None, not a controller"
-    missing = []
-    name = getattr(controller, "name", None)
-    if not isinstance(name, str):
-        missing.append("name (a string)")
-    if not isinstance(getattr(controller, "events", None), list):
-        missing.append("events (a list)")
-    calls = {"reset": ((), {"goal": (0.0, 0.0, 0.0)}, "reset(*, goal)"), "command": ((None,), {}, "command(obs)"),
-             "status": ((), {}, "status()")}
-    for method in _CONTRACT_METHODS:
-        fn = getattr(controller, method, None)
-        args, kwargs, shown = calls[method]
-        if not callable(fn):
-            missing.append(shown)
-            continue
-        try:
-            signature = inspect.signature(fn)
-        except (TypeError, ValueError):  # a builtin without a readable signature: take it as it is
-            continue
-        try:
-            signature.bind(*args, **kwargs)
-        except TypeError:
-            missing.append(shown)
-    if not missing:
-        return None
-    return f"{_a(type(controller).__name__)} without {', '.join(missing)}"
-
-
 def _a(noun: str) -> str:
     """``noun`` with its indefinite article."""
     return f"{'an' if noun[:1].lower() in 'aeiou' else 'a'} {noun}"
@@ -487,7 +438,9 @@ def make_own_controller(path: str, name: str, *, scenario: Scenario | None, plan
         message = " ".join(str(exc).split())
         raise C3DInputError(f"{what}: {function} raised {type(exc).__name__}" + (f": {message}" if message else "")
                             ) from None
-    problem = controller_problem(controller)
+    from c3d_asv.control.base import contract_problem
+
+    problem = contract_problem(controller)
     if problem is not None:
         raise C3DInputError(f"{what}: {function} returned {problem} (a controller has name, events, "
                             f"reset(*, goal), command(obs), status(): c3d_asv.control.base.Controller)")

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from c3d_asv.errors import ScenarioError
-from c3d_asv.experiments.scenario import Scenario, scenario_from_dict
+from c3d_asv.experiments.scenario import Scenario, is_fleet_table, scenario_from_dict
 from c3d_asv.fleet.separation import SeparationParams, SeparationRule
 
 __all__ = ["FleetScenario", "fleet_from_dict", "is_fleet_file", "load_fleet"]
@@ -198,4 +198,4 @@ def is_fleet_file(path: str | Path) -> bool:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return False
-    return "vessels" in data or "fleet" in data
+    return is_fleet_table(data)

@@ -15,8 +15,11 @@ import numpy as np
 
 from c3d_asv.errors import C3DInputError, DegenerateDataError, NotFittedError
 
-__all__ = ["LiftedLinearModel", "PredictorMixin", "closed_form_ab", "check_training_data", "check_lifted_rank",
+__all__ = ["MAX_INPUT_DELAY_STEPS", "LiftedLinearModel", "PredictorMixin", "closed_form_ab", "check_training_data", "check_lifted_rank",
            "history_rows", "assemble_shift", "append_history", "STATE_NAMES", "INPUT_NAMES"]
+
+#: Most past commands a model's lifted state may carry (``input_delay_steps``).
+MAX_INPUT_DELAY_STEPS = 50
 
 STATE_NAMES = ("u", "v", "r")
 INPUT_NAMES = ("a_port", "a_stbd")

@@ -97,6 +97,7 @@ import torch
 from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError
 from c3d_asv.io import atomic_write
 from c3d_asv.koopman.base import (
+    MAX_INPUT_DELAY_STEPS,
     PredictorMixin,
     append_history,
     as_nu,
@@ -244,8 +245,9 @@ class DKRParams:
         if isinstance(v, bool) or not isinstance(v, int) or v < 2 or v % 2 or v > 256:
             raise C3DInputError(f"DKRParams.input_segments must be an even integer in [2, 256], got {v!r}")
         v = self.input_delay_steps
-        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 50:
-            raise C3DInputError(f"DKRParams.input_delay_steps must be an integer in [0, 50], got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_INPUT_DELAY_STEPS:
+            raise C3DInputError(f"DKRParams.input_delay_steps must be an integer in [0, {MAX_INPUT_DELAY_STEPS}], "
+                                f"got {v!r}")
         for name in ("lr", "grad_clip", "input_lr"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

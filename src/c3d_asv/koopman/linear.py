@@ -31,6 +31,7 @@ import numpy as np
 from c3d_asv.errors import C3DInputError, DegenerateDataError, ModelFileError
 from c3d_asv.io import atomic_write
 from c3d_asv.koopman.base import (
+    MAX_INPUT_DELAY_STEPS,
     PredictorMixin,
     append_history,
     as_nu,
@@ -87,8 +88,9 @@ class DMDc(PredictorMixin):
         self.ridge = float(ridge)
         self.affine = bool(affine)
         if isinstance(input_delay_steps, bool) or not isinstance(input_delay_steps, int) \
-                or not 0 <= input_delay_steps <= 50:
-            raise C3DInputError(f"input_delay_steps must be an integer in [0, 50], got {input_delay_steps!r}")
+                or not 0 <= input_delay_steps <= MAX_INPUT_DELAY_STEPS:
+            raise C3DInputError(f"input_delay_steps must be an integer in [0, {MAX_INPUT_DELAY_STEPS}], "
+                                f"got {input_delay_steps!r}")
         self.input_delay_steps = input_delay_steps
         self._A = self._B = self._C = self._d = None
         self._scale = None
@@ -208,8 +210,9 @@ class EDMDcParams:
         if not (self.ridge >= 0):
             raise C3DInputError(f"EDMDcParams.ridge must be >= 0, got {self.ridge!r}")
         v = self.input_delay_steps
-        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 50:
-            raise C3DInputError(f"EDMDcParams.input_delay_steps must be an integer in [0, 50], got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_INPUT_DELAY_STEPS:
+            raise C3DInputError(f"EDMDcParams.input_delay_steps must be an integer in [0, {MAX_INPUT_DELAY_STEPS}], "
+                                f"got {v!r}")
 
 
 class EDMDc(DMDc):

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from c3d_asv.control.base import Controller, Event
+from c3d_asv.control.base import Controller, Event, contract_problem
 from c3d_asv.errors import C3DInputError
 from c3d_asv.ros.config import BackseatConfig
 from c3d_asv.ros.gate import StateGate
@@ -115,9 +115,9 @@ class BackseatCore:
     """
 
     def __init__(self, *, controller: Controller, config: BackseatConfig) -> None:
-        for attr in ("name", "events", "reset", "command", "status"):
-            if not hasattr(controller, attr):
-                raise C3DInputError(f"backseat: {type(controller).__name__} is not a Controller (no {attr!r})")
+        problem = contract_problem(controller)
+        if problem is not None:
+            raise C3DInputError(f"backseat: not a Controller: {problem}")
         self.controller = controller
         self.config = config
         self.gate = StateGate(settings=config.gate)
