@@ -144,6 +144,37 @@ def test_a_bad_fleet_file_is_refused_in_one_line_naming_the_field(data, field, t
     assert not (tmp_path / "out").exists()
 
 
+
+@pytest.mark.parametrize("name", ["..", ".", "fleet.json", "fleet.png", "a\x00b", "a\tb", "al pha", "1boat", "",
+                                  "\u00e9t\u00e9", "a" * 65])
+def test_a_vessel_name_unfit_for_a_folder_or_a_ros_namespace_is_refused_before_the_run(name, tmp_path, capsys):
+    """A vessel's name names its folder under ``--out`` and its ROS namespace: ``..`` wrote the
+    vessel's run files beside the output folder, ``fleet.json`` failed only after the whole run,
+    a NUL gave a traceback, and a space or a leading digit passed ``c3d fleet`` but not the ROS
+    nodes."""
+    data = {"name": "f", "duration_s": 10.0, "vessels": [_vessel(name, (0, 0), (5, 0)), _vessel("b", (0, 30), (5, 30))]}
+    with pytest.raises(ScenarioError, match=r"vessels\.0\.name: must be 1 to 64 letters, digits and underscores"):
+        fleet_from_dict(data, source="x.toml")
+    path = tmp_path / "bad.toml"
+    path.write_text('name = "f"\nduration_s = 10.0\n' + _toml_tail(data), encoding="utf-8")
+    out = tmp_path / "runs" / "out"
+    code = main(["fleet", str(path), "--controller", "pid", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "vessels.0.name" in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_fleet_or_scenario_name_with_control_characters_is_refused(tmp_path, capsys):
+    """A tab or NUL in a name reached the figure titles (font warnings on stderr)."""
+    data = {"name": "f\tg", "duration_s": 10.0, "vessels": [_vessel("a", (0, 0), (5, 0))]}
+    with pytest.raises(ScenarioError, match="name: must be .* without '/' or control characters"):
+        fleet_from_dict(data, source="x.toml")
+    path = tmp_path / "s.toml"
+    path.write_text('name = "a\\u0000b"\nduration_s = 10.0\n[goal]\nx_m = 1.0\n', encoding="utf-8")
+    assert main(["scenarios", "validate", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "name" in err[0] and "control characters" in err[0]
+
 def _toml_tail(data) -> str:
     """The rest of ``data`` as TOML (enough of TOML for these cases)."""
     def value(v):

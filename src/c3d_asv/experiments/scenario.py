@@ -211,6 +211,13 @@ class _ScenarioFile(_Strict):
     supervisor: _Supervisor = _Supervisor()
     controller: dict[str, dict[str, Any]] = {}
 
+    @field_validator("name")
+    @classmethod
+    def _printable(cls, v: str) -> str:
+        if not v.isprintable():  # a NUL, tab or newline: figure titles and logs cannot show it
+            raise ValueError("must not hold control characters (tab, newline, NUL, ...)")
+        return v
+
 
 @dataclass(frozen=True)
 class MetricSettings:

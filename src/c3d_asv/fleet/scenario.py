@@ -3,8 +3,10 @@
 A fleet file is a scenario file whose vessels are listed in ``[[vessels]]`` tables. The water
 and the run are shared: ``duration_s``, ``seed``, ``[simulation]``, ``[environment]`` and
 ``[metrics]`` sit at the top level. Each vessel table holds what a scenario file says of one
-vessel: ``name``, ``[vessel]`` (preset, overrides, thrust, or an external plant), ``initial``,
-``goal``, ``changes``, ``faults``, ``sensors``, ``supervisor`` and ``controller`` settings.
+vessel: ``name`` (letters, digits and underscores, starting with a letter: it names the
+vessel's output folder and its ROS namespace), ``[vessel]`` (preset, overrides, thrust, or an
+external plant), ``initial``, ``goal``, ``changes``, ``faults``, ``sensors``, ``supervisor``
+and ``controller`` settings.
 ``[fleet]`` sets the give-way rule (:class:`~c3d_asv.fleet.separation.SeparationParams`) and
 ``shared_weather`` (true by default: the vessels feel the same gusts at the same time)::
 
@@ -36,6 +38,7 @@ vessel: ``name``, ``[vessel]`` (preset, overrides, thrust, or an external plant)
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -45,13 +48,17 @@ from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.scenario import Scenario, is_fleet_table, scenario_from_dict
 from c3d_asv.fleet.separation import SeparationParams, SeparationRule
 
-__all__ = ["FleetScenario", "fleet_from_dict", "is_fleet_file", "load_fleet"]
+__all__ = ["FleetScenario", "VESSEL_NAME", "fleet_from_dict", "is_fleet_file", "load_fleet"]
 
 #: Top-level keys of a fleet file; all but ``fleet`` and ``vessels`` are shared by every vessel.
 _SHARED = ("duration_s", "seed", "simulation", "environment", "metrics")
 _TOP = ("name", "description", *_SHARED, "fleet", "vessels")
 #: Keys of one ``[[vessels]]`` table.
 _MEMBER = ("name", "vessel", "initial", "goal", "changes", "faults", "sensors", "supervisor", "controller")
+#: A vessel's name: it names the vessel's folder under ``c3d fleet --out`` and its ROS namespace
+#: (``/NAME/c3d/goal``), so letters, digits and underscores, starting with a letter (which also
+#: keeps ``..``, ``fleet.json`` and control characters out of the output folder).
+VESSEL_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")
 
 
 @dataclass(frozen=True)
@@ -118,8 +125,9 @@ def fleet_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> FleetSce
         if key not in _TOP:
             raise ScenarioError(f"{source}: {key}: unknown field; a fleet file has {', '.join(_TOP)}")
     name = data.get("name")
-    if not isinstance(name, str) or not name or "/" in name or len(name) > 200:
-        raise ScenarioError(f"{source}: name: must be a non-empty string of at most 200 characters without '/'")
+    if not isinstance(name, str) or not name or "/" in name or len(name) > 200 or not name.isprintable():
+        raise ScenarioError(f"{source}: name: must be a non-empty string of at most 200 characters without '/' "
+                            f"or control characters")
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ScenarioError(f"{source}: description: must be a string")
@@ -151,8 +159,10 @@ def fleet_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> FleetSce
                 raise ScenarioError(f"{source}: vessels.{i}.{key}: unknown field{hint}; "
                                     f"a vessel has {', '.join(_MEMBER)}")
         vname = member.get("name")
-        if not isinstance(vname, str) or not vname or "/" in vname:
-            raise ScenarioError(f"{source}: vessels.{i}.name: must be a non-empty string without '/'")
+        if not isinstance(vname, str) or VESSEL_NAME.fullmatch(vname) is None:
+            raise ScenarioError(f"{source}: vessels.{i}.name: must be 1 to 64 letters, digits and underscores, "
+                                f"starting with a letter (it names the vessel's output folder and ROS namespace), "
+                                f"got {vname!r}")
         if vname in seen:
             raise ScenarioError(f"{source}: vessels.{i}.name: {vname!r} is used twice; names must differ")
         seen.add(vname)
