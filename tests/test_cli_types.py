@@ -181,3 +181,32 @@ def test_an_output_that_can_be_made_is_accepted_and_not_made_yet(tmp_path):
     assert ct.output_folder(str(tmp_path / "a" / "b")) == tmp_path / "a" / "b"
     assert ct.output_file(str(tmp_path / "new.png")) == tmp_path / "new.png"
     assert list(tmp_path.iterdir()) == []  # checked, nothing created
+
+
+FLEET = Path(__file__).resolve().parent.parent / "docs" / "examples" / "fleets" / "crossing.toml"
+
+
+@pytest.mark.parametrize("scenario, log, says", [
+    ("nominal", "keep.png/run.npz", "cannot be created"),          # under a file
+    ("nominal", "keep_dir.npz", "is a folder, not a file"),
+    (str(FLEET), "keep.png", "exists and is not a folder"),        # a fleet writes NAME.npz in a folder
+    (str(FLEET), "keep.png/logs", "cannot be created"),
+])
+def test_the_frontseat_log_is_checked_before_the_node_starts(scenario, log, says, capsys, tmp_path, monkeypatch):
+    """``c3d ros frontseat --log`` is written when the run ends: an unusable path is one line
+    before the node contacts a ROS master (before, the whole run was lost at its end)."""
+    monkeypatch.chdir(tmp_path)
+    Path("keep.png").write_bytes(b"earlier results")
+    Path("keep_dir.npz").mkdir()
+    code = main(["ros", "frontseat", scenario, "--log", log, "--master-timeout", "0.1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith(f"c3d: error: --log: {log}: ") and says in err[0]
+    assert Path("keep.png").read_bytes() == b"earlier results" and sorted(os.listdir()) == ["keep.png", "keep_dir.npz"]
+
+
+@pytest.mark.parametrize("node", [["frontseat", "nominal"], ["backseat", "--controller", "pid", "--scenario", "nominal"]])
+def test_vessel_without_a_fleet_file_says_so(node, capsys):
+    """``--vessel`` with a built-in scenario said ``nominal: cannot read (FileNotFoundError)``."""
+    code = main(["ros", *node, "--vessel", "alpha", "--master-timeout", "0.1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--vessel alpha: nominal is not a fleet file" in err[0]

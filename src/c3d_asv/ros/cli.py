@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 from c3d_asv.cli_types import OneLineParser, duration, nonnegative_float, positive_float, positive_int, rate_hz, seed
 from c3d_asv.errors import C3DInputError
@@ -80,6 +81,13 @@ def _scenario(path: str, vessel: str | None):
                                 f"{', '.join(fleet.vessel_names)}")
         return load_scenario(path)
 
+    if not is_fleet_file(path):
+        if Path(path).is_file():
+            from c3d_asv.experiments.scenario import load_scenario
+
+            load_scenario(path)  # a broken file: what is wrong with it
+        raise C3DInputError(f"--vessel {vessel}: {path} is not a fleet file ([[vessels]] tables); --vessel picks "
+                            f"one vessel of a fleet file, without it give a scenario name or file")
     fleet = load_fleet(path)
     if vessel not in fleet.vessel_names:
         raise C3DInputError(f"--vessel: {vessel!r} is not in {path} ({', '.join(fleet.vessel_names)})")
@@ -153,6 +161,14 @@ def _frontseat(args: argparse.Namespace) -> int:
             raise C3DInputError(f"--log: a fleet's frontseat writes one log per vessel, give a folder (got {args.log!r})")
     elif args.log is not None and not str(args.log).endswith(".npz"):
         raise C3DInputError(f"--log: the run log is a NumPy archive, use a .npz name (got {args.log!r})")
+    if args.log is not None:  # checked now: the log is written when the run ends
+        from c3d_asv.io import output_problem
+
+        if not args.log:
+            raise C3DInputError("--log: must name a path")
+        problem = output_problem(args.log, folder=fleet)
+        if problem is not None:
+            raise C3DInputError(f"--log: {args.log}: {problem}")
     require_ros()
     config = FrontseatConfig(
         topics=_topics(args, vessel=args.vessel), speed=args.speed, sim_time=args.sim_time,
