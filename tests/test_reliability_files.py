@@ -141,6 +141,21 @@ def _empty(good, path):
     path.write_bytes(b"")
 
 
+def _npz_with(**changes):
+    """A writer of the good NPZ with some arrays replaced (``changes``: name -> f(TransitionSet))."""
+    def write(good, path):
+        d = good["data"]
+        arrays = dict(t=d.t, nu=d.nu, a=d.a, nu_next=d.nu_next, episode=d.episode)
+        arrays.update({k: f(d) for k, f in changes.items()})
+        np.savez(path, **arrays)
+    return write
+
+
+def _huge_episode_csv(good, path):
+    lines = good["csv"].read_text().splitlines()
+    path.write_text("\n".join(lines[:1] + [ln.rsplit(",", 1)[0] + ",1e30" for ln in lines[1:]]) + "\n")
+
+
 DATA_CASES = {
     # name: (file name, writer, what the message must say)
     "csv truncated mid-line": ("cut.csv", _truncated_csv, "line 7"),
@@ -156,6 +171,16 @@ DATA_CASES = {
     "npz NaN": ("nan.npz", _nan_npz, "non-finite value in nu at row 7"),
     "npz wrong shape": ("shape.npz", _wrong_shape_npz, "nu must have shape"),
     "npz other format": ("fmt.npz", _other_format_npz, "format"),
+    # dtypes numpy would cast without a word (complex with a warning, losing its imaginary part)
+    "npz complex velocities": ("cplx.npz", _npz_with(nu=lambda d: d.nu + 1j), "nu must hold real numbers"),
+    "npz velocities as text": ("text.npz", _npz_with(nu=lambda d: d.nu.astype(str)), "nu must hold real numbers"),
+    "npz boolean commands": ("bool.npz", _npz_with(a=lambda d: d.a > 0), "a must hold real numbers"),
+    # episode labels beyond what a float holds exactly were cast to one garbage label (with a warning)
+    "npz episode 1e30": ("ep.npz", _npz_with(episode=lambda d: np.full(len(d), 1e30)), "[-2^53, 2^53]"),
+    "csv episode 1e30": ("ep.csv", _huge_episode_csv, "[-2^53, 2^53]"),
+    # times in other units: milliseconds, or 1e300 times too large (the period overflowed)
+    "npz times in ms": ("ms.npz", _npz_with(t=lambda d: d.t * 1000), "control period (median time step) is 100 s"),
+    "npz times 1e300": ("huge_t.npz", _npz_with(t=lambda d: d.t * 1e300), "must lie in [0.001, 10] s"),
 }
 
 

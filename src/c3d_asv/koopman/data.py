@@ -35,6 +35,11 @@ __all__ = ["TransitionSet", "collect", "Plant", "CSV_HEADER", "NPZ_FORMAT"]
 
 #: Largest |u|, |v| (m/s) and |r| (rad/s) a transition may hold.
 _NU_MAX = 100.0
+#: Control periods a data file may have, s: outside them its times are in other units (ms) or
+#: the file's ``t`` column is not time.
+DT_RANGE_S = (1e-3, 10.0)
+#: Largest episode label: a float carries integers exactly up to 2^53 (1e30 cast to garbage).
+_EPISODE_MAX = 2**53
 
 CSV_HEADER: tuple[str, ...] = (
     "t", "u", "v", "r", "a_port", "a_stbd", "u_next", "v_next", "r_next", "episode",
@@ -93,6 +98,11 @@ class TransitionSet:
         self._validate(source="TransitionSet")
 
     def _validate(self, *, source: str) -> None:
+        for name in ("t", "nu", "a", "nu_next", "episode"):
+            kind = np.asarray(getattr(self, name)).dtype.kind
+            if kind not in "iuf":  # complex lost its imaginary part, text and booleans were cast
+                raise DataError(f"{source}: {name} must hold real numbers, got dtype "
+                                f"{np.asarray(getattr(self, name)).dtype}")
         try:
             t = np.asarray(self.t, dtype=float).reshape(-1)
             nu = np.asarray(self.nu, dtype=float)
@@ -111,6 +121,9 @@ class TransitionSet:
             raise DataError(f"{source}: episode labels must be finite integers")
         if ep_raw.size and np.any(ep_raw.astype(float) != np.round(ep_raw.astype(float))):
             raise DataError(f"{source}: episode labels must be integers")
+        if ep_raw.size and np.abs(ep_raw.astype(float)).max() > _EPISODE_MAX:
+            raise DataError(f"{source}: episode labels must be integers in [-2^53, 2^53], got "
+                            f"{float(np.abs(ep_raw.astype(float)).max()):g}")
         episode = ep_raw.astype(np.int64)
         for name, arr in (("t", t), ("nu", nu), ("a", a), ("nu_next", nu_next)):
             bad = ~np.isfinite(arr)
@@ -207,7 +220,10 @@ class TransitionSet:
         """Control period, s (median time step inside episodes; NaN with fewer than 2 rows)."""
         steps = [np.diff(self.t[self.episode == ep]) for ep in np.unique(self.episode)]
         steps = np.concatenate(steps) if steps else np.zeros(0)
-        return float(np.round(np.median(steps), 12)) if steps.size else math.nan
+        if not steps.size:
+            return math.nan
+        step = float(np.median(steps))
+        return float(np.round(step, 12)) if abs(step) < 1e6 else step  # rounding 1e299 overflowed
 
     def segments(self) -> list[tuple[int, int]]:
         """Half-open row ranges ``[i, j)`` of consecutive transitions.
@@ -307,9 +323,23 @@ class TransitionSet:
         except Exception as exc:  # zipfile.BadZipFile, OSError, ValueError (pickled object arrays)
             raise DataError(f"{path}: not a readable .npz transition file ({type(exc).__name__}: {exc})") from None
         try:
-            return cls(**arrays)
+            return cls(**arrays)._checked_period()
         except DataError as exc:
             raise DataError(f"{path}: {str(exc).removeprefix('TransitionSet: ')}") from None
+
+    def _checked_period(self) -> "TransitionSet":
+        """``self`` if its control period (:attr:`dt`) lies in :data:`DT_RANGE_S` (a file's check).
+
+        Raises
+        ------
+        DataError
+            Naming the period (times in milliseconds give 100 s).
+        """
+        dt, (low, high) = self.dt, DT_RANGE_S
+        if math.isfinite(dt) and not low <= dt <= high:
+            raise DataError(f"TransitionSet: the control period (median time step) is {dt:g} s; it must lie in "
+                            f"[{low:g}, {high:g}] s (are the times in seconds?)")
+        return self
 
     @classmethod
     def _load_csv(cls, path: Path) -> "TransitionSet":
@@ -336,7 +366,8 @@ class TransitionSet:
             raise DataError(f"{path}: cannot read ({exc})") from None
         data = np.asarray(rows, dtype=float).reshape(-1, len(CSV_HEADER))
         try:
-            return cls(t=data[:, 0], nu=data[:, 1:4], a=data[:, 4:6], nu_next=data[:, 6:9], episode=data[:, 9])
+            return cls(t=data[:, 0], nu=data[:, 1:4], a=data[:, 4:6], nu_next=data[:, 6:9],
+                       episode=data[:, 9])._checked_period()
         except DataError as exc:
             raise DataError(f"{path}: {str(exc).removeprefix('TransitionSet: ')}") from None
 
