@@ -339,6 +339,23 @@ def _nan_matrix(good, path):
     torch.save(p, path)
 
 
+def _payload_with(change):
+    """A writer of the good DKR file with ``change(payload)`` applied."""
+    def write(good, path):
+        p = _payload(good)
+        change(p)
+        torch.save(p, path)
+    return write
+
+
+def _set(key, value):
+    return lambda p: p.__setitem__(key, value)
+
+
+def _set_weight(key, f):
+    return lambda p: p["state_dict"].__setitem__(key, f(p["state_dict"][key]))
+
+
 def _not_a_dict(good, path):
     torch.save([1, 2, 3], path)
 
@@ -368,6 +385,17 @@ MODEL_CASES = {
     "missing entry": ("noC.pt", _missing_entry, "incomplete"),
     "NaN in A": ("nanA.pt", _nan_matrix, "non-finite"),
     "not a dict": ("list.pt", _not_a_dict, "not a DKR model"),
+    # these loaded, then predicted NaN, overflowed (warnings on stderr) or raised a traceback
+    "NaN in a network weight": ("nanw.pt", _payload_with(_set_weight("net.0.weight", lambda w: w * float("nan"))),
+                                "state_dict.net.0.weight holds non-finite values"),
+    "zero normalisation scale": ("scale0.pt", _payload_with(_set_weight("scale", lambda w: w * 0)),
+                                 "state_dict.scale must be > 0"),
+    "complex A": ("cplxA.pt", _payload_with(lambda p: p.__setitem__("A", p["A"].to(torch.complex64))),
+                  "A must hold real numbers"),
+    "A times 1e30": ("hugeA.pt", _payload_with(lambda p: p.__setitem__("A", p["A"] * 1e30)), "beyond 1e+09"),
+    "history without its losses": ("hist.pt", _payload_with(_set("history", {"best_epoch": 1})),
+                                   "incomplete training history"),
+    "meta not a table": ("meta.pt", _payload_with(_set("meta", "x")), "meta must be a table"),
     "linear model of another version": ("v99.npz", _linear_other_version, "c3d-linear-99"),
     "linear model wrong shape": ("shape.npz", _linear_wrong_shape, "shape"),
 }
@@ -513,3 +541,13 @@ def test_the_c3d_process_prints_one_line_and_exits_2(good, tmp_path):
         assert proc.stdout == ""
     assert not marker.exists() and not (tmp_path / "m.pt").exists()
 
+
+
+def test_evaluate_refuses_data_of_another_control_period_than_the_dkr_learnt(good, tmp_path, capsys):
+    """A DKR predicts one control period ahead; on data at twice the period its errors meant
+    nothing, and ``c3d evaluate`` printed them without a word."""
+    d = good["data"]
+    slow = TransitionSet(t=d.t * 2, nu=d.nu, a=d.a, nu_next=d.nu_next, episode=d.episode).save(tmp_path / "slow.npz")
+    assert main(["evaluate", str(good["dkr"]), str(slow)]) == 2
+    assert "control period 0.2 s" in _one_line_error(capsys, "slow.npz")
+    assert main(["evaluate", str(good["dkr"]), str(good["npz"]), "--json"]) == 0

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -120,6 +121,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     plot = _check_out(args.plot, (".png", ".pdf", ".svg"), "--plot") if args.plot else None
     model = load_model(args.model)
     data = TransitionSet.load(args.data)
+    learnt_dt = (getattr(model, "meta", None) or {}).get("dt")  # a DKR file records its data's period
+    if isinstance(learnt_dt, (int, float)) and math.isfinite(learnt_dt) and learnt_dt > 0 \
+            and math.isfinite(data.dt) and abs(data.dt - learnt_dt) > 0.01 * learnt_dt:
+        raise DataError(f"{args.data}: control period {data.dt:g} s, but {args.model} was learnt at "
+                        f"{learnt_dt:g} s; its one-step predictions are of that period")
     longest = max((e - s for s, e in data.segments()), default=0)
     hs = tuple(h for h in args.horizons if h <= longest)
     if not hs:

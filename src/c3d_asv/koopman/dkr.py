@@ -113,6 +113,23 @@ __all__ = ["DKRParams", "DeepKoopman", "TrainingHistory"]
 _FORMAT = "c3d-dkr-1"
 
 
+#: Largest weight or matrix entry a model file may hold: a trained model's are of order 1-100;
+#: 1e30 overflowed every prediction (warnings on stderr, inf in the report).
+_MAX_ENTRY = 1e9
+
+
+def _tensors(payload: dict, prefix: str = ""):
+    """Every tensor in a model file's ``payload``, with its dotted key (``state_dict.scale``)."""
+    if not isinstance(payload, dict):
+        return
+    for key, value in payload.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, torch.Tensor):
+            yield name, value
+        elif isinstance(value, dict):
+            yield from _tensors(value, prefix=f"{name}.")
+
+
 def _one_line(exc: BaseException) -> str:
     """``Type: first line`` of an exception (torch's messages span many lines)."""
     text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
@@ -930,6 +947,21 @@ class DeepKoopman(PredictorMixin):
         if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
             fmt = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
             raise ModelFileError(f"{path}: not a DKR model (format {fmt!r}, expected {_FORMAT!r})")
+        for key, value in _tensors(payload):
+            if value.is_complex() or not (value.is_floating_point() or value.dtype == torch.int64):
+                raise ModelFileError(f"{path}: {key} must hold real numbers, got {value.dtype}")
+            if value.numel() and not bool(torch.isfinite(value).all()):
+                raise ModelFileError(f"{path}: {key} holds non-finite values")
+            if value.numel() and float(value.abs().max()) > _MAX_ENTRY:
+                raise ModelFileError(f"{path}: {key} holds values beyond {_MAX_ENTRY:g} in size "
+                                     f"(largest {float(value.abs().max()):g}): not a trained model")
+        scale = (payload.get("state_dict") or {}).get("scale") if isinstance(payload.get("state_dict"), dict) else None
+        if isinstance(scale, torch.Tensor) and scale.numel() and not bool((scale > 0).all()):
+            raise ModelFileError(f"{path}: state_dict.scale must be > 0 (the velocities are divided by it), "
+                                 f"got {scale.tolist()}")
+        for key in ("meta", "history"):
+            if payload.get(key) is not None and not isinstance(payload[key], dict):
+                raise ModelFileError(f"{path}: {key} must be a table, got {type(payload[key]).__name__}")
         try:
             raw_params = dict(payload["params"])
             raw_params.setdefault("input_map", "linear")  # files written before the input map existed
@@ -952,10 +984,13 @@ class DeepKoopman(PredictorMixin):
         model.meta = dict(payload.get("meta") or {})
         hist = payload.get("history")
         if isinstance(hist, dict):
-            model.history = TrainingHistory(train_loss=tuple(hist["train_loss"]), l1=tuple(hist["l1"]),
-                                            val_epochs=tuple(hist["val_epochs"]), val_loss=tuple(hist["val_loss"]),
-                                            best_epoch=int(hist["best_epoch"]), stopped=str(hist["stopped"]),
-                                            wall_s=float(hist["wall_s"]))
+            try:
+                model.history = TrainingHistory(
+                    train_loss=tuple(hist["train_loss"]), l1=tuple(hist["l1"]), val_epochs=tuple(hist["val_epochs"]),
+                    val_loss=tuple(hist["val_loss"]), best_epoch=int(hist["best_epoch"]),
+                    stopped=str(hist["stopped"]), wall_s=float(hist["wall_s"]))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ModelFileError(f"{path}: incomplete training history ({_one_line(exc)})") from None
         return model
 
     def __repr__(self) -> str:
