@@ -169,3 +169,31 @@ def test_a_controller_that_raises_mid_run_is_one_line_naming_it_and_the_time(tmp
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "controller make: failed at t = 3.00 s: KeyError: 'gain table'" in err[0], err
     assert not (out / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: __import__("c3d_asv.vessel", fromlist=["ThrustCurve"]).ThrustCurve(max_forward_n=float("nan")),
+     "ThrustCurve.max_forward_n"),
+    (lambda: __import__("c3d_asv.vessel", fromlist=["ThrustCurve"]).ThrustCurve(max_forward_n=-250.0),
+     "ThrustCurve.max_forward_n"),
+    (lambda: __import__("c3d_asv.vessel", fromlist=["ThrustCurve"]).ThrustCurve(max_reverse_n=100.0),
+     "ThrustCurve.max_reverse_n"),
+    (lambda: __import__("c3d_asv.experiments.scenario", fromlist=["MetricSettings"]).MetricSettings(
+        reach_radius_m=float("nan")), "metrics.reach_radius_m"),
+    (lambda: __import__("c3d_asv.experiments.scenario", fromlist=["MetricSettings"]).MetricSettings(window_s=-1.0),
+     "metrics.window_s"),
+    (lambda: __import__("c3d_asv.koopman", fromlist=["EDMDcParams"]).EDMDcParams(seed=float("nan")), "EDMDcParams.seed"),
+    (lambda: __import__("c3d_asv.koopman", fromlist=["EDMDcParams"]).EDMDcParams(ridge=float("inf")),
+     "EDMDcParams.ridge"),
+    (lambda: __import__("c3d_asv.koopman", fromlist=["EDMDcParams"]).EDMDcParams(ridge="1"), "EDMDcParams.ridge"),
+    (lambda: __import__("c3d_asv.koopman", fromlist=["DKRParams"]).DKRParams(w="0.5"), "DKRParams.w"),
+    (lambda: __import__("c3d_asv.koopman", fromlist=["DKRParams"]).DKRParams(val_fraction=None),
+     "DKRParams.val_fraction"),
+])
+def test_parameter_classes_refuse_bad_values_naming_the_field(make, field):
+    """Called from Python with a bad keyword, these accepted NaN, a negative thrust or a text
+    seed silently, or failed with ``'<' not supported between 'float' and 'str'``."""
+    from c3d_asv.errors import C3DInputError
+
+    with pytest.raises(C3DInputError, match=field.replace(".", r"\.")):
+        make()

@@ -234,6 +234,12 @@ class MetricSettings:
     reach_radius_m: float = 2.0
     window_s: float = 60.0
 
+    def __post_init__(self) -> None:
+        for name, high in (("reach_radius_m", 1e3), ("window_s", 1e5)):  # the bounds of [metrics]
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= high):
+                raise ScenarioError(f"metrics.{name}: must be a finite number in (0, {high:g}], got {v!r}")
+
 
 @dataclass(frozen=True)
 class Scenario:

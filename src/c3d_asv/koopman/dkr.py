@@ -248,6 +248,10 @@ class DKRParams:
         pos_int("seed", 0)
         if self.activation not in _ACTIVATIONS:
             raise C3DInputError(f"DKRParams.activation must be one of {_ACTIVATIONS}, got {self.activation!r}")
+        for name in ("w", "val_fraction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise C3DInputError(f"DKRParams.{name} must be a number, got {v!r}")
         if not (0.0 < self.w < 1.0):
             raise C3DInputError(f"DKRParams.w must be in (0, 1) (eq. (7)), got {self.w!r}")
         if not (0.0 < self.val_fraction < 0.9):

@@ -207,8 +207,11 @@ class EDMDcParams:
             raise C3DInputError(f"EDMDcParams.degree must be an integer in [2, 6], got {self.degree!r}")
         if not (isinstance(self.n_rbf, int) and 1 <= self.n_rbf <= 500):
             raise C3DInputError(f"EDMDcParams.n_rbf must be an integer in [1, 500], got {self.n_rbf!r}")
-        if not (self.ridge >= 0):
-            raise C3DInputError(f"EDMDcParams.ridge must be >= 0, got {self.ridge!r}")
+        r = self.ridge
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not (0 <= r < float("inf")):
+            raise C3DInputError(f"EDMDcParams.ridge must be a finite number >= 0, got {r!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**32:
+            raise C3DInputError(f"EDMDcParams.seed must be an integer in [0, 2^32), got {self.seed!r}")
         v = self.input_delay_steps
         if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_INPUT_DELAY_STEPS:
             raise C3DInputError(f"EDMDcParams.input_delay_steps must be an integer in [0, {MAX_INPUT_DELAY_STEPS}], "

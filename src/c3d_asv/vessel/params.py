@@ -53,6 +53,14 @@ class ThrustCurve:
     max_forward_n: float = 250.0
     max_reverse_n: float = -100.0
 
+    def __post_init__(self) -> None:
+        for name, sign in (("max_forward_n", 1.0), ("max_reverse_n", -1.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or not 0.0 <= sign * v <= 1e7:
+                allowed = "[0, 1e7]" if sign > 0 else "[-1e7, 0]"
+                raise ScenarioError(f"ThrustCurve.{name}: must be a finite number in {allowed} N, got {v!r}")
+
     def thrust(self, cmd: np.ndarray | float) -> np.ndarray:
         """Thrust for a command (clipped to [-1, 1]), N."""
         x = np.clip(np.asarray(cmd, dtype=float), -1.0, 1.0)
