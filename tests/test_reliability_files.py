@@ -141,6 +141,21 @@ def _empty(good, path):
     path.write_bytes(b"")
 
 
+def _npz_with(**changes):
+    """A writer of the good NPZ with some arrays replaced (``changes``: name -> f(TransitionSet))."""
+    def write(good, path):
+        d = good["data"]
+        arrays = dict(t=d.t, nu=d.nu, a=d.a, nu_next=d.nu_next, episode=d.episode)
+        arrays.update({k: f(d) for k, f in changes.items()})
+        np.savez(path, **arrays)
+    return write
+
+
+def _huge_episode_csv(good, path):
+    lines = good["csv"].read_text().splitlines()
+    path.write_text("\n".join(lines[:1] + [ln.rsplit(",", 1)[0] + ",1e30" for ln in lines[1:]]) + "\n")
+
+
 DATA_CASES = {
     # name: (file name, writer, what the message must say)
     "csv truncated mid-line": ("cut.csv", _truncated_csv, "line 7"),
@@ -156,6 +171,16 @@ DATA_CASES = {
     "npz NaN": ("nan.npz", _nan_npz, "non-finite value in nu at row 7"),
     "npz wrong shape": ("shape.npz", _wrong_shape_npz, "nu must have shape"),
     "npz other format": ("fmt.npz", _other_format_npz, "format"),
+    # dtypes numpy would cast without a word (complex with a warning, losing its imaginary part)
+    "npz complex velocities": ("cplx.npz", _npz_with(nu=lambda d: d.nu + 1j), "nu must hold real numbers"),
+    "npz velocities as text": ("text.npz", _npz_with(nu=lambda d: d.nu.astype(str)), "nu must hold real numbers"),
+    "npz boolean commands": ("bool.npz", _npz_with(a=lambda d: d.a > 0), "a must hold real numbers"),
+    # episode labels beyond what a float holds exactly were cast to one garbage label (with a warning)
+    "npz episode 1e30": ("ep.npz", _npz_with(episode=lambda d: np.full(len(d), 1e30)), "[-2^53, 2^53]"),
+    "csv episode 1e30": ("ep.csv", _huge_episode_csv, "[-2^53, 2^53]"),
+    # times in other units: milliseconds, or 1e300 times too large (the period overflowed)
+    "npz times in ms": ("ms.npz", _npz_with(t=lambda d: d.t * 1000), "control period (median time step) is 100 s"),
+    "npz times 1e300": ("huge_t.npz", _npz_with(t=lambda d: d.t * 1e300), "must lie in [0.001, 10] s"),
 }
 
 
@@ -314,6 +339,23 @@ def _nan_matrix(good, path):
     torch.save(p, path)
 
 
+def _payload_with(change):
+    """A writer of the good DKR file with ``change(payload)`` applied."""
+    def write(good, path):
+        p = _payload(good)
+        change(p)
+        torch.save(p, path)
+    return write
+
+
+def _set(key, value):
+    return lambda p: p.__setitem__(key, value)
+
+
+def _set_weight(key, f):
+    return lambda p: p["state_dict"].__setitem__(key, f(p["state_dict"][key]))
+
+
 def _not_a_dict(good, path):
     torch.save([1, 2, 3], path)
 
@@ -343,6 +385,17 @@ MODEL_CASES = {
     "missing entry": ("noC.pt", _missing_entry, "incomplete"),
     "NaN in A": ("nanA.pt", _nan_matrix, "non-finite"),
     "not a dict": ("list.pt", _not_a_dict, "not a DKR model"),
+    # these loaded, then predicted NaN, overflowed (warnings on stderr) or raised a traceback
+    "NaN in a network weight": ("nanw.pt", _payload_with(_set_weight("net.0.weight", lambda w: w * float("nan"))),
+                                "state_dict.net.0.weight holds non-finite values"),
+    "zero normalisation scale": ("scale0.pt", _payload_with(_set_weight("scale", lambda w: w * 0)),
+                                 "state_dict.scale must be > 0"),
+    "complex A": ("cplxA.pt", _payload_with(lambda p: p.__setitem__("A", p["A"].to(torch.complex64))),
+                  "A must hold real numbers"),
+    "A times 1e30": ("hugeA.pt", _payload_with(lambda p: p.__setitem__("A", p["A"] * 1e30)), "beyond 1e+09"),
+    "history without its losses": ("hist.pt", _payload_with(_set("history", {"best_epoch": 1})),
+                                   "incomplete training history"),
+    "meta not a table": ("meta.pt", _payload_with(_set("meta", "x")), "meta must be a table"),
     "linear model of another version": ("v99.npz", _linear_other_version, "c3d-linear-99"),
     "linear model wrong shape": ("shape.npz", _linear_wrong_shape, "shape"),
 }
@@ -488,3 +541,13 @@ def test_the_c3d_process_prints_one_line_and_exits_2(good, tmp_path):
         assert proc.stdout == ""
     assert not marker.exists() and not (tmp_path / "m.pt").exists()
 
+
+
+def test_evaluate_refuses_data_of_another_control_period_than_the_dkr_learnt(good, tmp_path, capsys):
+    """A DKR predicts one control period ahead; on data at twice the period its errors meant
+    nothing, and ``c3d evaluate`` printed them without a word."""
+    d = good["data"]
+    slow = TransitionSet(t=d.t * 2, nu=d.nu, a=d.a, nu_next=d.nu_next, episode=d.episode).save(tmp_path / "slow.npz")
+    assert main(["evaluate", str(good["dkr"]), str(slow)]) == 2
+    assert "control period 0.2 s" in _one_line_error(capsys, "slow.npz")
+    assert main(["evaluate", str(good["dkr"]), str(good["npz"]), "--json"]) == 0

@@ -211,6 +211,13 @@ class _ScenarioFile(_Strict):
     supervisor: _Supervisor = _Supervisor()
     controller: dict[str, dict[str, Any]] = {}
 
+    @field_validator("name")
+    @classmethod
+    def _printable(cls, v: str) -> str:
+        if not v.isprintable():  # a NUL, tab or newline: figure titles and logs cannot show it
+            raise ValueError("must not hold control characters (tab, newline, NUL, ...)")
+        return v
+
 
 @dataclass(frozen=True)
 class MetricSettings:
@@ -226,6 +233,12 @@ class MetricSettings:
 
     reach_radius_m: float = 2.0
     window_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        for name, high in (("reach_radius_m", 1e3), ("window_s", 1e5)):  # the bounds of [metrics]
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= high):
+                raise ScenarioError(f"metrics.{name}: must be a finite number in (0, {high:g}], got {v!r}")
 
 
 @dataclass(frozen=True)
