@@ -683,7 +683,7 @@ def test_lag_history_lengthens_the_command_register_by_the_thrust_lag():
             NominalTraining(lag_history=bad)
     s = ControllerSettings().with_overrides({"nominal": {"lag_history": 1.5, "duration_s": 300}})
     assert s.nominal.lag_history == 1.5 and s.nominal.duration_s == 300.0
-    with pytest.raises(ScenarioError, match="controller.nominal: nominal.lag_history: must be a number in \[0, 10\]"):
+    with pytest.raises(ScenarioError, match=r"controller.nominal: nominal.lag_history: must be a number in \[0, 10\]"):
         ControllerSettings().with_overrides({"nominal": {"lag_history": -1}})
     with pytest.raises(ScenarioError, match="controller.nominal.dkr: not settable"):
         ControllerSettings().with_overrides({"nominal": {"dkr": 3}})
@@ -738,3 +738,30 @@ def test_the_loops_restart_after_the_excitation_keeps_the_outer_loops_drift_esti
     ctl.close()
     assert before is not None, [e.kind for e in ctl.events]
     assert abs(before) > 0.005 and after == before
+
+
+def test_a_change_in_the_minute_after_a_retrain_is_seen_only_when_that_minute_is_watched(nominal):
+    """A motor that fails while the detector relearns (SupervisorParams.watch_relearning): off,
+    the fresh detector takes the failure for the vessel's normal behaviour and nothing alarms;
+    on, the provisional detector, primed with the excitation's data and with its own calibrated
+    threshold, sees it before the minute ends."""
+    _, _, cache = nominal
+    calib = DetectorCalibration(n_runs=4, run_s=120.0)
+    failure = MotorEfficiency(time_s=35.0, side="port", factor=0.2)
+
+    def detections(watch):
+        sup = SupervisorParams(watch_relearning=watch)
+        settings = ControllerSettings(nominal=SMALL, calibration=calib, supervisor=sup)
+        sim = Simulator(changes=(failure,))
+        ctl = make_controller("c3d", plant=sim, settings=settings, cache_dir=cache)
+        assert (ctl.detector.params.residual_h_provisional is not None) == watch
+        _run(ctl, sim, goal=(8.0, 4.0, 0.5), steps=750, trigger_at=20, seed=3)
+        kinds = [e.kind for e in ctl.events]
+        assert "retrain_done" in kinds and "detector_reset" not in kinds   # still relearning at the end
+        relearn_from = next(e.t for e in ctl.events if e.kind == "retrain_done")
+        assert relearn_from < failure.time_s
+        return [e.t for e in ctl.events if e.kind == "detection"]
+
+    assert detections(False) == []
+    seen = detections(True)
+    assert seen and failure.time_s < seen[0] < failure.time_s + 20.0

@@ -81,6 +81,13 @@ HULL_DRAG = "[[changes]]\nkind = \"hull_drag\"\ntime_s = 70.0\n"
         ("[controller.supervisor]\ndetector = 1\n", "controller.supervisor.detector"),
         ("[controller]\nouter = 3\n", "controller.outer"),
         ("[controller.calibration]\nweather = \"stormy\"\n", "calibration.weather"),
+        # sizes that hung or failed late (a calibration run of 1e300 s never ended)
+        ("[controller.calibration]\nrun_s = 1e300\n", "calibration.run_s: must be a number in (0, 3600] s"),
+        ("[controller.calibration]\nfalse_alarms_per_hour = 1e300\n",
+         "calibration.false_alarms_per_hour: must be a number in (0, 60] 1/h"),
+        ("[controller.cascade]\nvelocity_lowpass_s = 1e300\n", "cascade.velocity_lowpass_s: must be a number in [0, 10] s"),
+        ("[controller.cascade]\nstale_after_s = 1e300\n", "cascade.stale_after_s: must be a number in (0, 60] s"),
+        ("[controller.supervisor]\nwatch_relearning = 1\n", "supervisor.watch_relearning"),
         # hull_drag: the factors' range is in the message, open at 0
         (HULL_DRAG + "surge_factor = -1.0\n", "changes.surge_factor: must be in (0.0, 10.0], got -1.0"),
         (HULL_DRAG + "surge_factor = 11\n", "changes.surge_factor: must be in (0.0, 10.0], got 11"),

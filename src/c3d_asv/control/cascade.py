@@ -41,6 +41,13 @@ from c3d_asv.errors import RiccatiError, ScenarioError
 
 __all__ = ["CascadeParams", "CascadeController", "observation_problem", "FAILSAFE"]
 
+#: Upper bound of the sensor-age limits ``stale_after_s`` and ``dead_reckoning_s``, s: a pose
+#: carried forward for longer than a minute has drifted too far to steer by.
+MAX_SENSOR_AGE_S = 60.0
+#: Upper bound of ``velocity_lowpass_s``, s: with 1e300 the inner loop fed back a velocity that
+#: never moved and the vessel never reached its goal.
+MAX_VELOCITY_LOWPASS_S = 10.0
+
 FAILSAFE = "failsafe"
 
 
@@ -56,7 +63,7 @@ class CascadeParams:
     dead_reckoning_s : float
         How long after the last position fix the pose is carried forward with the measured
         velocity (module notes), s; the pose limit is ``max(stale_after_s, dead_reckoning_s)``.
-        Measured on the ``nominal`` test with a 1 Hz fix (seeds 0-3, mean distance / heading
+        In (0, 60]. Measured on the ``nominal`` test with a 1 Hz fix (seeds 0-3, mean distance / heading
         error over the paper's window): C3D nominal 0.97 m / 5.0 deg and the PID 1.33 m /
         3.8 deg (0.94 m / 1.3 deg and 1.36 m / 4.2 deg with a fix every period); with the
         0.5 s limit both spent half the run in the failsafe.
@@ -66,7 +73,7 @@ class CascadeParams:
         in the paper.
     velocity_lowpass_s : float
         Time constant of a first-order low-pass on the measured velocity that the inner loop
-        lifts and feeds back, s (0: off, the measured velocity as in the paper; the outer loop
+        lifts and feeds back, s, in [0, 10] (0: off, the measured velocity as in the paper; the outer loop
         and the detector always see the measurement). For motors that should not chatter:
         with the paper's sensor noise the cascade changes its commands by about 0.3 (of full
         thrust) per control period while it holds station, the PID baseline by 0.1. Measured
@@ -83,19 +90,18 @@ class CascadeParams:
     velocity_lowpass_s: float = 0.0
 
     def __post_init__(self) -> None:
-        v = self.stale_after_s
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
-            raise ScenarioError(f"cascade.stale_after_s: must be a finite number > 0, got {v!r}")
-        v = self.dead_reckoning_s
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
-            raise ScenarioError(f"cascade.dead_reckoning_s: must be a finite number > 0, got {v!r}")
+        for name in ("stale_after_s", "dead_reckoning_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= MAX_SENSOR_AGE_S):
+                raise ScenarioError(f"cascade.{name}: must be a number in (0, {MAX_SENSOR_AGE_S:g}] s, got {v!r}")
         # the pose limit, once (it is read at every control step)
         object.__setattr__(self, "_pose_limit", float(max(self.stale_after_s, self.dead_reckoning_s)))
         if not isinstance(self.pose_filter, PoseFilterParams):
             raise ScenarioError("cascade.pose_filter: expected PoseFilterParams")
         v = self.velocity_lowpass_s
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < math.inf):
-            raise ScenarioError(f"cascade.velocity_lowpass_s: must be a finite number >= 0, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= MAX_VELOCITY_LOWPASS_S):
+            raise ScenarioError(f"cascade.velocity_lowpass_s: must be a number in [0, {MAX_VELOCITY_LOWPASS_S:g}] s, "
+                                f"got {v!r}")
 
     @property
     def pose_stale_after_s(self) -> float:

@@ -248,6 +248,7 @@ def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir):
                                   outer=settings.outer, lqr=settings.lqr, vessel=vessel, control_dt=control_dt,
                                   physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key,
                                   relearn_prime_s=sup.excitation_s + sup.relearn_s,
+                                  provisional_prime_s=sup.excitation_s if sup.watch_relearning else None,
                                   relearn_prior_weight=sup.detector_prior_weight, environment=environment)
         extra = detector_prime_data(model=model, calibration=settings.calibration, outer=settings.outer,
                                     lqr=settings.lqr, vessel=vessel, control_dt=control_dt, physics_dt=physics_dt,

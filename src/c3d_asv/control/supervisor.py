@@ -38,8 +38,9 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   (:func:`~c3d_asv.control.tuning.launch_changed_tuning_case`, 1000-1047: 1.279 -> 1.321;
   C3D nominal 1.296); putting the kept integrator back after a rejection: 2.154. Pooled over
   both tuning families 1.715 -> 1.681, within the noise and for one family only: not adopted.
-  Accepted or rejected, the detector then relearns: it is off for ``relearn_s`` while closed-loop transitions are
-  recorded, then a fresh detector is primed with the excitation data and those transitions
+  Accepted or rejected, the detector then relearns: for ``relearn_s`` closed-loop transitions are
+  recorded (with ``watch_relearning`` watched meanwhile by a provisional detector whose
+  reference is the excitation's data; off by default), then a fresh detector is primed with the excitation data and those transitions
   (they describe the vessel as it is now; the old reference would keep alarming on the same
   change), with the nominal data as a prior of total weight ``detector_prior_weight``
   relative to them (a minute of data alone leaves the reference model unsure wherever the
@@ -376,11 +377,11 @@ class DetectorCalibration:
     enabled : bool
         Calibrate (else the detector's defaults, or ``SupervisorParams.detector``, are used).
     false_alarms_per_hour : float
-        Target false-alarm rate on nominal operation, 1/h.
+        Target false-alarm rate on nominal operation, 1/h, in (0, 60].
     n_runs : int
         Closed-loop runs monitored.
     run_s : float
-        Length of each run, s.
+        Length of each run, s, in (0, 3600].
     first_seed : int
         First tuning seed.
     max_delay_s : float
@@ -478,10 +479,12 @@ class DetectorCalibration:
                 raise ScenarioError(f"calibration.{name}: must be true or false")
         if self.weather not in ("tuning", "operating"):
             raise ScenarioError(f"calibration.weather: must be 'tuning' or 'operating', got {self.weather!r}")
-        for name in ("false_alarms_per_hour", "run_s"):
+        # upper bounds: a run of 1e300 s never ended, and a rate of 1e300 per hour failed only
+        # after the calibration, naming a threshold derived from it
+        for name, hi, unit in (("false_alarms_per_hour", 60.0, "1/h"), ("run_s", 3600.0, "s")):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v < math.inf):
-                raise ScenarioError(f"calibration.{name}: must be a finite number > 0, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= hi):
+                raise ScenarioError(f"calibration.{name}: must be a number in (0, {hi:g}] {unit}, got {v!r}")
         v = self.max_delay_s
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 10.0):
             raise ScenarioError(f"calibration.max_delay_s: must be a number in [0, 10] s, got {v!r}")
@@ -525,7 +528,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                         vessel=None, control_dt: float = 0.1, physics_dt: float = 0.01,
                         cache_dir: str | os.PathLike | None = None, cache_key: str | None = None,
                         relearn_prime_s: float | None = None, relearn_prior_weight: float = 0.0,
-                        environment=None):
+                        provisional_prime_s: float | None = None, environment=None):
     """Detector settings calibrated for a target false-alarm rate on nominal closed-loop runs.
 
     Parameters
@@ -566,6 +569,10 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         logged anyway.
     relearn_prior_weight : float
         See ``relearn_prime_s``.
+    provisional_prime_s : float, optional
+        With ``relearn_prime_s``, also set ``residual_h_provisional``: the threshold of the
+        provisional detector that watches the minute after a retrain, primed from the first
+        ``provisional_prime_s`` seconds (the excitation's length) in the same way.
     environment : Environment, optional
         The operating environment: the monitored problems are
         :func:`~c3d_asv.control.tuning.calibration_case` in it (its wind range, gusts, waves and
@@ -590,7 +597,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                    "code": source_digest(("control", "detection")),
                    # the logs (log_calibrated_detector) act after this cache
                    "calibration": _jsonable(replace(calibration, logs="")), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
-                   "relearn": [relearn_prime_s, relearn_prior_weight],
+                   "relearn": [relearn_prime_s, relearn_prior_weight, provisional_prime_s],
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
                    # the monitored problems themselves, so the cache follows any change of them
                    "cases": [repr(calibration_case(seed, environment=environment)) for seed in seeds]}
@@ -623,6 +630,10 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         params = replace(params, residual_h_relearned=_relearned_threshold(
             params, nominal_data, changed, prime_s=float(relearn_prime_s), prior_weight=float(relearn_prior_weight),
             target_per_hour=calibration.false_alarms_per_hour))
+        if provisional_prime_s is not None:
+            params = replace(params, residual_h_provisional=_relearned_threshold(
+                params, nominal_data, changed, prime_s=float(provisional_prime_s),
+                prior_weight=float(relearn_prior_weight), target_per_hour=calibration.false_alarms_per_hour))
     if path is not None:
         # thresholds can be inf (a test that never produced a statistic): JSON's Infinity
         atomic_write_text(path, json.dumps(_jsonable_plain(_detector_fields(params)), indent=2, allow_nan=True))
@@ -908,9 +919,27 @@ class SupervisorParams:
         the detector relearned meanwhile) C3D's mean distance error rose from 1.14 to 1.38 m:
         the second retrains came on arrival and moved the scoring window later. Hence off.
     relearn_s : float
-        After a retrain ends, the detector is off for this long while the supervisor records
-        closed-loop transitions; then a fresh detector is primed with the excitation data and
-        these transitions (60 s of random walk alone are too few for its reference model), s.
+        After a retrain ends, the supervisor records closed-loop transitions for this long; then
+        a fresh detector is primed with the excitation data and these transitions (60 s of
+        random walk alone are too few for its reference model), s.
+    watch_relearning : bool
+        During ``relearn_s`` a provisional detector watches the vessel, its reference the
+        excitation's data with the nominal data as a prior and its own calibrated threshold
+        (``DetectorParams.residual_h_provisional``; none watches if the calibration did not
+        set it). Off by default: the detector is then off during that minute, and a change in
+        it (a second damage soon after the first) is never seen, since the fresh detector takes
+        it for the vessel's normal behaviour. Measured with it on, seeds 0-3, on two files of
+        the WAM-V (a thruster bent at 74 s, a dead motor at 95 s, 3.5 s after the swap, with or
+        without a load at 90 s): the dead motor seen 3.2-6.3 s after it in 8 of 8 runs (never
+        without). But 15 s of data are a narrow reference, and it alarms wherever the vessel
+        leaves them: with one retrain per run (the alarms only logged) the study's false alarms
+        went 0 -> 1 in 80 ``c3d`` runs (``motor_rudder``) and the held-out files' 2 -> 6 in 150
+        (4 in ``dead_motor_wind``, a vessel that drifts off after its motor dies); with
+        ``max_retrains = 3`` on the two files, it set off a third retrain 6-13 s after the
+        second in 3 of 8 runs, and relearning the dead motor did not pay (``c3d`` over the
+        paper's window 2.79 -> 3.19 m and 2.80 -> 3.17 m; the last 60 s 4.56 -> 3.96 m and
+        3.62 -> 5.07 m; C3D nominal 1.70 and 1.73 m). Turn it on (with a larger
+        ``max_retrains``) where seeing a second damage matters more than those alarms.
     rehearsal_s : tuple of float
         Retrain candidates, tried in turn in the background: each warm-starts from the current
         model on the new excitation data plus the first ``rehearsal_s`` seconds of the nominal
@@ -1022,6 +1051,7 @@ class SupervisorParams:
     max_retrains: int = 1
     retrain_window_s: float = math.inf
     relearn_s: float = 60.0
+    watch_relearning: bool = False
     rehearsal_s: tuple[float, ...] = (150.0, 300.0, 0.0)
     adaptation: str = "refit"
     prior_weights: tuple[float, ...] = (0.1, 0.3, 1.0)
@@ -1061,7 +1091,7 @@ class SupervisorParams:
             raise ScenarioError(f"supervisor.prior_weights: must be a non-empty tuple of numbers >= 0, got {pw!r}")
         if self.adaptation not in ("refit", "retrain", "both"):
             raise ScenarioError(f"supervisor.adaptation: must be 'refit', 'retrain' or 'both', got {self.adaptation!r}")
-        for name in ("deterministic", "validate", "bumpless_transfer"):
+        for name in ("deterministic", "validate", "bumpless_transfer", "watch_relearning"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"supervisor.{name}: must be true or false")
         if self.excitation_mode not in ("random_walk", "dither"):
@@ -1223,8 +1253,11 @@ class C3DSupervisor:
         self._detector_class = CompositeDetector
         # primed with the nominal data once here (tens of ms each); runs and retrains copy them
         self._nominal_detector = self._primed_detector(self._detector_params, extra=detector_data)
-        self._prior_detector = (self._primed_detector(self._relearned_params())
+        # the same for the detectors relearned after a retrain, with their own thresholds
+        self._prior_detector = (self._primed_detector(self._relearned_params(provisional=False))
                                 if self.params.detector_prior_weight > 0.0 else None)
+        self._provisional_prior = (self._primed_detector(self._relearned_params(provisional=True))
+                                   if self.params.detector_prior_weight > 0.0 and self._can_watch() else None)
         self.events: list[Event] = []
         self._job: _Job | None = None
         self.reset(goal=(0.0, 0.0, 0.0))
@@ -1254,6 +1287,7 @@ class C3DSupervisor:
         self._retrain_starts: list[float] = []   # start times of this run's retrains, s
         self._relearn_until = -math.inf
         self._relearning = False
+        self._watching = False   # a provisional detector watches the relearning minute
         self._exc_source = None
         self._exc_start = 0.0
         self._exc_data = None
@@ -1327,10 +1361,9 @@ class C3DSupervisor:
 
     def _watch(self, t: float, nu: np.ndarray | None, fresh: bool) -> None:
         """Station keeping: end the relearning, or feed the detector; a manual trigger."""
-        if self._relearning:
-            if t >= self._relearn_until - 1e-9:
-                self._end_relearning()
-        elif fresh and self._prev is not None:
+        if self._relearning and t >= self._relearn_until - 1e-9:
+            self._end_relearning()
+        elif fresh and self._prev is not None and (not self._relearning or self._watching):
             for x, ax, ex, y in self._transitions_to(t, nu):
                 try:
                     self.detector.update(x, ax, y, ex)
@@ -1407,7 +1440,7 @@ class C3DSupervisor:
         s["detector_statistic"] = float(det.decision_statistic)
         s["detector_threshold"] = float(det.threshold)
         s["tracking_statistic"] = float(det.tracking_statistic)
-        s["detector_active"] = float(self.state == STATION_KEEPING and not self._relearning)
+        s["detector_active"] = float(self.state == STATION_KEEPING and (not self._relearning or self._watching))
         return s
 
     def install_model(self, model, *, t: float | None = None, reason: str = "installed") -> bool:
@@ -1766,8 +1799,22 @@ class C3DSupervisor:
         self._relearning = True
         self._relearn_until = t + self.params.relearn_s
         self._clear_recording()
+        self._watching = False
         if self.params.relearn_s <= 0.0:
             self._end_relearning()
+        elif self.params.watch_relearning:
+            self._watch_relearning()
+
+    def _watch_relearning(self) -> None:
+        """Put the provisional detector on watch for the relearning minute
+        (``SupervisorParams.watch_relearning``): its reference the excitation's data, with the
+        nominal data as a down-weighted prior, its threshold ``residual_h_provisional``."""
+        if not self._can_watch() or self._exc_data is None or not len(self._exc_data):
+            return
+        detector, primed = self._relearned_detector([self._exc_data], provisional=True)
+        if primed:
+            self.detector = detector
+            self._watching = True
 
     def _swap_in(self, t: float, fast, dkr, version: int) -> bool:
         """:meth:`_use_model` for a new model, which then is on probation; False if it has no
@@ -1827,8 +1874,9 @@ class C3DSupervisor:
         recorded = self._recorded_data()
         if len(recorded):
             streams.append(recorded)
-        self._new_relearned_detector(streams)
+        self.detector, _ = self._relearned_detector(streams, provisional=False)
         self._relearning = False
+        self._watching = False
         self._clear_recording()
         self._prev, self._held = None, []
         self._event(self._t, "detector_reset", {"samples": int(sum(len(s) for s in streams if s is not None))})
@@ -1839,13 +1887,6 @@ class C3DSupervisor:
             job.thread.join()
 
     # -- helpers --------------------------------------------------------------------------
-    def _relearned_params(self):
-        """Detector settings after a retrain: the threshold calibrated for a relearned reference
-        (one for every channel, as :func:`calibrated_detector` calibrates it)."""
-        params = self._detector_params
-        if getattr(params, "residual_h_relearned", None) is not None:
-            params = _one_threshold(params, params.residual_h_relearned)
-        return params
 
     def _primed_detector(self, params, extra=None):
         """A detector with ``params`` primed with the nominal data and ``extra`` data (None
@@ -1860,25 +1901,48 @@ class C3DSupervisor:
             return None
         return det
 
-    def _new_relearned_detector(self, datasets) -> None:
-        """The detector after a retrain: its reference from ``datasets`` (the excitation and the
-        relearning minute), with the nominal data as a down-weighted prior when configured."""
-        self.detector = self._muted(self._detector_class(self._relearned_params()))
+    def _can_watch(self) -> bool:
+        """Whether a provisional detector can watch the relearning minute."""
+        return self.params.watch_relearning and getattr(self._detector_params, "residual_h_provisional", None) is not None
+
+    def _relearned_params(self, *, provisional: bool):
+        """Detector settings after a retrain: the threshold calibrated for a relearned reference,
+        or for the provisional one (one for every channel, as :func:`calibrated_detector`
+        calibrates them)."""
+        params = self._detector_params
+        h = getattr(params, "residual_h_provisional" if provisional else "residual_h_relearned", None)
+        return params if h is None else _one_threshold(params, h)
+
+    def _relearned_detector(self, datasets, *, provisional: bool):
+        """A detector after a retrain: its reference from ``datasets`` (the excitation, and the
+        relearning minute once it is over), with the nominal data as a down-weighted prior when
+        configured; the provisional one watches the relearning minute.
+
+        Returns
+        -------
+        detector
+        primed : bool
+            False if the data were too few to prime it (it then learns its reference online).
+        """
+        detector = self._muted(self._detector_class(self._relearned_params(provisional=provisional)))
+        prior = self._provisional_prior if provisional else self._prior_detector
         streams = []
         for data in datasets:
             if data is not None and len(data):
                 streams.extend(_streams(data))
-        if self._prior_detector is not None and streams:
+        if prior is not None and streams:
             # the nominal data as a down-weighted prior of the relearned reference
             n_new = sum(len(a) for _, a in streams)
-            self.detector = self._muted(self._prior_detector.copy())
-            self.detector.discount_reference(
+            detector = self._muted(prior.copy())
+            detector.discount_reference(
                 weight=min(1.0, self.params.detector_prior_weight * n_new / len(self._nominal_data)))
-        if streams:
-            try:
-                self.detector.prime(streams)
-            except (C3DInputError, ArithmeticError):
-                pass  # too little data: the detector learns its reference online instead
+        if not streams:
+            return detector, False
+        try:
+            detector.prime(streams)
+        except (C3DInputError, ArithmeticError):
+            return detector, False  # too little data: the detector learns its reference online instead
+        return detector, True
 
     def _take_cascade_events(self) -> None:
         if self.cascade.events:

@@ -179,6 +179,12 @@ class DetectorParams:
         less certain, whose innovations are larger where the vessel later goes), one for
         every channel (``residual_weights`` do not apply to it); ``None``: ``residual_h``. Set by the supervisor's calibration
         (:func:`~c3d_asv.control.supervisor.calibrated_detector`).
+    residual_h_provisional : float or None
+        Threshold of the provisional detector that watches the minute after a retrain, while
+        the supervisor records the data of the relearned reference: its reference is the
+        excitation's data alone (about 15 s, with the nominal data as a down-weighted prior),
+        one threshold for every channel; ``None``: no detector watches that minute. Set by
+        the supervisor's calibration like ``residual_h_relearned``.
     gap : int
         Samples a pair waits before it joins the reference (so that a change is not
         learnt before it can be detected), also applied to the innovation variance.
@@ -283,6 +289,7 @@ class DetectorParams:
     residual_drift: float = 1.0
     residual_h: float = 12.0
     residual_h_relearned: float | None = None
+    residual_h_provisional: float | None = None
     residual_weights: tuple[float, ...] | None = None
     gap: int = 50
     refit_every: int = 50
@@ -354,8 +361,9 @@ class DetectorParams:
         _num("observer_gain", self.observer_gain, 0.0, strict=True, hi=1.0)
         _num("residual_drift", self.residual_drift, 0.0, strict=False)
         _num("residual_h", self.residual_h, 0.0, strict=True, hi=math.inf)
-        if self.residual_h_relearned is not None:
-            _num("residual_h_relearned", self.residual_h_relearned, 0.0, strict=True, hi=math.inf)
+        for name in ("residual_h_relearned", "residual_h_provisional"):
+            if getattr(self, name) is not None:
+                _num(name, getattr(self, name), 0.0, strict=True, hi=math.inf)
         _int("gap", self.gap, 1)
         _int("refit_every", self.refit_every, 1)
         _int("min_reference", self.min_reference, 1)
@@ -391,7 +399,7 @@ class DetectorParams:
         for k in ("state_scale", "input_scale", "tests", "residual_weights"):
             if out[k] is not None:
                 out[k] = list(out[k])
-        for k in ("c2", "cusum_h", "residual_h", "c1", "residual_h_relearned"):
+        for k in ("c2", "cusum_h", "residual_h", "c1", "residual_h_relearned", "residual_h_provisional"):
             if out[k] is not None and math.isinf(out[k]):
                 out[k] = "inf"
         out["lift"] = self.lift is not None
