@@ -38,14 +38,14 @@ State machine (``state`` in :meth:`C3DSupervisor.status`)::
   (:func:`~c3d_asv.control.tuning.launch_changed_tuning_case`, 1000-1047: 1.279 -> 1.321;
   C3D nominal 1.296); putting the kept integrator back after a rejection: 2.154. Pooled over
   both tuning families 1.715 -> 1.681, within the noise and for one family only: not adopted.
-  Accepted or rejected, the detector then relearns: for ``relearn_s`` closed-loop transitions are
-  recorded (with ``watch_relearning`` watched meanwhile by a provisional detector whose
-  reference is the excitation's data; off by default), then a fresh detector is primed with the excitation data and those transitions
-  (they describe the vessel as it is now; the old reference would keep alarming on the same
-  change), with the nominal data as a prior of total weight ``detector_prior_weight``
-  relative to them (a minute of data alone leaves the reference model unsure wherever the
-  vessel later goes) and its own calibrated threshold (``residual_h_relearned``), and station
-  keeping goes on with detection.
+  Accepted or rejected, the detector then relearns: for ``relearn_s`` closed-loop transitions
+  are recorded (with ``watch_relearning``, off by default, a provisional detector whose
+  reference is the excitation's data watches meanwhile), then a fresh detector is primed with
+  the excitation data and those transitions (they describe the vessel as it is now; the old
+  reference would keep alarming on the same change), with the nominal data as a prior of total
+  weight ``detector_prior_weight`` relative to them (a minute of data alone leaves the
+  reference model unsure wherever the vessel later goes) and its own calibrated threshold
+  (``residual_h_relearned``), and station keeping goes on with detection.
 - Probation (``probation_s``, beyond the paper): a swapped-in model is judged again on the
   transitions recorded in its first ``probation_s`` under its own controller; if it predicts
   them clearly worse than the model before it, that model is put back.
@@ -1802,7 +1802,7 @@ class C3DSupervisor:
         self._watching = False
         if self.params.relearn_s <= 0.0:
             self._end_relearning()
-        elif self.params.watch_relearning:
+        else:
             self._watch_relearning()
 
     def _watch_relearning(self) -> None:
@@ -1887,7 +1887,6 @@ class C3DSupervisor:
             job.thread.join()
 
     # -- helpers --------------------------------------------------------------------------
-
     def _primed_detector(self, params, extra=None):
         """A detector with ``params`` primed with the nominal data and ``extra`` data (None
         without nominal data, or if they are too few to prime it)."""
