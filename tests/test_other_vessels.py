@@ -56,3 +56,68 @@ def test_c3d_keeps_station_on_the_small_vessel_without_false_alarms(unchanged):
     c = out["c3d"]
     assert c["false_alarms"] == 0 and c["detection_times_s"] == [] and c["retrains"] == []
     assert c["mean_distance_error_m"] == pytest.approx(m["mean_distance_error_m"], abs=1e-9)
+
+
+BLACK_BOX = '''
+from c3d_asv.experiments.scenario import scenario_from_dict
+
+
+class BlackBox:
+    """The small catamaran known only through the Plant contract: no base_params, no delay
+    stated; with damaged=True its starboard motor loses 30 % at 40 s of its own clock."""
+
+    def __init__(self, *, source, damaged=True):
+        import tomllib
+        data = tomllib.loads(open(source).read())
+        if not damaged:
+            data.pop("changes")
+        self._sim = scenario_from_dict(data, source=source).make_plant()
+        self.control_dt = self._sim.control_dt
+        self.change_times_s = [40.0] if damaged else []
+
+    def reset(self, *, seed=None, initial_pose=(0.0, 0.0, 0.0)):
+        return self._sim.reset(seed=seed, initial_pose=initial_pose)
+
+    def step(self, command):
+        return self._sim.step(command)
+
+    @property
+    def truth(self):
+        return self._sim.truth
+
+    @property
+    def time(self):
+        return self._sim.time
+'''
+
+
+def test_a_plant_known_only_through_the_contract_is_learnt_from_itself(tmp_path, monkeypatch):
+    """The same catamaran as a plant of the user's own, which states neither its parameters nor
+    its delay: the nominal model is learnt from the plant's own random walk (before, the WAM-V's
+    was used: 5.1 m and 97 deg on this boat), the delay identified from its step response, the
+    detector calibrated on its own runs (the nominal vessel built from nominal_plant_kwargs),
+    and its own change_times_s reach the metrics."""
+    from c3d_asv.experiments.study import build_controller
+
+    (tmp_path / "blackbox_boat.py").write_text(BLACK_BOX)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("C3D_CACHE_DIR", str(tmp_path / "cache"))
+    data = tomllib.loads(EXAMPLE.read_text())      # its goal, weather and controller tables
+    data.pop("changes")
+    data["name"] = "black_box"
+    data["vessel"] = {"plant": "blackbox_boat:BlackBox", "plant_kwargs": {"source": str(EXAMPLE)},
+                      "nominal_plant_kwargs": {"damaged": False}}
+    scenario = scenario_from_dict(data, source=str(EXAMPLE))
+    assert scenario.plant_path == "blackbox_boat:BlackBox" and not scenario.changes
+    assert scenario.make_plant(changes=False).change_times_s == []      # the nominal vessel
+    plant = scenario.make_plant()
+    nominal = build_controller("c3d-nominal", scenario=scenario, plant=plant, seed=3)
+    assert nominal.inner.model.input_delay_steps == 2                                # 0.2 s at 10 Hz, identified
+    m = run_scenario(scenario, nominal, seed=3, plant=plant).metrics
+    assert m["reached_at_s"] is not None and m["mean_distance_error_m"] < 1.5, m["mean_distance_error_m"]
+    assert m["mean_heading_error_deg"] < 5.0, m["mean_heading_error_deg"]
+    c3d = build_controller("c3d", scenario=scenario, plant=plant, seed=3)
+    c = run_scenario(scenario, c3d, seed=3, plant=plant).metrics
+    assert c["change_times_s"] == [40.0]
+    assert c["detection_times_s"] and 40.0 < c["detection_times_s"][0] < 80.0, c["detection_times_s"]
+    assert c["false_alarms"] == 0

@@ -150,6 +150,29 @@ def test_a_data_file_given_as_a_bag_and_a_plant_that_raises_are_one_line(tmp_pat
     assert not (tmp_path / "out").exists()
 
 
+def test_a_plants_own_change_times_that_are_not_times_are_one_line(tmp_path, capsys, monkeypatch):
+    """A plant of the user's own may say when it changes itself (change_times_s, for the
+    metrics); anything but times >= 0 is refused in one line naming it, and no result is written."""
+    (tmp_path / "odd_plant.py").write_text(
+        "from c3d_asv.vessel import Simulator\n"
+        "class Boat:\n"
+        "    change_times_s = ['soon']\n"
+        "    def __init__(self):\n        self._s = Simulator()\n        self.control_dt = self._s.control_dt\n"
+        "    def reset(self, *, seed=None, initial_pose=(0.0, 0.0, 0.0)):\n"
+        "        return self._s.reset(seed=seed, initial_pose=initial_pose)\n"
+        "    def step(self, command):\n        return self._s.step(command)\n"
+        "    @property\n    def truth(self):\n        return self._s.truth\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('name = "b"\nduration_s = 5.0\n[goal]\nx_m = 1.0\ny_m = 1.0\n'
+                        '[vessel]\nplant = "odd_plant:Boat"\n')
+    assert main(["run", str(scenario), "--controller", "pid", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["c3d: error: vessel.plant: odd_plant:Boat.change_times_s must be a list of times >= 0 s, "
+                   "got ['soon']"], err
+    assert not (tmp_path / "out" / "metrics.json").exists()
+
+
 def test_a_controller_that_raises_mid_run_is_one_line_naming_it_and_the_time(tmp_path, capsys, monkeypatch):
     (tmp_path / "brittle_ctl.py").write_text(
         "import numpy as np\n"

@@ -23,6 +23,7 @@ from c3d_asv.control.supervisor import (
     detector_prime_data,
     log_calibrated_detector,
     nominal_model,
+    plant_nominal_model,
     training_key,
 )
 from c3d_asv.errors import RiccatiError, ScenarioError
@@ -182,7 +183,7 @@ def _override_value(where: str, default: Any, value: Any) -> Any:
 
 
 def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettings = ControllerSettings(),
-                    cache_dir: str | os.PathLike | None = None):
+                    cache_dir: str | os.PathLike | None = None, nominal_plant=None):
     """Build a controller for ``plant``.
 
     Parameters
@@ -194,7 +195,14 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
         true, current configuration).
     vessel : VesselParams, optional
         The *nominal* vessel, for the nominal Koopman model (default: ``plant.base_params``
-        of the built-in simulator, else the WAM-V 16 preset).
+        of the built-in simulator). A plant without ``base_params`` that can be reset and
+        stepped is learnt from itself: its own random walk trains the nominal model and the
+        detector is calibrated on its own closed-loop runs (:func:`plant_nominal_model`; the
+        plant is driven before the run, which resets it). Otherwise the WAM-V 16 preset.
+    nominal_plant : Plant, optional
+        The plant learnt from in that case, if not ``plant`` itself: the nominal vessel, for a
+        plant that changes itself during a run (the scenario's ``[vessel]
+        nominal_plant_kwargs``).
     settings : ControllerSettings
         All settings.
     cache_dir : path, optional
@@ -207,14 +215,15 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
         for the controller's model.
     """
     try:
-        return _make(name, plant=plant, vessel=vessel, settings=settings, cache_dir=cache_dir)
+        return _make(name, plant=plant, vessel=vessel, settings=settings, cache_dir=cache_dir,
+                     nominal_plant=nominal_plant)
     except RiccatiError as exc:
         part = "oracle_lqr" if name == "oracle" else "lqr"
         raise ScenarioError(f"controller.{part}: these weights give {name} no stabilising LQR gain "
                             f"for its model ({exc})") from None
 
 
-def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir):
+def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir, nominal_plant=None):
     """:func:`make_controller`'s body."""
     if name not in CONTROLLER_NAMES:
         raise ScenarioError(f"controller: must be one of {', '.join(CONTROLLER_NAMES)}; got {name!r}")
@@ -228,19 +237,24 @@ def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir):
                                 cascade=settings.cascade, oracle=settings.oracle)
     if vessel is None:
         vessel = getattr(plant, "base_params", None)
-    if vessel is None:
-        from c3d_asv.vessel import wamv16
-
-        vessel = wamv16()
     physics_dt = float(getattr(plant, "physics_dt", 0.01))
-    model, data = nominal_model(vessel=vessel, training=settings.nominal, control_dt=control_dt,
-                                physics_dt=physics_dt, cache_dir=cache_dir)
+    learn_from = None   # a plant known only through the Plant contract: its own random walk
+    if vessel is None and callable(getattr(plant, "reset", None)) and callable(getattr(plant, "step", None)):
+        learn_from = nominal_plant if nominal_plant is not None else plant
+        model, data, key = plant_nominal_model(plant=learn_from, training=settings.nominal, cache_dir=cache_dir)
+    else:
+        if vessel is None:
+            from c3d_asv.vessel import wamv16
+
+            vessel = wamv16()
+        model, data = nominal_model(vessel=vessel, training=settings.nominal, control_dt=control_dt,
+                                    physics_dt=physics_dt, cache_dir=cache_dir)
+        key = training_key(vessel=vessel, training=settings.nominal, control_dt=control_dt, physics_dt=physics_dt)
     if name == "c3d-nominal":
         return CascadeController(model=model.to_fast(), outer=settings.outer, lqr=settings.lqr,
                                  cascade=settings.cascade, name="c3d-nominal")
     sup = settings.supervisor
     if sup.detector is None and settings.calibration.enabled:
-        key = training_key(vessel=vessel, training=settings.nominal, control_dt=control_dt, physics_dt=physics_dt)
         environment = getattr(plant, "environment", None) if settings.calibration.weather == "operating" else None
         if not isinstance(environment, Environment):
             environment = None   # a plant that does not say its weather (a real boat): the tuning problems'
@@ -249,10 +263,11 @@ def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir):
                                   physics_dt=physics_dt, cache_dir=cache_dir, cache_key=key,
                                   relearn_prime_s=sup.excitation_s + sup.relearn_s,
                                   provisional_prime_s=sup.excitation_s if sup.watch_relearning else None,
-                                  relearn_prior_weight=sup.detector_prior_weight, environment=environment)
+                                  relearn_prior_weight=sup.detector_prior_weight, environment=environment,
+                                  plant=learn_from)
         extra = detector_prime_data(model=model, calibration=settings.calibration, outer=settings.outer,
                                     lqr=settings.lqr, vessel=vessel, control_dt=control_dt, physics_dt=physics_dt,
-                                    cache_dir=cache_dir, cache_key=key, environment=environment)
+                                    cache_dir=cache_dir, cache_key=key, environment=environment, plant=learn_from)
         if settings.calibration.logs:
             det, logs = log_calibrated_detector(det, logs=settings.calibration.logs, nominal_data=data,
                                                 calibration=settings.calibration, vessel=vessel,

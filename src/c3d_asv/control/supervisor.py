@@ -106,6 +106,7 @@ __all__ = [
     "C3DSupervisor",
     "nominal_data",
     "nominal_model",
+    "plant_nominal_model",
     "default_cache_dir",
     "training_key",
     "DetectorCalibration",
@@ -361,6 +362,93 @@ def nominal_model(*, vessel, training: NominalTraining = NominalTraining(), cont
     return model, data
 
 
+@dataclass(frozen=True)
+class _IdentifiedDelay:
+    """What :meth:`NominalTraining.resolved` reads of a vessel, for a plant that states no delay."""
+
+    input_delay_s: float
+    thrust_lag_s: float = 0.0
+
+
+def _identified_delay_s(plant) -> float:
+    """The input delay of a plant from a step response of both thrusters, s (0 if the fit fails)."""
+    from c3d_asv.excitation.step_response import fit_step_response, run_step_test
+
+    try:
+        return float(fit_step_response(run_step_test(plant), max_delay_s=2.0).delay_s)
+    except (C3DInputError, ArithmeticError, ValueError):
+        return 0.0
+
+
+def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
+                        cache_dir: str | os.PathLike | None = None, use_cache: bool = True):
+    """The nominal deep Koopman model of a plant the project knows only through the Plant
+    contract (``reset``, ``step``, ``control_dt``; no ``base_params``), learnt from its own
+    random walk.
+
+    The plant is reset with ``training.seed`` and driven by the random walk of ``training``
+    for ``training.duration_s``; a caller that runs it afterwards resets it again. The
+    command history of the model covers the plant's ``input_delay_s`` (and ``thrust_lag_s``)
+    if it states them; else the delay is identified from a step response of the plant, as the
+    paper does (section II.B.1, :func:`~c3d_asv.excitation.step_response.fit_step_response`:
+    0.19 s for a 0.2 s delay, 0.41 s for the WAM-V's 0.4 s). The model is cached under a
+    digest of the recorded data, so the same plant gives the same model without training
+    again.
+
+    Parameters
+    ----------
+    plant : Plant
+        The nominal vessel, as it is before any change.
+    training : NominalTraining
+        Data and training settings.
+    cache_dir : path, optional
+        Cache folder (default :func:`default_cache_dir`).
+    use_cache : bool
+        Read and write the cache.
+
+    Returns
+    -------
+    (DeepKoopman, TransitionSet, str)
+        The model, the data it was trained on, and its key (for the detector's calibration).
+
+    Raises
+    ------
+    ScenarioError
+        The plant gave fewer than 100 finite transitions.
+    """
+    from c3d_asv.excitation import RandomWalk
+    from c3d_asv.koopman import DeepKoopman, collect
+
+    control_dt = float(plant.control_dt)
+    stated = plant
+    if getattr(plant, "input_delay_s", None) is None:
+        stated = _IdentifiedDelay(input_delay_s=_identified_delay_s(plant))
+    dkr_params, rw = training.resolved(vessel=stated, control_dt=control_dt)
+    n = int(round(training.duration_s / control_dt))
+    cmds = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
+    data = collect(plant, cmds, seed=training.seed)
+    if len(data) < 100:
+        raise ScenarioError(f"vessel.plant: its random walk of {training.duration_s:g} s gave {len(data)} finite "
+                            f"transitions; the nominal model needs at least 100")
+    digest = hashlib.sha256()
+    for arr in (data.nu, data.a, data.nu_next):
+        digest.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    key = _digest({"format": _CACHE_FORMAT, "code": source_digest(("koopman",)), "plant": type(plant).__qualname__,
+                   "data": digest.hexdigest(), "dkr": _jsonable(dkr_params), "control_dt": repr(control_dt)})
+    path = _cache_file(f"nominal-plant-{key}.dkr", cache_dir)
+    if use_cache and path.is_file():
+        try:
+            return DeepKoopman.load(path), data, key
+        except ModelFileError:
+            pass  # a corrupted cache entry is rebuilt below
+    model = DeepKoopman(dkr_params).fit(data)
+    model.meta["nominal_key"] = key
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+    return model, data, key
+
+
 # --------------------------------------------------------------------------- detector calibration
 @dataclass(frozen=True)
 class DetectorCalibration:
@@ -528,7 +616,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                         vessel=None, control_dt: float = 0.1, physics_dt: float = 0.01,
                         cache_dir: str | os.PathLike | None = None, cache_key: str | None = None,
                         relearn_prime_s: float | None = None, relearn_prior_weight: float = 0.0,
-                        provisional_prime_s: float | None = None, environment=None):
+                        provisional_prime_s: float | None = None, environment=None, plant=None):
     """Detector settings calibrated for a target false-alarm rate on nominal closed-loop runs.
 
     Parameters
@@ -578,6 +666,12 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
         :func:`~c3d_asv.control.tuning.calibration_case` in it (its wind range, gusts, waves and
         current), so that weather alone does not raise alarms. ``None``: the tuning problems'
         breezes of 0-4 m/s.
+    plant : Plant, optional
+        A plant known only through the Plant contract (:func:`plant_nominal_model`): the runs
+        are made on it, in its own weather (``vessel``, ``physics_dt`` and ``environment`` do
+        not apply), and since it cannot be changed the relearned thresholds are measured on
+        its nominal runs relearned (lower than on changed vessels: more false alarms after a
+        retrain).
 
     Returns
     -------
@@ -599,6 +693,7 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
                    "calibration": _jsonable(replace(calibration, logs="")), "outer": _jsonable(outer), "lqr": _jsonable(lqr),
                    "relearn": [relearn_prime_s, relearn_prior_weight, provisional_prime_s],
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
+                   "plant": None if plant is None else type(plant).__qualname__,
                    # the monitored problems themselves, so the cache follows any change of them
                    "cases": [repr(calibration_case(seed, environment=environment)) for seed in seeds]}
         path = _cache_file(f"detector-{_digest(payload)}.json", cache_dir)
@@ -610,11 +705,11 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
             except (ValueError, TypeError, C3DInputError):
                 pass  # unreadable cache entry: recompute
     runs = dict(model=model, outer=outer, lqr=lqr, vessel=vessel, control_dt=control_dt, physics_dt=physics_dt,
-                environment=environment, run_s=calibration.run_s)
+                environment=environment, run_s=calibration.run_s, plant=plant)
     monitored = [NominalStream(nu, a, err, dt=control_dt) for nu, a, err in _closed_loop_runs(seeds=seeds, **runs)]
     closed = detector_prime_data(model=model, calibration=calibration, outer=outer, lqr=lqr, vessel=vessel,
                                  control_dt=control_dt, physics_dt=physics_dt, cache_dir=cache_dir,
-                                 cache_key=cache_key, environment=environment)
+                                 cache_key=cache_key, environment=environment, plant=plant)
     prime = [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(nominal_data)]
     if closed is not None:
         prime += [NominalStream(nu, a, None, dt=control_dt) for nu, a in _streams(closed)]
@@ -625,8 +720,8 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
     if relearn_prime_s is not None:
         # a relearned detector describes a *changed* vessel (with the nominal data as its prior):
         # its threshold comes from runs of changed vessels, relearned the same way
-        changed = [NominalStream(nu, a, err, dt=control_dt)
-                   for nu, a, err in _closed_loop_runs(seeds=seeds, changed=True, **runs)]
+        changed = monitored if plant is not None else [
+            NominalStream(nu, a, err, dt=control_dt) for nu, a, err in _closed_loop_runs(seeds=seeds, changed=True, **runs)]
         params = replace(params, residual_h_relearned=_relearned_threshold(
             params, nominal_data, changed, prime_s=float(relearn_prime_s), prior_weight=float(relearn_prior_weight),
             target_per_hour=calibration.false_alarms_per_hour))
@@ -641,10 +736,12 @@ def calibrated_detector(*, model, nominal_data, base=None, calibration: Detector
 
 
 def _closed_loop_runs(*, model, seeds, outer, lqr, vessel, control_dt: float, physics_dt: float, environment,
-                      run_s: float, changed: bool = False) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                      run_s: float, changed: bool = False, plant=None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Closed-loop runs of the nominal cascade on the calibration problems of ``seeds``:
     ``(nu (T+1, 3), a (T, 2), tracking error (T,))`` each. With ``changed``, the vessel changes
-    as in :func:`~c3d_asv.control.tuning.changed_tuning_case` of the seed (from t = 2 s)."""
+    as in :func:`~c3d_asv.control.tuning.changed_tuning_case` of the seed (from t = 2 s). With
+    ``plant`` (a plant known only through the Plant contract) the runs are made on it, in its
+    own weather, and ``changed`` is not possible."""
     from c3d_asv.control.tuning import calibration_case, changed_tuning_case
     from c3d_asv.vessel import Simulator
 
@@ -653,9 +750,12 @@ def _closed_loop_runs(*, model, seeds, outer, lqr, vessel, control_dt: float, ph
     out = []
     for seed in seeds:
         case = calibration_case(seed, environment=environment)
-        changes = changed_tuning_case(seed).changes if changed else ()
-        sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt, environment=case.environment,
-                        changes=changes)
+        if plant is not None:
+            sim = plant
+        else:
+            changes = changed_tuning_case(seed).changes if changed else ()
+            sim = Simulator(params=vessel, physics_dt=physics_dt, control_dt=control_dt,
+                            environment=case.environment, changes=changes)
         ctl = CascadeController(model=fast, outer=outer, lqr=lqr)
         obs = sim.reset(seed=case.seed, initial_pose=case.initial_pose)
         ctl.reset(goal=case.goal)
@@ -778,7 +878,7 @@ def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCal
                         outer: OuterLoopParams = OuterLoopParams(), lqr: KoopmanLQRParams = KoopmanLQRParams(),
                         vessel=None, control_dt: float = 0.1, physics_dt: float = 0.01,
                         cache_dir: str | os.PathLike | None = None, cache_key: str | None = None,
-                        environment=None):
+                        environment=None, plant=None):
     """Closed-loop transitions that join the random-walk data in the detector's reference.
 
     ``calibration.prime_runs`` runs of the nominal cascade on the calibration problems that
@@ -801,6 +901,7 @@ def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCal
         payload = {"format": _CACHE_FORMAT, "model": cache_key, "code": source_digest(("control",)),
                    "outer": _jsonable(outer), "lqr": _jsonable(lqr), "run_s": repr(calibration.run_s),
                    "vessel": _jsonable(vessel), "control_dt": repr(control_dt), "physics_dt": repr(physics_dt),
+                   "plant": None if plant is None else type(plant).__qualname__,
                    "cases": [repr(calibration_case(seed, environment=environment)) for seed in seeds]}
         path = _cache_file(f"detector-prime-{_digest(payload)}.npz", cache_dir)
         if path.is_file():
@@ -809,7 +910,7 @@ def detector_prime_data(*, model, calibration: DetectorCalibration = DetectorCal
             except C3DInputError:
                 pass  # unreadable cache entry: recompute
     runs = _closed_loop_runs(model=model, seeds=seeds, outer=outer, lqr=lqr, vessel=vessel, control_dt=control_dt,
-                             physics_dt=physics_dt, environment=environment, run_s=calibration.run_s)
+                             physics_dt=physics_dt, environment=environment, run_s=calibration.run_s, plant=plant)
     data = TransitionSet.concat([TransitionSet.from_trajectory(t=np.arange(a.shape[0] + 1) * control_dt, nu=nu, a=a,
                                                                episode=i) for i, (nu, a, _) in enumerate(runs)])
     if path is not None:

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from c3d_asv.control.base import Controller, Event, press_manual_retrains
-from c3d_asv.errors import ControllerFailedError, SimulationDivergedError
+from c3d_asv.errors import ControllerFailedError, ScenarioError, SimulationDivergedError
 from c3d_asv.experiments.metrics import compute_metrics
 from c3d_asv.experiments.scenario import Scenario
 from c3d_asv.experiments.figures import save_plan_view
@@ -174,6 +174,8 @@ class Episode:
             close()
         events = list(controller.events)
         change_times = [c.time_s for c in scenario.changes]
+        if scenario.plant_path is not None:
+            change_times = _plant_change_times(self.plant, scenario.plant_path)
         metrics = compute_metrics(
             t=self._t, eta=self._te, goal=scenario.goal, events=events, change_times_s=change_times,
             reach_radius_m=scenario.metrics.reach_radius_m, window_s=scenario.metrics.window_s,
@@ -259,4 +261,17 @@ def write_run(result: RunResult, *, out_dir: str | Path, goal) -> Path:
             os.replace(staging / name, out / name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    return out
+
+
+def _plant_change_times(plant, path: str) -> list[float]:
+    """The times a plant of the user's own says it changes itself (its optional
+    ``change_times_s``, s), for the metrics; none if it does not say."""
+    times = getattr(plant, "change_times_s", ())
+    try:
+        out = sorted(float(t) for t in times)
+    except (TypeError, ValueError):
+        out = None
+    if out is None or not all(math.isfinite(t) and t >= 0.0 for t in out):
+        raise ScenarioError(f"vessel.plant: {path}.change_times_s must be a list of times >= 0 s, got {times!r}")
     return out

@@ -83,6 +83,7 @@ class _Vessel(_Strict):
     preset: Literal[tuple(PRESETS)] = "wamv16"  # type: ignore[valid-type]
     plant: str | None = None
     plant_kwargs: dict[str, Any] = {}
+    nominal_plant_kwargs: dict[str, Any] | None = None
     overrides: dict[str, float] = {}
     thrust: _Thrust | None = None
 
@@ -258,6 +259,11 @@ class Scenario:
         The vessel (preset plus overrides), when the built-in simulator is the plant.
     plant_path : str or None
         ``"package.module:Class"`` of an external plant, with ``plant_kwargs``.
+    nominal_plant_kwargs : dict or None
+        For an external plant: what replaces ``plant_kwargs`` entries to build the *nominal*
+        vessel, whose own random walk trains the nominal model and on which the detector is
+        calibrated (e.g. ``{ damaged = false }`` for a plant that damages itself during a run);
+        None: the plant as ``plant_kwargs`` build it is the nominal vessel.
     changes, faults : tuple
         Timed changes and sensor faults.
     manual_retrain_s : tuple[float, ...]
@@ -284,6 +290,7 @@ class Scenario:
     manual_retrain_s: tuple[float, ...] = ()
     plant_path: str | None = None
     plant_kwargs: dict[str, Any] = field(default_factory=dict)
+    nominal_plant_kwargs: dict[str, Any] | None = None
     source: str = "<dict>"
     controller: tuple = ()
 
@@ -317,7 +324,10 @@ class Scenario:
             an external plant ignores it.
         """
         if self.plant_path is not None:
-            return _import_plant(self.plant_path, self.plant_kwargs)
+            kwargs = self.plant_kwargs
+            if not changes and self.nominal_plant_kwargs is not None:
+                kwargs = {**kwargs, **self.nominal_plant_kwargs}
+            return _import_plant(self.plant_path, kwargs)
         return Simulator(
             weather_seed=weather_seed,
             params=self.params,
@@ -443,6 +453,7 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         manual_retrain_s=tuple(f.supervisor.manual_retrain_s),
         plant_path=f.vessel.plant,
         plant_kwargs=dict(f.vessel.plant_kwargs),
+        nominal_plant_kwargs=None if f.vessel.nominal_plant_kwargs is None else dict(f.vessel.nominal_plant_kwargs),
         source=source,
         controller=controller,
     )

@@ -486,7 +486,11 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     if name == "c3d":
         settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed))
                            ).with_options(detector_weather=detector_weather, detector_logs=detector_logs)
-    return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
+    if scenario.plant_path is None:
+        return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
+    # a plant of the user's own: the nominal model is learnt from its nominal vessel
+    nominal = scenario.make_plant(changes=False, faults=False) if name in ("c3d", "c3d-nominal") else None
+    return make_controller(name, plant=plant, settings=settings, nominal_plant=nominal)
 
 
 def execute_run(spec: RunSpec) -> RunOutput:
@@ -718,9 +722,8 @@ def prepare(controllers: Sequence[str], *, scenarios: Sequence[Scenario], quick:
         return
     seen = set()
     for sc in scenarios:
-        if sc.plant_path is not None:
-            continue
-        key = (repr(sc.params), sc.control_dt, sc.physics_dt, repr(sc.controller))  # calibration depends on them
+        # calibration depends on all of them; a plant of the user's own is learnt from itself
+        key = (repr(sc.params), sc.plant_path, repr(sc.plant_kwargs), sc.control_dt, sc.physics_dt, repr(sc.controller))
         if key in seen:
             continue
         seen.add(key)

@@ -6,7 +6,14 @@ The Plant contract (any vessel model, inside or outside this project, can follow
 - ``step(command) -> Observation``: apply ``(a_port, a_starboard)`` in [-1, 1] for one control
   period and return the measurement at its end;
 - ``truth -> Truth``: the true state, for metrics only;
-- ``control_dt``: the control period, s; ``time``: the current time, s.
+- ``control_dt``: the control period, s; ``time``: the current time, s;
+- optional: ``input_delay_s`` (the transport delay of the commands, s; else the project
+  identifies it from a step response) and ``change_times_s`` (the times the plant changes
+  itself during a run, s, for the metrics' detection delays and false alarms).
+
+A plant with ``base_params`` (this simulator) is described by its parameters; any other is
+learnt from itself: its own random walk trains the nominal model and the detector is
+calibrated on its own closed-loop runs (:func:`c3d_asv.control.supervisor.plant_nominal_model`).
 """
 
 from __future__ import annotations
