@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from c3d_asv.control.factory import make_controller
+from c3d_asv.errors import ScenarioError
 from c3d_asv.experiments.run import run_scenario
 from c3d_asv.experiments.scenario import scenario_from_dict
 
@@ -121,3 +122,5 @@ def test_a_plant_known_only_through_the_contract_is_learnt_from_itself(tmp_path,
     assert c["change_times_s"] == [40.0]
     assert c["detection_times_s"] and 40.0 < c["detection_times_s"][0] < 80.0, c["detection_times_s"]
     assert c["false_alarms"] == 0
+    with pytest.raises(ScenarioError, match="oracle needs its true parameters"):
+        build_controller("oracle", scenario=scenario, plant=plant, seed=3)

@@ -285,7 +285,8 @@ class OracleController(CascadeController):
                  oracle: OracleParams = OracleParams(), name: str = "oracle") -> None:
         for attr in ("base_params", "configuration", "control_dt"):
             if not hasattr(plant, attr):
-                raise ScenarioError(f"oracle: the plant must expose '{attr}' (the built-in simulator does)")
+                raise ScenarioError(f"oracle: the plant must expose '{attr}' (the built-in simulator does; the "
+                                    f"oracle needs its true parameters, which a plant of your own does not give)")
         self.plant = plant
         self.oracle_params = oracle
         base = plant.base_params
