@@ -343,15 +343,21 @@ def nominal_model(*, vessel, training: NominalTraining = NominalTraining(), cont
     (DeepKoopman, TransitionSet)
         The model and the data it was trained on.
     """
-    from c3d_asv.koopman import DeepKoopman
-
     dkr_params, _ = training.resolved(vessel=vessel, control_dt=control_dt)
     data = nominal_data(vessel=vessel, training=training, control_dt=control_dt, physics_dt=physics_dt)
     key = training_key(vessel=vessel, training=training, control_dt=control_dt, physics_dt=physics_dt)
-    path = _cache_file(f"nominal-{key}.dkr", cache_dir)
+    return _cached_fit(dkr_params, data, key=key, path=_cache_file(f"nominal-{key}.dkr", cache_dir),
+                       use_cache=use_cache), data
+
+
+def _cached_fit(dkr_params, data, *, key: str, path: Path, use_cache: bool):
+    """The deep Koopman model of ``data`` stored at ``path`` (read without executing code), or
+    fitted and stored there (a corrupted entry is fitted again)."""
+    from c3d_asv.koopman import DeepKoopman
+
     if use_cache and path.is_file():
         try:
-            return DeepKoopman.load(path), data
+            return DeepKoopman.load(path)
         except ModelFileError:
             pass  # a corrupted cache entry is rebuilt below
     model = DeepKoopman(dkr_params).fit(data)
@@ -359,7 +365,7 @@ def nominal_model(*, vessel, training: NominalTraining = NominalTraining(), cont
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         model.save(path)
-    return model, data
+    return model
 
 
 @dataclass(frozen=True)
@@ -417,7 +423,7 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
         The plant gave fewer than 100 finite transitions.
     """
     from c3d_asv.excitation import RandomWalk
-    from c3d_asv.koopman import DeepKoopman, collect
+    from c3d_asv.koopman import collect
 
     control_dt = float(plant.control_dt)
     stated = plant
@@ -435,17 +441,8 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
         digest.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
     key = _digest({"format": _CACHE_FORMAT, "code": source_digest(("koopman",)), "plant": type(plant).__qualname__,
                    "data": digest.hexdigest(), "dkr": _jsonable(dkr_params), "control_dt": repr(control_dt)})
-    path = _cache_file(f"nominal-plant-{key}.dkr", cache_dir)
-    if use_cache and path.is_file():
-        try:
-            return DeepKoopman.load(path), data, key
-        except ModelFileError:
-            pass  # a corrupted cache entry is rebuilt below
-    model = DeepKoopman(dkr_params).fit(data)
-    model.meta["nominal_key"] = key
-    if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        model.save(path)
+    model = _cached_fit(dkr_params, data, key=key, path=_cache_file(f"nominal-plant-{key}.dkr", cache_dir),
+                        use_cache=use_cache)
     return model, data, key
 
 
