@@ -124,3 +124,27 @@ def test_a_plant_known_only_through_the_contract_is_learnt_from_itself(tmp_path,
     assert c["false_alarms"] == 0
     with pytest.raises(ScenarioError, match="oracle needs its true parameters"):
         build_controller("oracle", scenario=scenario, plant=plant, seed=3)
+
+
+def test_c3d_nominal_holds_station_on_a_boat_whose_model_is_its_own(monkeypatch, tmp_path):
+    """docs/examples/own_boat.py: a 430 kg twin-outboard boat written without the project's
+    simulator (its own mass, Coriolis, damping, quadratic outboards, delay, lag, wind and
+    sensors). Learnt from its own random walk, C3D nominal reaches the goal and holds it within
+    1 m and 5 deg over the paper's window, on the boat's own dynamics."""
+    from c3d_asv.experiments.scenario import load_scenario
+    from c3d_asv.experiments.study import build_controller
+
+    monkeypatch.syspath_prepend(str(EXAMPLE.parent))
+    monkeypatch.setenv("C3D_CACHE_DIR", str(tmp_path / "cache"))
+    scenario = load_scenario(EXAMPLE.parent / "own_boat.toml")
+    plant = scenario.make_plant()
+    ctl = build_controller("c3d-nominal", scenario=scenario, plant=plant, seed=1)
+    # its 0.3 s delay identified from its step response, within a period (the fit takes part
+    # of the 0.25 s thrust lag for a pole)
+    assert abs(ctl.inner.model.input_delay_steps - 3) <= 1
+    res = run_scenario(scenario, ctl, seed=1, plant=plant)
+    assert np.all(np.isfinite(res.commands)) and np.abs(res.commands).max() <= 1.0
+    m = res.metrics
+    assert m["reached_at_s"] is not None and m["reached_at_s"] < 60.0, m["reached_at_s"]
+    assert m["mean_distance_error_m"] < 1.0, m["mean_distance_error_m"]
+    assert m["mean_heading_error_deg"] < 5.0, m["mean_heading_error_deg"]

@@ -332,11 +332,20 @@ EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "docs" / "examples").gl
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
-def test_every_example_file_loads_and_builds_its_plant(path):
+def test_every_example_file_loads_and_builds_its_plant(path, monkeypatch):
     """The files users copy from stay valid as the format evolves, and say what they claim."""
+    monkeypatch.syspath_prepend(str(path.parent))      # own_boat.toml's plant module lives beside it
     sc = load_scenario(path)
     plant = sc.make_plant()
     assert sc.name == path.stem and sc.duration_s > 0 and plant.control_dt > 0
+    if path.stem == "own_boat":
+        # a plant of its own: damaged during the run, undamaged as the nominal vessel
+        assert sc.plant_path == "own_boat:OwnBoat" and plant.change_times_s == [60.0]
+        assert sc.make_plant(changes=False).change_times_s == []
+        plant.reset(seed=0)
+        for _ in range(300):
+            obs = plant.step((0.5, 0.5))
+        assert 1.0 < obs.nu[0] < 2.0 and abs(obs.nu[2]) < 0.05      # straight ahead at half throttle
     if path.stem == "slow_sensors":
         assert sc.sensors.pose_rate_hz == 1.0 and sc.sensors.velocity_rate_hz == 5.0
         obs = [plant.reset(seed=0)] + [plant.step((0.3, 0.3)) for _ in range(20)]

@@ -397,9 +397,10 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
     command history of the model covers the plant's ``input_delay_s`` (and ``thrust_lag_s``)
     if it states them; else the delay is identified from a step response of the plant, as the
     paper does (section II.B.1, :func:`~c3d_asv.excitation.step_response.fit_step_response`:
-    0.19 s for a 0.2 s delay, 0.41 s for the WAM-V's 0.4 s). The model is cached under a
-    digest of the recorded data, so the same plant gives the same model without training
-    again.
+    0.19 s for the example catamaran's 0.2 s, 0.41 s for the WAM-V's 0.4 s, 0.19 s for the
+    0.3 s of ``docs/examples/own_boat.py``, whose 0.25 s thrust lag the fit takes in part for a
+    pole). The model is cached under a digest of the recorded data, so the same plant gives the
+    same model without training again.
 
     Parameters
     ----------
