@@ -196,6 +196,38 @@ def test_tune_command_tunes_a_part_for_the_files_vessel(tmp_path, capsys):
     assert wamv["start_objective"] != shown["start_objective"] and wamv["holdout_objective"] is None
 
 
+def test_tune_command_tunes_a_plant_of_your_own_on_the_plant(tmp_path, capsys, monkeypatch):
+    """``c3d tune`` on docs/examples/own_boat.toml (a plant known only through the Plant
+    contract): C3D nominal is learnt from the plant once and every problem runs on the plant
+    itself, so the start objective is that of C3D nominal learnt from the plant, run on it; the
+    changed problems and the oracle's part are refused in one line."""
+    from c3d_asv.control.cascade import CascadeController
+    from c3d_asv.control.supervisor import plant_nominal_model
+    from c3d_asv.control.tuning import evaluate_case, objective, tuning_case
+    from c3d_asv.experiments.scenario import load_scenario
+
+    examples = Path(__file__).resolve().parents[1] / "docs" / "examples"
+    monkeypatch.syspath_prepend(str(examples))
+    monkeypatch.setenv("C3D_CACHE_DIR", str(tmp_path / "cache"))
+    boat = str(examples / "own_boat.toml")
+    assert main(["tune", boat, "--part", "outer", "--seeds", "1", "--passes", "1", "--fields", "k_x",
+                 "--holdout", "0", "--quiet"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["objective"] <= shown["start_objective"]
+    scenario = load_scenario(boat)
+    model, _, _ = plant_nominal_model(plant=scenario.make_plant(changes=False), cache_dir=tmp_path / "cache")
+    settings = scenario.controller_settings()
+    direct = evaluate_case(lambda sim: CascadeController(model=model.to_fast(), outer=settings.outer,
+                                                         lqr=settings.lqr, cascade=settings.cascade),
+                           tuning_case(1000), plant_factory=lambda case: scenario.make_plant(changes=False))
+    assert shown["start_objective"] == pytest.approx(objective(direct), abs=1e-9)
+    for extra, says in ((["--part", "outer", "--changed", "1"], "cannot be changed"),
+                        (["--part", "oracle_lqr"], "no oracle to tune")):
+        assert main(["tune", boat, "--seeds", "1", "--quiet", *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and says in err[0], err
+
+
 def test_tune_command_refuses_an_unknown_field_in_one_line(capsys):
     assert main(["tune", "nominal", "--part", "outer", "--fields", "k_x,warp", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -124,7 +124,11 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
     ----------
     scenario : Scenario
         Its vessel (built-in simulator), periods and sensors are used; its own
-        ``[controller.*]`` values are the starting point.
+        ``[controller.*]`` values are the starting point. A plant of the user's own
+        (``vessel.plant``) is tuned in its own weather on the problems' goals and starts (its
+        nominal vessel, ``nominal_plant_kwargs``; the C3D nominal model learnt from it once,
+        :func:`~c3d_asv.control.supervisor.plant_nominal_model`): nominal problems only, and
+        not the oracle's part.
     part : {"outer", "lqr", "oracle_lqr", "pid"}
     seeds, changed_seeds, launch_seeds : sequence of int
         Tuning seeds (>= 1000) of nominal, changed and launch-changed problems
@@ -144,9 +148,12 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
     Raises
     ------
     C3DInputError
-        Unknown part or field, an external plant, or no problem at all.
+        Unknown part or field; changed problems or the oracle's part for a plant of the user's
+        own; no problem at all.
     """
+    from c3d_asv.control.cascade import CascadeController
     from c3d_asv.control.factory import make_controller
+    from c3d_asv.control.supervisor import plant_nominal_model
     from c3d_asv.control.tuning import coordinate_search, mean_objective, tuning_cases
     from c3d_asv.vessel import Simulator
 
@@ -158,9 +165,13 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
         if unknown:
             raise C3DInputError(f"--fields: {', '.join(unknown)} not searched for {part}; known: {', '.join(grid)}")
         grid = {f: grid[f] for f in fields}
-    if scenario.plant_path is not None:
-        raise C3DInputError(f"{scenario.source}: vessel.plant: tuning needs the built-in simulator "
-                            "(an external plant cannot be put in random weather)")
+    own = scenario.plant_path is not None
+    if own and (changed_seeds or launch_seeds):
+        raise C3DInputError(f"{scenario.source}: vessel.plant: a plant of your own cannot be changed by the "
+                            "tuning problems: tune it on nominal ones (--seeds, no --changed or --launch)")
+    if own and part == "oracle_lqr":
+        raise C3DInputError(f"{scenario.source}: vessel.plant: the oracle needs the built-in simulator's true "
+                            "parameters; a plant of your own has no oracle to tune")
     n_problems = len(seeds) + len(changed_seeds) + len(launch_seeds)
     if n_problems == 0:
         raise C3DInputError("tune: no tuning problem (give --seeds, --changed or --launch)")
@@ -168,14 +179,24 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
     controller = TUNED_BY[part]
 
     def plant_factory(case):
+        if own:   # its own weather; the case gives the goal and the start
+            return scenario.make_plant(changes=False, faults=False)
         return Simulator(params=scenario.params, physics_dt=scenario.physics_dt, control_dt=scenario.control_dt,
                          environment=case.environment, sensors=scenario.sensors, changes=case.changes)
+
+    learnt = None   # a plant of the user's own: its nominal model, learnt once for the whole search
+    if own and controller == "c3d-nominal":
+        learnt, _, _ = plant_nominal_model(plant=scenario.make_plant(changes=False, faults=False),
+                                           training=base.nominal, cache_dir=cache_dir)
 
     def make(params):
         settings = dataclasses.replace(base, **{part: params})
 
         def build(sim):
             try:
+                if learnt is not None:
+                    return CascadeController(model=learnt.to_fast(), outer=settings.outer, lqr=settings.lqr,
+                                             cascade=settings.cascade, name="c3d-nominal")
                 return make_controller(controller, plant=sim, vessel=scenario.params, settings=settings,
                                        cache_dir=cache_dir)
             except (RiccatiError, ScenarioError):
