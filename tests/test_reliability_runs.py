@@ -138,22 +138,29 @@ def test_a_data_file_given_as_a_bag_and_a_plant_that_raises_are_one_line(tmp_pat
     not_a_bag.write_bytes(b"#ROSBAG V2.0\n\xae\xff" + bytes(range(256)) * 4)   # not text past the magic
     with pytest.raises(DataError, match="not a readable ROS 1 bag"):
         read_states(not_a_bag, odom_topic="/wamv/sensors/position/p3d_wamv")
-    (tmp_path / "boom_plant.py").write_text("class Boat:\n    def __init__(self, **kw):\n"
-                                            "        raise RuntimeError('hull not found')\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    scenario = tmp_path / "s.toml"
-    scenario.write_text('name = "b"\nduration_s = 5.0\n[goal]\nx_m = 1.0\ny_m = 1.0\n'
-                        '[vessel]\nplant = "boom_plant:Boat"\nplant_kwargs = { size = 2 }\n')
-    assert main(["run", str(scenario), "--controller", "pid", "--out", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    err = _run_own_plant(tmp_path, capsys, monkeypatch, module="boom_plant",
+                         source="class Boat:\n    def __init__(self, **kw):\n"
+                                "        raise RuntimeError('hull not found')\n",
+                         vessel='plant = "boom_plant:Boat"\nplant_kwargs = { size = 2 }\n')
     assert err == ["c3d: error: vessel.plant: boom_plant:Boat(size) raised RuntimeError: hull not found"]
     assert not (tmp_path / "out").exists()
+
+
+def _run_own_plant(tmp_path, capsys, monkeypatch, *, module: str, source: str, vessel: str) -> list[str]:
+    """``c3d run`` (PID, 5 s) on a scenario whose ``[vessel]`` table is ``vessel``, with the plant
+    module ``module`` written from ``source``; it must exit 2, and its stderr lines are returned."""
+    (tmp_path / f"{module}.py").write_text(source)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('name = "b"\nduration_s = 5.0\n[goal]\nx_m = 1.0\ny_m = 1.0\n[vessel]\n' + vessel)
+    assert main(["run", str(scenario), "--controller", "pid", "--out", str(tmp_path / "out")]) == 2
+    return capsys.readouterr().err.strip().splitlines()
 
 
 def test_a_plants_own_change_times_that_are_not_times_are_one_line(tmp_path, capsys, monkeypatch):
     """A plant of the user's own may say when it changes itself (change_times_s, for the
     metrics); anything but times >= 0 is refused in one line naming it, and no result is written."""
-    (tmp_path / "odd_plant.py").write_text(
+    err = _run_own_plant(tmp_path, capsys, monkeypatch, module="odd_plant", vessel='plant = "odd_plant:Boat"\n', source=(
         "from c3d_asv.vessel import Simulator\n"
         "class Boat:\n"
         "    change_times_s = ['soon']\n"
@@ -161,13 +168,7 @@ def test_a_plants_own_change_times_that_are_not_times_are_one_line(tmp_path, cap
         "    def reset(self, *, seed=None, initial_pose=(0.0, 0.0, 0.0)):\n"
         "        return self._s.reset(seed=seed, initial_pose=initial_pose)\n"
         "    def step(self, command):\n        return self._s.step(command)\n"
-        "    @property\n    def truth(self):\n        return self._s.truth\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    scenario = tmp_path / "s.toml"
-    scenario.write_text('name = "b"\nduration_s = 5.0\n[goal]\nx_m = 1.0\ny_m = 1.0\n'
-                        '[vessel]\nplant = "odd_plant:Boat"\n')
-    assert main(["run", str(scenario), "--controller", "pid", "--out", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+        "    @property\n    def truth(self):\n        return self._s.truth\n"))
     assert err == ["c3d: error: vessel.plant: odd_plant:Boat.change_times_s must be a list of times >= 0 s, "
                    "got ['soon']"], err
     assert not (tmp_path / "out" / "metrics.json").exists()

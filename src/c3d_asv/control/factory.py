@@ -29,7 +29,7 @@ from c3d_asv.control.supervisor import (
 from c3d_asv.errors import RiccatiError, ScenarioError
 from c3d_asv.vessel import Environment
 
-__all__ = ["ControllerSettings", "CONTROLLER_NAMES", "OVERRIDABLE_PARTS", "make_controller"]
+__all__ = ["ControllerSettings", "CONTROLLER_NAMES", "OVERRIDABLE_PARTS", "make_controller", "nominal_cascade"]
 
 #: The controllers :func:`make_controller` builds.
 CONTROLLER_NAMES = ("pid", "c3d-nominal", "c3d", "oracle")
@@ -223,6 +223,13 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
                             f"for its model ({exc})") from None
 
 
+def nominal_cascade(model, *, settings: ControllerSettings = ControllerSettings()) -> CascadeController:
+    """``c3d-nominal``: the cascade on a nominal deep Koopman ``model``, with ``settings``' outer
+    loop, LQR and cascade settings (no detection, no retraining)."""
+    return CascadeController(model=model.to_fast(), outer=settings.outer, lqr=settings.lqr,
+                             cascade=settings.cascade, name="c3d-nominal")
+
+
 def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir, nominal_plant=None):
     """:func:`make_controller`'s body."""
     if name not in CONTROLLER_NAMES:
@@ -251,8 +258,7 @@ def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir, 
                                     physics_dt=physics_dt, cache_dir=cache_dir)
         key = training_key(vessel=vessel, training=settings.nominal, control_dt=control_dt, physics_dt=physics_dt)
     if name == "c3d-nominal":
-        return CascadeController(model=model.to_fast(), outer=settings.outer, lqr=settings.lqr,
-                                 cascade=settings.cascade, name="c3d-nominal")
+        return nominal_cascade(model, settings=settings)
     sup = settings.supervisor
     if sup.detector is None and settings.calibration.enabled:
         environment = getattr(plant, "environment", None) if settings.calibration.weather == "operating" else None

@@ -151,8 +151,7 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
         Unknown part or field; changed problems or the oracle's part for a plant of the user's
         own; no problem at all.
     """
-    from c3d_asv.control.cascade import CascadeController
-    from c3d_asv.control.factory import make_controller
+    from c3d_asv.control.factory import make_controller, nominal_cascade
     from c3d_asv.control.supervisor import plant_nominal_model
     from c3d_asv.control.tuning import coordinate_search, mean_objective, tuning_cases
     from c3d_asv.vessel import Simulator
@@ -195,8 +194,7 @@ def tune_part(scenario, *, part: str, seeds: Sequence[int], changed_seeds: Seque
         def build(sim):
             try:
                 if learnt is not None:
-                    return CascadeController(model=learnt.to_fast(), outer=settings.outer, lqr=settings.lqr,
-                                             cascade=settings.cascade, name="c3d-nominal")
+                    return nominal_cascade(learnt, settings=settings)
                 return make_controller(controller, plant=sim, vessel=scenario.params, settings=settings,
                                        cache_dir=cache_dir)
             except (RiccatiError, ScenarioError):
