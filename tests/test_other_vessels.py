@@ -148,3 +148,70 @@ def test_c3d_nominal_holds_station_on_a_boat_whose_model_is_its_own(monkeypatch,
     assert m["reached_at_s"] is not None and m["reached_at_s"] < 60.0, m["reached_at_s"]
     assert m["mean_distance_error_m"] < 1.0, m["mean_distance_error_m"]
     assert m["mean_heading_error_deg"] < 5.0, m["mean_heading_error_deg"]
+
+
+def test_a_study_lists_the_oracle_on_a_plant_of_your_own_as_not_run(monkeypatch, tmp_path):
+    """The oracle needs the plant's true parameters, which docs/examples/own_boat.py does not
+    expose: a study with the default controllers lists that pair as not run, with the reason,
+    instead of failing every seed (and exiting 1); the other controllers run as usual. A study
+    in which no run can be made is refused in one line."""
+    import json
+
+    from c3d_asv.errors import C3DInputError
+    from c3d_asv.experiments.study import StudyConfig, run_study
+
+    monkeypatch.syspath_prepend(str(EXAMPLE.parent))
+    monkeypatch.setenv("C3D_CACHE_DIR", str(tmp_path / "cache"))
+    test = str(EXAMPLE.parent / "own_boat.toml")
+    config = StudyConfig(tests=(test,), controllers=("pid", "oracle"), seeds=(0, 1), duration_s=20.0,
+                         artefact_seeds=(), quick=True)
+    out = run_study(config, out_dir=tmp_path / "study", progress=False)
+    assert out.failures == []
+    assert [(r["controller"], r["seed"]) for r in out.runs] == [("pid", 0), ("pid", 1)]
+    assert [(x["test"], x["controller"], x["seeds"]) for x in out.not_run] == [("own_boat", "oracle", [0, 1])]
+    assert "does not expose 'base_params'" in out.not_run[0]["reason"]
+    results = json.loads(out.results.read_text())
+    assert results["timing"]["not_run"] == 2 and results["timing"]["failed"] == 0
+    assert results["not_run"] == out.not_run
+    assert not any(p["kind"] == "raised" for p in results["problems"])
+    report = out.report.read_text()
+    assert "## Runs not made" in report and "| own_boat | oracle | 0, 1 |" in report
+    with pytest.raises(C3DInputError, match="no run can be made: oracle on own_boat: the plant does not expose"):
+        run_study(StudyConfig(tests=(test,), controllers=("oracle",), seeds=(0,), duration_s=20.0, quick=True),
+                  out_dir=tmp_path / "oracle_only", progress=False)
+
+
+def test_a_plant_of_your_own_is_driven_for_its_learning_data_once_per_process(monkeypatch, tmp_path):
+    """With a key naming the nominal plant, the second controller built for it reuses the step
+    test and random walk recorded for the first (the same model, the plant not driven again);
+    another key, or none, drives the plant again."""
+    import c3d_asv.koopman as koopman
+    from c3d_asv.control.supervisor import NominalTraining, plant_nominal_model
+    from c3d_asv.experiments.scenario import load_scenario
+
+    monkeypatch.syspath_prepend(str(EXAMPLE.parent))
+    scenario = load_scenario(EXAMPLE.parent / "own_boat.toml")
+    calls = []
+    real = koopman.collect
+
+    def counting(plant, commands, **kw):
+        calls.append(len(commands))
+        return real(plant, commands, **kw)
+
+    monkeypatch.setattr(koopman, "collect", counting)
+    training = NominalTraining(duration_s=120.0)
+    cache = tmp_path / "cache"
+
+    def learn(key):
+        return plant_nominal_model(plant=scenario.make_plant(changes=False), training=training, cache_dir=cache,
+                                   plant_key=key)
+
+    first = learn("boat-a")
+    again = learn("boat-a")
+    assert calls == [1200]                               # 120 s at 10 Hz, recorded once
+    assert again[2] == first[2] and np.array_equal(again[1].nu, first[1].nu)
+    assert again[0].input_delay_steps == first[0].input_delay_steps
+    learn("boat-b")
+    learn(None)
+    learn(None)
+    assert calls == [1200] * 4

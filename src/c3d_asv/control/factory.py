@@ -183,7 +183,8 @@ def _override_value(where: str, default: Any, value: Any) -> Any:
 
 
 def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettings = ControllerSettings(),
-                    cache_dir: str | os.PathLike | None = None, nominal_plant=None):
+                    cache_dir: str | os.PathLike | None = None, nominal_plant=None,
+                    nominal_plant_key: str | None = None):
     """Build a controller for ``plant``.
 
     Parameters
@@ -203,6 +204,9 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
         The plant learnt from in that case, if not ``plant`` itself: the nominal vessel, for a
         plant that changes itself during a run (the scenario's ``[vessel]
         nominal_plant_kwargs``).
+    nominal_plant_key : str, optional
+        A name for that plant that changes whenever what it does could: one process then
+        drives it for its learning data once (``plant_key`` of :func:`plant_nominal_model`).
     settings : ControllerSettings
         All settings.
     cache_dir : path, optional
@@ -216,7 +220,7 @@ def make_controller(name: str, *, plant, vessel=None, settings: ControllerSettin
     """
     try:
         return _make(name, plant=plant, vessel=vessel, settings=settings, cache_dir=cache_dir,
-                     nominal_plant=nominal_plant)
+                     nominal_plant=nominal_plant, nominal_plant_key=nominal_plant_key)
     except RiccatiError as exc:
         part = "oracle_lqr" if name == "oracle" else "lqr"
         raise ScenarioError(f"controller.{part}: these weights give {name} no stabilising LQR gain "
@@ -230,7 +234,8 @@ def nominal_cascade(model, *, settings: ControllerSettings = ControllerSettings(
                              cascade=settings.cascade, name="c3d-nominal")
 
 
-def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir, nominal_plant=None):
+def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir, nominal_plant=None,
+          nominal_plant_key=None):
     """:func:`make_controller`'s body."""
     if name not in CONTROLLER_NAMES:
         raise ScenarioError(f"controller: must be one of {', '.join(CONTROLLER_NAMES)}; got {name!r}")
@@ -248,7 +253,8 @@ def _make(name: str, *, plant, vessel, settings: ControllerSettings, cache_dir, 
     learn_from = None   # a plant known only through the Plant contract: its own random walk
     if vessel is None and callable(getattr(plant, "reset", None)) and callable(getattr(plant, "step", None)):
         learn_from = nominal_plant if nominal_plant is not None else plant
-        model, data, key = plant_nominal_model(plant=learn_from, training=settings.nominal, cache_dir=cache_dir)
+        model, data, key = plant_nominal_model(plant=learn_from, training=settings.nominal, cache_dir=cache_dir,
+                                               plant_key=nominal_plant_key)
     else:
         if vessel is None:
             from c3d_asv.vessel import wamv16

@@ -44,7 +44,7 @@ from c3d_asv.vessel.changes import Configuration, pack
 from c3d_asv.vessel.dynamics import derivative
 from c3d_asv.vessel.params import VesselParams
 
-__all__ = ["OracleParams", "OracleModel", "OracleController", "linearise_vessel", "ThrustInverse"]
+__all__ = ["OracleParams", "OracleModel", "OracleController", "linearise_vessel", "ThrustInverse", "oracle_unavailable"]
 
 
 @dataclass(frozen=True)
@@ -256,6 +256,33 @@ class OracleModel:
         self._hidden = self.A[3:, 3:] @ self._hidden + self.B[3:] @ np.asarray(w, dtype=float)
 
 
+_ORACLE_NEEDS = ("base_params", "configuration", "control_dt")
+
+
+def oracle_unavailable(plant) -> str | None:
+    """Why the oracle cannot drive ``plant``, or None if it can.
+
+    The oracle designs its LQR on the plant's true, current model, so it needs what the
+    built-in simulator exposes (``base_params``, ``configuration``, ``control_dt``). A plant
+    of the user's own, known only through the Plant contract, gives none of it.
+
+    Parameters
+    ----------
+    plant : object
+        The plant the oracle would drive.
+
+    Returns
+    -------
+    str or None
+        One sentence naming the first missing attribute, or None.
+    """
+    for attr in _ORACLE_NEEDS:
+        if not hasattr(plant, attr):
+            return (f"the plant does not expose '{attr}' (the built-in simulator does; the oracle needs "
+                    f"its true parameters, which a plant of your own does not give)")
+    return None
+
+
 class OracleController(CascadeController):
     """Cascade with an LQR on the true, current vessel model (reads the plant's configuration).
 
@@ -283,10 +310,9 @@ class OracleController(CascadeController):
     def __init__(self, *, plant, outer: OuterLoopParams = OuterLoopParams(),
                  lqr: KoopmanLQRParams = KoopmanLQRParams(), cascade: CascadeParams = CascadeParams(),
                  oracle: OracleParams = OracleParams(), name: str = "oracle") -> None:
-        for attr in ("base_params", "configuration", "control_dt"):
-            if not hasattr(plant, attr):
-                raise ScenarioError(f"oracle: the plant must expose '{attr}' (the built-in simulator does; the "
-                                    f"oracle needs its true parameters, which a plant of your own does not give)")
+        why = oracle_unavailable(plant)
+        if why is not None:
+            raise ScenarioError(f"oracle: {why}")
         self.plant = plant
         self.oracle_params = oracle
         base = plant.base_params

@@ -82,6 +82,7 @@ import math
 import os
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -386,8 +387,15 @@ def _identified_delay_s(plant) -> float:
         return 0.0
 
 
+#: The learning data of plants of the user's own, recorded in this process: ``(caller's key,
+#: the plant's class, training, control period) -> (stated or identified delay, data)``.
+_PLANT_DATA: OrderedDict[tuple, tuple[Any, Any]] = OrderedDict()
+_PLANT_DATA_SIZE = 8
+
+
 def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
-                        cache_dir: str | os.PathLike | None = None, use_cache: bool = True):
+                        cache_dir: str | os.PathLike | None = None, use_cache: bool = True,
+                        plant_key: str | None = None):
     """The nominal deep Koopman model of a plant the project knows only through the Plant
     contract (``reset``, ``step``, ``control_dt``; no ``base_params``), learnt from its own
     random walk.
@@ -412,6 +420,13 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
         Cache folder (default :func:`default_cache_dir`).
     use_cache : bool
         Read and write the cache.
+    plant_key : str, optional
+        A name for this nominal plant that changes whenever what it does could (the study
+        passes a digest of the scenario file). With it, the step test and the random walk are
+        recorded once per process and reused by later calls with the same key, class,
+        ``training`` and control period: a plant written in Python takes seconds to drive for
+        the 645 s they last (4.4 s for ``docs/examples/own_boat.py``), where one run of the
+        study takes 0.4 s. Without it the plant is driven at every call.
 
     Returns
     -------
@@ -427,13 +442,26 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
     from c3d_asv.koopman import collect
 
     control_dt = float(plant.control_dt)
-    stated = plant
-    if getattr(plant, "input_delay_s", None) is None:
-        stated = _IdentifiedDelay(input_delay_s=_identified_delay_s(plant))
-    dkr_params, rw = training.resolved(vessel=stated, control_dt=control_dt)
-    n = int(round(training.duration_s / control_dt))
-    cmds = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
-    data = collect(plant, cmds, seed=training.seed)
+    memo = None if plant_key is None else (str(plant_key), type(plant), repr(training), repr(control_dt))
+    if memo is not None and memo in _PLANT_DATA:
+        _PLANT_DATA.move_to_end(memo)
+        stated, data = _PLANT_DATA[memo]
+    else:
+        stated = plant
+        if getattr(plant, "input_delay_s", None) is None:
+            stated = _IdentifiedDelay(input_delay_s=_identified_delay_s(plant))
+        else:
+            stated = _IdentifiedDelay(input_delay_s=float(plant.input_delay_s),
+                                      thrust_lag_s=float(getattr(plant, "thrust_lag_s", 0.0) or 0.0))
+        _, rw = training.resolved(vessel=stated, control_dt=control_dt)
+        n = int(round(training.duration_s / control_dt))
+        cmds = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
+        data = collect(plant, cmds, seed=training.seed)
+        if memo is not None:
+            _PLANT_DATA[memo] = (stated, data)
+            while len(_PLANT_DATA) > _PLANT_DATA_SIZE:
+                _PLANT_DATA.popitem(last=False)
+    dkr_params, _ = training.resolved(vessel=stated, control_dt=control_dt)
     if len(data) < 100:
         raise ScenarioError(f"vessel.plant: its random walk of {training.duration_s:g} s gave {len(data)} finite "
                             f"transitions; the nominal model needs at least 100")

@@ -79,8 +79,10 @@ def _reproduce(args: argparse.Namespace) -> int:
     outcome = run_study(config, out_dir=args.out, executor=executor, progress=not args.no_progress)
     passed = sum(1 for g in _goals(outcome) if g["pass"] is True)
     failed = sum(1 for g in _goals(outcome) if g["pass"] is False)
-    print(f"{outcome.computed} runs computed, {outcome.reused} reused, {len(outcome.failures)} failed "
-          f"in {outcome.total_wall_s:.1f} s; goals: {passed} pass, {failed} fail", file=sys.stderr)
+    skipped = sum(len(x["seeds"]) for x in outcome.not_run)
+    print(f"{outcome.computed} runs computed, {outcome.reused} reused, {len(outcome.failures)} failed"
+          + (f", {skipped} not run (report.md says why)" if skipped else "")
+          + f" in {outcome.total_wall_s:.1f} s; goals: {passed} pass, {failed} fail", file=sys.stderr)
     print(f"results: {outcome.results}\nreport:  {outcome.report}\nfigures: {Path(args.out) / 'figures'}")
     for msg in outcome.figure_problems:
         print(f"figure not made: {msg}", file=sys.stderr)

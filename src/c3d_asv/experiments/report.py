@@ -519,6 +519,7 @@ def build_results(config, outcome, *, scenarios, workers: int, total_wall_s: flo
             "computed": outcome.computed,
             "reused": outcome.reused,
             "failed": len(outcome.failures),
+            "not_run": sum(len(x["seeds"]) for x in getattr(outcome, "not_run", [])),
             "planned": len(tests) * len(config.controllers) * len(config.seeds),
             "workers": int(workers),
             "cores": available_cores(),
@@ -527,6 +528,7 @@ def build_results(config, outcome, *, scenarios, workers: int, total_wall_s: flo
         "summary": summary,
         "runs": list(outcome.runs),
         "failures": list(outcome.failures),
+        "not_run": list(getattr(outcome, "not_run", [])),
         "problems": run_problems(outcome.runs, outcome.failures, detecting=config.detecting_controllers),
     }
     refresh_assessment(results, goals=goals, claims=claims)
@@ -592,7 +594,9 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
         "",
         f"Wall time: {timing['total_wall_s']:.1f} s in all ({timing['runs_wall_s']:.1f} s of runs; "
         f"{timing['computed']} runs computed, {timing['reused']} reused from an earlier call, "
-        f"{timing['failed']} failed) with {timing['workers']} worker(s) on {timing['cores']} cores. "
+        f"{timing['failed']} failed"
+        + (f", {timing['not_run']} not run (below)" if timing.get("not_run") else "")
+        + f") with {timing['workers']} worker(s) on {timing['cores']} cores. "
         f"Sum of the runs' own wall times: {timing['run_wall_s_sum']:.1f} s."
         + (f" Load average when the runs ended: {timing['load_average_1min']:.1f}."
            if timing.get("load_average_1min") is not None else ""),
@@ -640,6 +644,12 @@ def render_report(results: dict[str, Any], *, figures: Sequence[Path] = (), figu
         lines.append(f"- not made: {_esc(msg)}")
     if not figures and not figure_problems:
         lines.append("- none")
+    if results.get("not_run"):
+        lines += ["", "## Runs not made", "",
+                  "Controllers that cannot run a test at all (not counted as failed):", "",
+                  "| test | controller | seeds | why |", "|---|---|---|---|"]
+        for x in results["not_run"]:
+            lines.append(f"| {x['test']} | {x['controller']} | {_seed_text(x['seeds'])} | {_esc(x['reason'])} |")
     lines += ["", "## Runs where something went wrong", ""]
     probs = results["problems"]
     if not probs:

@@ -269,6 +269,10 @@ class StudyOutcome:
         Metrics of every finished run (reused and new), in plan order.
     failures : list of dict
         Runs that raised: test, controller, seed, error (last line), traceback.
+    not_run : list of dict
+        Test and controller pairs that the controller's factory declared it cannot run
+        (:func:`unavailable`; e.g. the oracle on a plant of the user's own): test, controller,
+        seeds, reason. They are neither run nor counted as failed.
     computed, reused : int
         Runs computed in this call, and taken from ``out_dir``.
     wall_s : float
@@ -290,6 +294,7 @@ class StudyOutcome:
     report: Path | None = None
     figures: list[Path] = field(default_factory=list)
     figure_problems: list[str] = field(default_factory=list)
+    not_run: list[dict[str, Any]] = field(default_factory=list)
 
 
 def run_dir(out_dir: str | Path, *, test: str, controller: str, seed: int) -> Path:
@@ -490,7 +495,8 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
         return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
     # a plant of the user's own: the nominal model is learnt from its nominal vessel
     nominal = scenario.make_plant(changes=False, faults=False) if name in ("c3d", "c3d-nominal") else None
-    return make_controller(name, plant=plant, settings=settings, nominal_plant=nominal)
+    return make_controller(name, plant=plant, settings=settings, nominal_plant=nominal,
+                           nominal_plant_key=hashlib.sha256(repr(scenario).encode("utf-8")).hexdigest())
 
 
 def execute_run(spec: RunSpec) -> RunOutput:
@@ -626,9 +632,17 @@ def run_study(
     out.mkdir(parents=True, exist_ok=True)
     scenarios = load_tests(config.tests)
     specs = plan_runs(config, scenarios=scenarios)
+    skipped = _unavailable_pairs(config, scenarios=scenarios)
+    if skipped and all((s.test, s.controller) in skipped for s in specs):
+        (test, ctrl), why = next(iter(skipped.items()))
+        raise C3DInputError(f"study: no run can be made: {ctrl} on {test}: {why}")
+    not_run = [{"test": t, "controller": c, "seeds": list(config.seeds), "reason": why}
+               for (t, c), why in skipped.items()]
     finished: dict[int, dict[str, Any]] = {}
     todo: list[int] = []
     for i, spec in enumerate(specs):
+        if (spec.test, spec.controller) in skipped:
+            continue
         folder = run_dir(out, test=spec.test, controller=spec.controller, seed=spec.seed)
         _clean_stale(folder)
         done = load_finished(folder / "metrics.json", key=spec.key)
@@ -677,6 +691,7 @@ def run_study(
         computed=len(finished) - reused,
         reused=reused,
         wall_s=wall,
+        not_run=not_run,
     )
     if report:
         from c3d_asv.experiments.figures import make_figures
@@ -696,6 +711,41 @@ def run_study(
         outcome.report = write_report(results, path=out / "report.md", figures=figs)
     outcome.total_wall_s = time.perf_counter() - t_start
     return outcome
+
+
+def _unavailable_pairs(config: StudyConfig, *, scenarios: Sequence[Scenario]) -> dict[tuple[str, str], str]:
+    """``{(test, controller): reason}`` for the pairs a factory module's ``unavailable`` hook
+    declares it cannot run (a module without the hook can run everything)."""
+    out: dict[tuple[str, str], str] = {}
+    for ctrl in config.controllers:
+        hook = getattr(_factory_module(config.factory_of(ctrl)), "unavailable", None)
+        if hook is None:
+            continue
+        for sc in scenarios:
+            why = hook(ctrl, scenario=sc)
+            if why:
+                out[(sc.name, ctrl)] = str(why)
+    return out
+
+
+def unavailable(controller: str, *, scenario: Scenario) -> str | None:
+    """Why the project's ``controller`` cannot run ``scenario`` at all, or None.
+
+    The study's hook (a factory module may define its own): such a pair is listed in the
+    report as not run, with this reason, instead of failing every seed. Only the oracle has
+    such a case: it needs the plant's true parameters, which a plant of the user's own
+    (``[vessel] plant``) need not expose (:func:`c3d_asv.control.oracle.oracle_unavailable`).
+    A plant that cannot be built is not judged here: its runs fail and report why.
+    """
+    if controller != "oracle" or scenario.plant_path is None:
+        return None
+    from c3d_asv.control.oracle import oracle_unavailable
+
+    try:
+        plant = scenario.make_plant(changes=False, faults=False)
+    except Exception:  # noqa: BLE001 - the runs themselves report a plant that cannot be built
+        return None
+    return oracle_unavailable(plant)
 
 
 def _prepare(config: StudyConfig, *, scenarios: Sequence[Scenario], controllers: Sequence[str]) -> None:
