@@ -103,8 +103,9 @@ def test_a_plant_known_only_through_the_contract_is_learnt_from_itself(tmp_path,
     (tmp_path / "blackbox_boat.py").write_text(BLACK_BOX)
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setenv("C3D_CACHE_DIR", str(tmp_path / "cache"))
-    data = tomllib.loads(EXAMPLE.read_text())      # its goal, weather and controller tables
-    data.pop("changes")
+    data = tomllib.loads(EXAMPLE.read_text())      # its goal and controller tables
+    for table in ("changes", "environment", "sensors", "simulation"):   # the plant makes its own
+        data.pop(table, None)
     data["name"] = "black_box"
     data["vessel"] = {"plant": "blackbox_boat:BlackBox", "plant_kwargs": {"source": str(EXAMPLE)},
                       "nominal_plant_kwargs": {"damaged": False}}

@@ -146,6 +146,33 @@ def test_a_data_file_given_as_a_bag_and_a_plant_that_raises_are_one_line(tmp_pat
     assert not (tmp_path / "out").exists()
 
 
+OWN_PLANT = ("from c3d_asv.vessel import Simulator\n"
+             "class Boat(Simulator):\n"
+             "    base_params = property(lambda self: None)\n")
+
+
+@pytest.mark.parametrize("extra, field", [
+    ('preset = "wamv16"\n', "vessel.preset"),
+    ("overrides = { mass = 300.0 }\n", "vessel.overrides"),
+    ("[vessel.thrust]\nforward_n = 40.0\nreverse_n = 20.0\n", "vessel.thrust"),
+    ("[simulation]\ncontrol_dt_s = 0.2\n", "simulation"),
+    ("[environment.wind]\nspeed_mps = 3.0\n", "environment"),
+    ("[sensors]\nposition_std_m = 0.5\n", "sensors"),
+    ('[[changes]]\nkind = "motor_efficiency"\ntime_s = 20.0\nside = "port"\nfactor = 0.5\n', "changes"),
+    ('[[faults]]\nkind = "dropout"\nstart_s = 1.0\n', "faults"),
+])
+def test_a_simulator_table_beside_a_plant_of_your_own_is_one_line(tmp_path, capsys, monkeypatch, extra, field):
+    """A plant of the user's own makes its own vessel, weather, sensors, period and damage: a
+    table of the built-in simulator beside it was silently ignored (a [[changes]] entry never
+    happened, yet the metrics would have counted a detection delay from it). Now it is refused
+    in one line naming the table, exit 2, nothing written."""
+    err = _run_own_plant(tmp_path, capsys, monkeypatch, module="table_plant", source=OWN_PLANT,
+                         vessel='plant = "table_plant:Boat"\n' + extra)
+    assert len(err) == 1 and err[0].startswith(f"c3d: error: {tmp_path / 's.toml'}: {field}: a table of the "
+                                                "built-in simulator, not allowed with vessel.plant"), err
+    assert not (tmp_path / "out").exists()
+
+
 def _run_own_plant(tmp_path, capsys, monkeypatch, *, module: str, source: str, vessel: str) -> list[str]:
     """``c3d run`` (PID, 5 s) on a scenario whose ``[vessel]`` table is ``vessel``, with the plant
     module ``module`` written from ``source``; it must exit 2, and its stderr lines are returned."""

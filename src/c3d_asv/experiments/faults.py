@@ -414,9 +414,11 @@ def run_campaign(*, scenario, controllers: Sequence[str] = ("c3d-nominal", "c3d"
     """
     if controller_factory is None:
         from c3d_asv.control.factory import make_controller
+        from c3d_asv.experiments.study import nominal_plant_of
 
         def controller_factory(name, plant):
-            return make_controller(name, plant=plant, vessel=scenario.params)
+            return make_controller(name, plant=plant, vessel=scenario.params,
+                                   **nominal_plant_of(scenario, controller=name))
 
     if cases is None:
         start = scenario.duration_s / 2 if start_s is None else float(start_s)

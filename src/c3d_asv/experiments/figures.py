@@ -328,22 +328,27 @@ def _excitation_figure(path: Path, *, scenario) -> Path | str:
 
     training = ControllerSettings().nominal
     _, rw = training.resolved()
-    n = int(round(training.duration_s / scenario.control_dt))
-    commands = RandomWalk(rw).generate(n_steps=n, control_dt=scenario.control_dt, seed=training.seed)
-    poles: tuple[float, ...] = ()
     fit = _step_fit(scenario)
-    if not isinstance(fit, str):
-        poles = tuple(float(p) for p in fit[1].poles_hz)
+    if isinstance(fit, str):
+        return fit
+    control_dt = fit[2]
+    n = int(round(training.duration_s / control_dt))
+    commands = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
+    poles = tuple(float(p) for p in fit[1].poles_hz)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return plot(commands, control_dt=scenario.control_dt, path=path, params=rw, poles_hz=poles)
+    return plot(commands, control_dt=control_dt, path=path, params=rw, poles_hz=poles)
 
 
 _STEP_CACHE: dict[str, Any] = {}
 
 
 def _step_fit(scenario):
-    """A forward-thrust step test on the nominal vessel in calm water, and its fit."""
-    key = repr((scenario.params, scenario.physics_dt, scenario.control_dt, scenario.sensors))
+    """A forward-thrust step test on the nominal vessel in calm water (a plant of the user's own:
+    its nominal vessel in its own weather), its fit, and the plant's control period, s."""
+    if scenario.params is None:
+        key = repr(scenario)
+    else:
+        key = repr((scenario.params, scenario.physics_dt, scenario.control_dt, scenario.sensors))
     if key in _STEP_CACHE:
         return _STEP_CACHE[key]
     run_step_test = _external("c3d_asv.excitation.step_response", "run_step_test")
@@ -352,10 +357,13 @@ def _step_fit(scenario):
         return "c3d_asv.excitation.step_response (run_step_test, fit_step_response) is not available"
     from c3d_asv.vessel import Simulator
 
-    plant = Simulator(params=scenario.params, physics_dt=scenario.physics_dt, control_dt=scenario.control_dt,
-                      sensors=scenario.sensors)
+    if scenario.params is None:
+        plant = scenario.make_plant(changes=False, faults=False)
+    else:
+        plant = Simulator(params=scenario.params, physics_dt=scenario.physics_dt, control_dt=scenario.control_dt,
+                          sensors=scenario.sensors)
     test = run_step_test(plant, command=1.0, before=0.0, seed=0)
-    _STEP_CACHE[key] = (test, fit_step_response(test))
+    _STEP_CACHE[key] = (test, fit_step_response(test), float(plant.control_dt))
     return _STEP_CACHE[key]
 
 
@@ -367,6 +375,6 @@ def _step_response_figure(path: Path, *, scenario) -> Path | str:
     got = _step_fit(scenario)
     if isinstance(got, str):
         return got
-    test, fit = got
+    test, fit, _ = got
     path.parent.mkdir(parents=True, exist_ok=True)
     return plot(test, fit, path=path)

@@ -255,8 +255,12 @@ class Scenario:
         Default seed.
     initial_pose, goal : tuple[float, float, float]
         ``(x m, y m, psi rad)``.
-    params : VesselParams
-        The vessel (preset plus overrides), when the built-in simulator is the plant.
+    params : VesselParams or None
+        The vessel (preset plus overrides), when the built-in simulator is the plant; None
+        for a plant of the user's own (``plant_path``), whose parameters the project does not
+        know (such a file may not give the simulator's tables: ``[vessel] preset``,
+        ``overrides``, ``thrust``, ``[simulation]``, ``[environment]``, ``[sensors]``,
+        ``[[changes]]``, ``[[faults]]``; the plant models them itself).
     plant_path : str or None
         ``"package.module:Class"`` of an external plant, with ``plant_kwargs``.
     nominal_plant_kwargs : dict or None
@@ -279,7 +283,7 @@ class Scenario:
     seed: int
     initial_pose: tuple[float, float, float]
     goal: tuple[float, float, float]
-    params: VesselParams
+    params: VesselParams | None
     physics_dt: float
     control_dt: float
     environment: Environment
@@ -427,6 +431,7 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         sensors = SensorConfig(**f.sensors.model_dump())
         if f.vessel.plant is not None:
             _plant_class(f.vessel.plant)
+            _only_for_the_simulator(f)
         if f.controller:  # checked here, applied by Scenario.controller_settings
             from c3d_asv.control.factory import ControllerSettings
 
@@ -442,7 +447,7 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         seed=f.seed,
         initial_pose=(f.initial.x_m, f.initial.y_m, math.radians(f.initial.heading_deg)),
         goal=(f.goal.x_m, f.goal.y_m, math.radians(f.goal.heading_deg)),
-        params=params,
+        params=params if f.vessel.plant is None else None,
         physics_dt=sim.physics_dt_s,
         control_dt=sim.control_dt_s,
         environment=env,
@@ -457,6 +462,30 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<dict>") -> Scena
         source=source,
         controller=controller,
     )
+
+
+#: What a scenario file describes of the built-in simulator, which a plant of the user's own
+#: (``[vessel] plant``) models itself: given with one, it would be ignored.
+_SIMULATOR_ONLY = (
+    ("vessel.preset", lambda f: "preset" in f.vessel.model_fields_set),
+    ("vessel.overrides", lambda f: bool(f.vessel.overrides)),
+    ("vessel.thrust", lambda f: f.vessel.thrust is not None),
+    ("simulation", lambda f: "simulation" in f.model_fields_set),
+    ("environment", lambda f: "environment" in f.model_fields_set),
+    ("sensors", lambda f: "sensors" in f.model_fields_set),
+    ("changes", lambda f: bool(f.changes)),
+    ("faults", lambda f: bool(f.faults)),
+)
+
+
+def _only_for_the_simulator(f: _ScenarioFile) -> None:
+    """Refuse, in one line, a table of the built-in simulator beside ``[vessel] plant``."""
+    for where, given in _SIMULATOR_ONLY:
+        if given(f):
+            raise ScenarioError(
+                f"{where}: a table of the built-in simulator, not allowed with vessel.plant (a plant of your own "
+                f"makes its own vessel, weather, sensors, control period and damage: pass them in "
+                f"vessel.plant_kwargs)")
 
 
 def _builtin_dir():

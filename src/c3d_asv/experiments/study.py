@@ -491,12 +491,21 @@ def build_controller(name: str, *, scenario: Scenario, plant, seed: int, quick: 
     if name == "c3d":
         settings = replace(settings, supervisor=replace(settings.supervisor, excitation_seed=int(seed))
                            ).with_options(detector_weather=detector_weather, detector_logs=detector_logs)
-    if scenario.plant_path is None:
-        return make_controller(name, plant=plant, vessel=scenario.params, settings=settings)
-    # a plant of the user's own: the nominal model is learnt from its nominal vessel
-    nominal = scenario.make_plant(changes=False, faults=False) if name in ("c3d", "c3d-nominal") else None
-    return make_controller(name, plant=plant, settings=settings, nominal_plant=nominal,
-                           nominal_plant_key=hashlib.sha256(repr(scenario).encode("utf-8")).hexdigest())
+    return make_controller(name, plant=plant, vessel=scenario.params, settings=settings,
+                           **nominal_plant_of(scenario, controller=name))
+
+
+def nominal_plant_of(scenario: Scenario, *, controller: str) -> dict[str, Any]:
+    """``make_controller``'s ``nominal_plant`` and ``nominal_plant_key`` for ``scenario``.
+
+    A plant of the user's own (``scenario.params`` None) is learnt from its nominal vessel
+    (``[vessel] nominal_plant_kwargs``), named by a digest of the scenario so that one
+    process drives it for its learning data once; the built-in simulator needs neither.
+    """
+    if scenario.params is not None or controller not in ("c3d", "c3d-nominal"):
+        return {}
+    return {"nominal_plant": scenario.make_plant(changes=False, faults=False),
+            "nominal_plant_key": hashlib.sha256(repr(scenario).encode("utf-8")).hexdigest()}
 
 
 def execute_run(spec: RunSpec) -> RunOutput:
@@ -737,7 +746,7 @@ def unavailable(controller: str, *, scenario: Scenario) -> str | None:
     (``[vessel] plant``) need not expose (:func:`c3d_asv.control.oracle.oracle_unavailable`).
     A plant that cannot be built is not judged here: its runs fail and report why.
     """
-    if controller != "oracle" or scenario.plant_path is None:
+    if controller != "oracle" or scenario.params is not None:
         return None
     from c3d_asv.control.oracle import oracle_unavailable
 

@@ -94,6 +94,7 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
         raise ScenarioError(f"controllers: one per vessel needed ({n}), got {len(controllers)}")
     base = fleet.seed if seed is None else int(seed)
     plants = list(plants) if plants is not None else fleet.make_plants(seed=base)
+    lengths = [_length_m(scn, plant) for scn, plant in zip(fleet.vessels, plants)]
     episodes = [Episode(scn, ctrl, seed=base + i, duration_s=duration_s, plant=plant)
                 for i, (scn, ctrl, plant) in enumerate(zip(fleet.vessels, controllers, plants))]
     periods = {float(ep.plant.control_dt) for ep in episodes}
@@ -110,7 +111,7 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
                 close()
         raise
     runs = [ep.finish() for ep in episodes]
-    metrics = separation_metrics(runs, names=names, lengths=[float(s.params.waterline_length) for s in fleet.vessels],
+    metrics = separation_metrics(runs, names=names, lengths=lengths,
                                  safety_radius_m=fleet.separation.safety_radius_m)
     scored = [r.metrics["mean_distance_error_m"] for r in runs if r.metrics.get("mean_distance_error_m") is not None]
     metrics.update(
@@ -125,6 +126,21 @@ def run_fleet(fleet: FleetScenario, *, controllers, seed: int | None = None, dur
         vessels={name: r.metrics for name, r in zip(names, runs)},
     )
     return FleetResult(metrics, runs, orders_log)
+
+
+def _length_m(scenario, plant) -> float:
+    """A vessel's waterline length, m: its parameters', or what a plant of the user's own states
+    as ``waterline_length`` (0 if it does not: the vessel counts as a point)."""
+    if scenario.params is not None:
+        return float(scenario.params.waterline_length)
+    try:
+        length = float(getattr(plant, "waterline_length", 0.0) or 0.0)
+    except (TypeError, ValueError):
+        length = math.nan
+    if not (math.isfinite(length) and 0.0 <= length <= 1e3):
+        raise ScenarioError(f"vessel.plant: {scenario.plant_path}.waterline_length must be a length in [0, 1000] m, "
+                            f"got {getattr(plant, 'waterline_length', None)!r}")
+    return length
 
 
 def _run_periods(episodes: list[Episode], *, rule, names: list[str]) -> tuple[list[dict[str, Any]], dict]:
