@@ -216,3 +216,19 @@ def test_a_plant_of_your_own_is_driven_for_its_learning_data_once_per_process(mo
     learn(None)
     learn(None)
     assert calls == [1200] * 4
+
+
+def test_nothing_takes_the_wamv_for_a_plant_of_your_own(monkeypatch):
+    """A scenario whose vessel is a plant of the user's own has no simulator parameters
+    (Scenario.params is None), so a detection stream, which puts the project's changes on the
+    built-in simulator, refuses it in one line instead of running the WAM-V 16 in its place."""
+    from c3d_asv.detection.evaluation import excited_stream
+    from c3d_asv.errors import C3DInputError
+    from c3d_asv.experiments.scenario import load_scenario
+
+    monkeypatch.syspath_prepend(str(EXAMPLE.parent))
+    scenario = load_scenario(EXAMPLE.parent / "own_boat.toml")
+    assert scenario.params is None and scenario.plant_path == "own_boat:OwnBoat"
+    with pytest.raises(C3DInputError, match="a plant of your own") as exc:
+        excited_stream(seed=0, duration_s=5.0, scenario=scenario)
+    assert "\n" not in str(exc.value)

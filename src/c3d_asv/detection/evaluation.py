@@ -136,6 +136,9 @@ def _stream_plant(scenario, *, kind: str, change_time_s: float | None, change_sc
 def _plant(sc, changes):
     from c3d_asv.vessel import Simulator
 
+    if sc.params is None:
+        raise C3DInputError(f"scenario {sc.name!r}: its vessel is a plant of your own ({sc.plant_path}); a detection "
+                            f"stream puts the project's changes on the built-in simulator, which needs its parameters")
     return Simulator(params=sc.params, physics_dt=sc.physics_dt, control_dt=sc.control_dt,
                      environment=sc.environment, sensors=sc.sensors, changes=changes)
 
