@@ -374,3 +374,37 @@ def test_a_fleet_file_given_where_a_scenario_is_expected_says_so(tmp_path, capsy
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "a fleet file" in err[0] and "c3d fleet" in err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_a_fleet_of_plants_of_your_own_counts_each_as_a_point_unless_it_states_its_length(monkeypatch):
+    """Two boats of docs/examples/own_boat.py (no simulator parameters): the clearance is the
+    closest distance itself (each a point; it was the WAM-V 16's 4.9 m taken off silently), and
+    once the class states waterline_length the half lengths come off it; a length that is not
+    one is refused in one line."""
+    import importlib
+
+    from c3d_asv.fleet.run import run_fleet
+    from c3d_asv.fleet.scenario import fleet_from_dict
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "docs" / "examples"))
+    own_boat = importlib.import_module("own_boat")
+
+    vessel = {"plant": "own_boat:OwnBoat", "plant_kwargs": {"damaged": False}}
+    fleet = fleet_from_dict({"name": "own", "duration_s": 8.0, "vessels": [
+        {"name": "a", "vessel": vessel, "goal": {"x_m": 20.0, "y_m": 0.0}},
+        {"name": "b", "vessel": vessel, "initial": {"x_m": 20.0, "y_m": 4.0, "heading_deg": 180.0},
+         "goal": {"x_m": 0.0, "y_m": 4.0, "heading_deg": 180.0}}]})
+    assert all(v.params is None for v in fleet.vessels)
+
+    def run():
+        plants = fleet.make_plants(seed=0)
+        return run_fleet(fleet, controllers=[make_controller("pid", plant=p) for p in plants], plants=plants).metrics
+
+    m = run()
+    assert m["min_clearance_m"] == pytest.approx(m["min_separation_m"])
+    monkeypatch.setattr(own_boat.OwnBoat, "waterline_length", 5.0, raising=False)
+    m = run()
+    assert m["min_clearance_m"] == pytest.approx(m["min_separation_m"] - 5.0)
+    monkeypatch.setattr(own_boat.OwnBoat, "waterline_length", "long", raising=False)
+    with pytest.raises(ScenarioError, match="own_boat:OwnBoat.waterline_length must be a length in"):
+        run()
