@@ -232,3 +232,31 @@ def test_nothing_takes_the_wamv_for_a_plant_of_your_own(monkeypatch):
     with pytest.raises(C3DInputError, match="a plant of your own") as exc:
         excited_stream(seed=0, duration_s=5.0, scenario=scenario)
     assert "\n" not in str(exc.value)
+
+
+def test_a_vessel_without_astern_thrust_turns_while_making_way_and_reaches_a_goal_behind_it(tmp_path):
+    """The WAM-V 16 hull on motors that give no thrust astern, its goal 18 m behind it: the far
+    mode asked for full astern, both thrusters went to -1, which gives nothing, and the vessel
+    never moved (closest 18.0 m in 200 s). The cascade reads the astern authority of its model
+    (the learnt input map, or the oracle's thrust curve), drives ahead only, and reaches the
+    goal; on the WAM-V's own motors (100 N astern) nothing changes."""
+    from c3d_asv.control.factory import ControllerSettings
+    from c3d_asv.control.supervisor import NominalTraining
+    from c3d_asv.vessel import Simulator
+
+    data = {"name": "no_reverse", "duration_s": 150.0, "vessel": {"thrust": {"forward_n": 250.0, "reverse_n": 0.0}},
+            "goal": {"x_m": -15.0, "y_m": 10.0, "heading_deg": 200.0},
+            "environment": {"wind": {"speed_mps": 3.0, "direction_deg": 40.0}}}
+    scenario = scenario_from_dict(data)
+    settings = ControllerSettings(nominal=NominalTraining(duration_s=300.0))
+    for name in ("oracle", "c3d-nominal"):
+        plant = scenario.make_plant()
+        ctl = make_controller(name, plant=plant, vessel=scenario.params, settings=settings, cache_dir=tmp_path)
+        assert ctl.inner.reverse_ratio < 0.08 and ctl.outer.forward_only, (name, ctl.inner.reverse_ratio)
+        res = run_scenario(scenario, ctl, seed=2, plant=plant)
+        assert np.all(np.isfinite(res.commands))
+        m = res.metrics
+        assert m["reached_at_s"] is not None and m["reached_at_s"] < 120.0, (name, m["reached_at_s"])
+        assert m["final_mean_distance_error_m"] < 6.0, (name, m["final_mean_distance_error_m"])
+    wamv = make_controller("oracle", plant=Simulator())
+    assert wamv.inner.reverse_ratio > 0.3 and not wamv.outer.forward_only

@@ -545,6 +545,21 @@ class KoopmanLQR:
         """Riccati solution."""
         return self._bundle[2]
 
+    @property
+    def reverse_ratio(self) -> float:
+        """Astern authority of the model in use: the smaller over the two thrusters of
+        ``(h(0) - h(a_min)) / (h(a_max) - h(0))``, the thrust a full astern command gives as a
+        fraction of full ahead, as the LQR plans it (its input map ``h``, or the identity).
+        About 0.45 for the WAM-V 16's learnt map (its motors give 100 N astern and 250 N
+        ahead), 0.05 for the same hull on motors that give no thrust astern."""
+        model, bounds = self._bundle[0], self._bundle[6]
+        input_map = getattr(model, "input_map", None) if self._bundle[7] is not None else None
+        zero = np.asarray(input_map(np.zeros(2)), dtype=float).reshape(2) if input_map is not None else np.zeros(2)
+        lo, hi = np.array(bounds[:2], dtype=float), np.array(bounds[2:], dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = (zero - lo) / (hi - zero)
+        return float(np.min(np.where(np.isfinite(ratio), ratio, 0.0)))
+
     integrator = _state_slot(4, "The integrator state :math:`i_k` (2,), (m/s, rad/s) x periods.")
     last_unsaturated = _state_slot(2, "The last step's input before saturation (2,) (the virtual input for a model "
                                       "with an input map).")

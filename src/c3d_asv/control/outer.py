@@ -240,6 +240,35 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     (4.367 / 4.271 with the defaults); 1 m 4.547 / 4.424 and ``d_bar`` 1.25 m with 0.75 m
     4.609 / 4.424 on the tuning seeds.
 
+13. *A vessel driven ahead only* (``reverse_ratio_min``, default 0.08, with ``turn_speed``
+    0.2 m/s). Motors that give no thrust astern (outboards or jets without reverse, a failed
+    gearbox): the far mode's V1 law asks for full astern when the goal lies behind (its
+    :math:`u_d = -k_x d\\cos e_c` is negative there), the LQR saturates both thrusters at -1,
+    which gives no thrust, and the yaw demand is lost with it: the WAM-V 16 on such motors
+    never moved when its goal lay behind it, and reached the goal in 5 of 12 tuning problems
+    (seeds 1000-1011, 200 s; the PID in 12). The cascade now reads the astern authority of
+    its model (:attr:`~c3d_asv.control.lqr.KoopmanLQR.reverse_ratio`: the learnt input map
+    gives 0.44-0.47 for the WAM-V's 100 N astern and 250 N ahead, 0.05-0.06 with none, 0.12-0.14
+    with 25 N; the oracle reads its thrust curve) and, below ``reverse_ratio_min``, drives
+    ahead only: the far mode asks at least ``turn_speed`` ahead (it cannot turn on the spot,
+    so it turns while making way), and the near mode never asks astern, points the bow at the
+    goal while it is more than ``VANE_WITHIN_M`` (1 m) away and within that at where the goal
+    has lain over the last ``WEATHERVANE_S`` (20 s; pushed off by wind or current, the vessel
+    sits down-drift of the goal with its bow into the drift, which its thrust meets), with
+    the along-track surge law, and is left only ``FORWARD_ONLY_EXIT_M`` (4.5 m) from the goal
+    (its turning circle on one motor is 3-4 m across). Measured with C3D nominal (objective m
+    + rad over the paper's window; mean distance over the last 60 s of 200 s; reached), seeds
+    1000-1011: before 9.85 / 15.35 m / 5 of 12; ahead only in the far mode 7.90 / 5.81 m / 12;
+    with the bow toward the goal's mean direction near it 6.89 / 5.48 m; with the bow on the
+    goal beyond 1 m and the wider exit 6.24 / 5.87 m (the oracle 6.81 / 5.47 m). Held out
+    (seeds 1012-1023): 7.16 / 5.35 m for the second, 6.44 / 5.71 m for the third (kept: the
+    lower sum of the two). Where it loses: the PID holds such a vessel better, 5.85 / 4.85 m
+    (5.71 / 4.26 m held out), and none holds within 2 m. The goal heading is given up near
+    the goal; a vessel that cannot back can hold it only with the goal heading into the
+    drift. With 25 N astern (learnt 0.12-0.14) the usual laws are better (last 60 s 1.63 m
+    against 2.76 m ahead only), hence the threshold between the two; the threshold was
+    chosen on these two vessels.
+
 Measured (oracle inner loop, which isolates the outer loop; random tuning problems of
 :mod:`c3d_asv.control.tuning`, mean distance m / heading deg). On held-out tuning seeds
 (12 nominal problems from seed 2000, 12 changed ones from 2100; the defaults were tuned on
@@ -304,6 +333,12 @@ def wrap_angle(angle: float) -> float:
     if a <= 0.0:
         a += _TWO_PI
     return a - math.pi
+
+
+#: Time constant of the near-mode bow direction of a vessel driven ahead only, s (addition 13).
+WEATHERVANE_S = 20.0
+VANE_WITHIN_M = 1.0
+FORWARD_ONLY_EXIT_M = 4.5
 
 
 @dataclass(frozen=True)
@@ -401,6 +436,13 @@ class OuterLoopParams:
         the drift speed times this time, s (0: the goal itself, the paper's law).
     upwind_max_m : float
         Largest abeam offset of the hold point, m.
+    reverse_ratio_min : float
+        A vessel whose thrusters give less than this fraction of their full-ahead thrust at
+        full astern (:attr:`~c3d_asv.control.lqr.KoopmanLQR.reverse_ratio` of the model in
+        use, dimensionless) is driven ahead only (module notes, addition 13); 0: never.
+    turn_speed : float
+        Far-mode surge floor of such a vessel, m/s: it cannot turn on the spot, so it turns
+        while making way (module notes, addition 13).
     singular_eps : float
         Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
     d_eps : float
@@ -437,6 +479,8 @@ class OuterLoopParams:
     approach_detour_m: float = math.inf
     upwind_time_s: float = 30.0
     upwind_max_m: float = 0.75
+    reverse_ratio_min: float = 0.08
+    turn_speed: float = 0.2
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
@@ -445,7 +489,7 @@ class OuterLoopParams:
                      "singular_eps", "d_eps", "slowdown_power", "lateral_accel_max", "exit_heading_tol",
                      "reverse_within_m", "lateral_gain", "lateral_max", "lateral_speed", "approach_decel", "skid_gain", "skid_floor",
                      "skid_within_m", "zigzag_lateral_m", "zigzag_step_m", "approach_lookahead_m", "approach_direct_m", "approach_detour_m",
-                     "exit_distance_max", "upwind_time_s", "upwind_max_m"):
+                     "exit_distance_max", "upwind_time_s", "upwind_max_m", "reverse_ratio_min", "turn_speed"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ScenarioError(f"outer.{name}: must be a number, got {value!r}")
@@ -477,6 +521,10 @@ class OuterLoopParams:
         for name in ("upwind_time_s", "upwind_max_m"):
             if not (0.0 <= getattr(self, name) < math.inf):
                 raise ScenarioError(f"outer.{name}: must be finite and >= 0, got {getattr(self, name)!r}")
+        if not (0.0 <= self.reverse_ratio_min <= 1.0):
+            raise ScenarioError(f"outer.reverse_ratio_min: must be in [0, 1], got {self.reverse_ratio_min!r}")
+        if not (0.0 < self.turn_speed <= self.u_max):
+            raise ScenarioError(f"outer.turn_speed: must be in (0, u_max], got {self.turn_speed!r}")
         if not self.approach_lookahead_m > 0.0:
             raise ScenarioError(f"outer.approach_lookahead_m: must be > 0, got {self.approach_lookahead_m!r}")
         if not self.zigzag_lateral_m > 0.0:
@@ -953,6 +1001,10 @@ class LyapunovOuterLoop:
         self._drift = DriftHold(time_s=params.upwind_time_s, max_m=params.upwind_max_m)
         self._hold_offset = 0.0
         self._last: tuple = ()  # this period's values of ``last`` (the dict is made when asked for)
+        #: Drive ahead only (addition 13): set by the cascade from its model's astern authority
+        self.forward_only = False
+        self._vane: tuple[float, float] | None = None   # where the goal lies on average (m, m)
+        self._vane_t: float | None = None
 
     @property
     def mode(self) -> str | None:
@@ -1001,6 +1053,32 @@ class LyapunovOuterLoop:
         self._detour = False
         self._zz = 0.0
         self._last = ()
+
+    def _weathervane(self, eta, goal, t: float | None, *, entering: bool) -> tuple[float, float]:
+        """Near-mode law of a vessel driven ahead only (addition 13), ``(u_d, r_d)``.
+
+        It cannot back onto the goal, so it keeps its bow toward where the goal has lain over
+        the last ``WEATHERVANE_S`` (a low-passed vector from the vessel to the goal): a vessel
+        pushed off by wind or current sits down-drift of the goal, and its bow then points
+        into the drift, which its forward thrust meets. The surge law is the along-track one,
+        never astern.
+        """
+        p = self.params
+        x, y, psi = float(eta[0]), float(eta[1]), float(eta[2])
+        dx, dy = float(goal[0]) - x, float(goal[1]) - y
+        if entering or self._vane is None or t is None or self._vane_t is None:
+            self._vane = (math.cos(psi), math.sin(psi))
+        else:
+            k = min(1.0, max(0.0, t - self._vane_t) / WEATHERVANE_S)
+            self._vane = (self._vane[0] + k * (dx - self._vane[0]), self._vane[1] + k * (dy - self._vane[1]))
+        self._vane_t = t
+        if math.hypot(dx, dy) > VANE_WITHIN_M:
+            psi_ref = math.atan2(dy, dx)
+        else:
+            psi_ref = math.atan2(self._vane[1], self._vane[0])
+        r_d = -p.k_psi * wrap_angle(psi - psi_ref)
+        u_d = p.k_x * (dx * math.cos(psi) + dy * math.sin(psi))
+        return u_d, r_d
 
     def _zigzag_offset(self, eta, goal) -> float:
         """Along-track offset of the goal line for the zig-zag manoeuvre, m (0: none)."""
@@ -1052,7 +1130,7 @@ class LyapunovOuterLoop:
             self._mode = NEAR if d < p.d_bar else FAR
         elif self._mode == FAR and d < p.d_bar:
             self._mode = NEAR
-        elif self._mode == NEAR and d >= p.d_bar + p.hysteresis:
+        elif self._mode == NEAR and d >= max(p.d_bar + p.hysteresis, FORWARD_ONLY_EXIT_M if self.forward_only else 0.0):
             settled = abs(wrap_angle(float(eta[2]) - float(goal[2]))) <= p.exit_heading_tol
             if settled or d >= p.exit_distance_max:
                 self._mode = FAR
@@ -1069,16 +1147,24 @@ class LyapunovOuterLoop:
             self._detour = detour_active(self._detour, entering_far=entering_far, far=self._mode == FAR, eta=eta,
                                          goal=goal, detour_m=p.approach_detour_m, direct_m=p.approach_direct_m)
         u_lo, u_hi, r_lo, r_hi = p.u_min, p.u_max, p.r_min, p.r_max
+        if self.forward_only:
+            self._reverse = False
         if self._mode == NEAR:
             offset = self._zigzag_offset(eta, goal)
             # with the zig-zag enabled, the line of sight acts only during the manoeuvre
             los = p.zigzag_lateral_m == math.inf or self._zz != 0.0
             u_d, r_d, r_lo, r_hi = _near(eta, nu, goal, p, offset, los)
+            if self.forward_only:   # addition 13: bow toward where the goal lies on average
+                u_d, r_d = self._weathervane(eta, goal, t, entering=previous != NEAR)
+                u_lo = 0.0
         else:
             aim = goal if self._reverse else approach_aim(eta=eta, goal=goal, lookahead_m=p.approach_lookahead_m,
                                                           detour_m=p.approach_detour_m if self._detour else math.inf,
                                                           direct_m=p.approach_direct_m)
             u_d, r_d, u_lo, u_hi = _far(eta, nu, aim, p, self._reverse, goal_distance=d)
+            if self.forward_only:   # addition 13: it turns while making way
+                u_hi = max(u_hi, p.turn_speed)
+                u_lo = u_d = max(u_d, p.turn_speed)
         u_ref = _clip(u_d, u_lo, u_hi)
         r_ref = _clip(r_d, r_lo, r_hi)
         self._last = (u_d, r_d, d, self._mode, self._reverse, self._detour, self._hold_offset)
