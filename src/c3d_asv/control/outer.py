@@ -335,7 +335,9 @@ def wrap_angle(angle: float) -> float:
     return a - math.pi
 
 
-#: Time constant of the near-mode bow direction of a vessel driven ahead only, s (addition 13).
+#: A vessel driven ahead only (addition 13): time constant of its near-mode bow direction, s;
+#: the distance beyond which the bow points at the goal itself, m; the distance at which it
+#: leaves the near mode, m (its turning circle on one motor is 3-4 m across).
 WEATHERVANE_S = 20.0
 VANE_WITHIN_M = 1.0
 FORWARD_ONLY_EXIT_M = 4.5
@@ -1057,11 +1059,12 @@ class LyapunovOuterLoop:
     def _weathervane(self, eta, goal, t: float | None, *, entering: bool) -> tuple[float, float]:
         """Near-mode law of a vessel driven ahead only (addition 13), ``(u_d, r_d)``.
 
-        It cannot back onto the goal, so it keeps its bow toward where the goal has lain over
-        the last ``WEATHERVANE_S`` (a low-passed vector from the vessel to the goal): a vessel
-        pushed off by wind or current sits down-drift of the goal, and its bow then points
-        into the drift, which its forward thrust meets. The surge law is the along-track one,
-        never astern.
+        It cannot back onto the goal: beyond ``VANE_WITHIN_M`` its bow points at the goal;
+        within, where the goal has lain over the last ``WEATHERVANE_S`` (a low-passed vector
+        from the vessel to the goal, started at the heading on entry): a vessel pushed off by
+        wind or current sits down-drift of the goal, and its bow then points into the drift,
+        which its forward thrust meets. The surge law is the along-track one; the caller
+        clips it at zero (never astern).
         """
         p = self.params
         x, y, psi = float(eta[0]), float(eta[1]), float(eta[2])
