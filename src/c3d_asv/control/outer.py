@@ -241,7 +241,7 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     4.609 / 4.424 on the tuning seeds.
 
 13. *A vessel driven ahead only* (``reverse_ratio_min``, default 0.08, with ``turn_speed``
-    0.2 m/s). Motors that give no thrust astern (outboards or jets without reverse, a failed
+    0.4 m/s). Motors that give no thrust astern (outboards or jets without reverse, a failed
     gearbox): the far mode's V1 law asks for full astern when the goal lies behind (its
     :math:`u_d = -k_x d\\cos e_c` is negative there), the LQR saturates both thrusters at -1,
     which gives no thrust, and the yaw demand is lost with it: the WAM-V 16 on such motors
@@ -262,8 +262,15 @@ Near-field additions (``near_line``, ``lateral_*``, ``zigzag_*``; the paper's ne
     with the bow toward the goal's mean direction near it 6.89 / 5.48 m; with the bow on the
     goal beyond 1 m and the wider exit 6.24 / 5.87 m (the oracle 6.81 / 5.47 m). Held out
     (seeds 1012-1023): 7.16 / 5.35 m for the second, 6.44 / 5.71 m for the third (kept: the
-    lower sum of the two). Where it loses: the PID holds such a vessel better, 5.85 / 4.85 m
-    (5.71 / 4.26 m held out), and none holds within 2 m. The goal heading is given up near
+    lower sum of the two). All with ``turn_speed`` 0.2 m/s; then the floor, seeds 1000-1011:
+    0.1 m/s 6.76 / 8.35 m (11 of 12 reached), 0.3 m/s 6.32 / 5.39 m, 0.4 m/s 5.83 / 4.16 m,
+    0.5 m/s 6.24 / 3.34 m (11 reached), 0.6 m/s 6.16 / 4.02 m (11 reached); held out, 0.4 m/s
+    6.03 / 4.16 m (the oracle 6.45 / 4.32 m). With it, ``WEATHERVANE_S`` 10 / 40 s gave
+    5.91 / 4.38 and 5.67 / 4.11 m, ``FORWARD_ONLY_EXIT_M`` 3 / 6 m 5.63 / 4.02 and 5.90 /
+    4.59 m, ``VANE_WITHIN_M`` 0.5 / 2 m 5.90 / 4.21 and 5.89 / 4.74 m: within the noise of
+    12 problems, left as they were. Against the PID (5.85 / 4.85 m; held out 5.71 / 4.26 m)
+    C3D nominal is level over the paper's window and a little better over the last 60 s; none
+    holds such a vessel within 2 m. The goal heading is given up near
     the goal; a vessel that cannot back can hold it only with the goal heading into the
     drift. With 25 N astern (learnt 0.12-0.14) the usual laws are better (last 60 s 1.63 m
     against 2.76 m ahead only), hence the threshold between the two; the threshold was
@@ -443,8 +450,8 @@ class OuterLoopParams:
         full astern (:attr:`~c3d_asv.control.lqr.KoopmanLQR.reverse_ratio` of the model in
         use, dimensionless) is driven ahead only (module notes, addition 13); 0: never.
     turn_speed : float
-        Far-mode surge floor of such a vessel, m/s: it cannot turn on the spot, so it turns
-        while making way (module notes, addition 13).
+        Far-mode surge floor of such a vessel, m/s (at most ``u_max``): it cannot turn on the
+        spot, so it turns while making way (module notes, addition 13).
     singular_eps : float
         Relative regularisation of the division by :math:`a_u` in V1 (dimensionless, > 0).
     d_eps : float
@@ -482,7 +489,7 @@ class OuterLoopParams:
     upwind_time_s: float = 30.0
     upwind_max_m: float = 0.75
     reverse_ratio_min: float = 0.08
-    turn_speed: float = 0.2
+    turn_speed: float = 0.4
     singular_eps: float = 0.05
     d_eps: float = 1e-3
 
@@ -525,8 +532,8 @@ class OuterLoopParams:
                 raise ScenarioError(f"outer.{name}: must be finite and >= 0, got {getattr(self, name)!r}")
         if not (0.0 <= self.reverse_ratio_min <= 1.0):
             raise ScenarioError(f"outer.reverse_ratio_min: must be in [0, 1], got {self.reverse_ratio_min!r}")
-        if not (0.0 < self.turn_speed <= self.u_max):
-            raise ScenarioError(f"outer.turn_speed: must be in (0, u_max], got {self.turn_speed!r}")
+        if not (0.0 < self.turn_speed < math.inf):
+            raise ScenarioError(f"outer.turn_speed: must be finite and > 0, got {self.turn_speed!r}")
         if not self.approach_lookahead_m > 0.0:
             raise ScenarioError(f"outer.approach_lookahead_m: must be > 0, got {self.approach_lookahead_m!r}")
         if not self.zigzag_lateral_m > 0.0:
@@ -1166,8 +1173,9 @@ class LyapunovOuterLoop:
                                                           direct_m=p.approach_direct_m)
             u_d, r_d, u_lo, u_hi = _far(eta, nu, aim, p, self._reverse, goal_distance=d)
             if self.forward_only:   # addition 13: it turns while making way
-                u_hi = max(u_hi, p.turn_speed)
-                u_lo = u_d = max(u_d, p.turn_speed)
+                floor = min(p.turn_speed, p.u_max)
+                u_hi = max(u_hi, floor)
+                u_lo = u_d = max(u_d, floor)
         u_ref = _clip(u_d, u_lo, u_hi)
         r_ref = _clip(r_d, r_lo, r_hi)
         self._last = (u_d, r_d, d, self._mode, self._reverse, self._detour, self._hold_offset)
