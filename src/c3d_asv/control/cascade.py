@@ -180,7 +180,7 @@ class CascadeController:
         self.cascade_params = cascade
         self.outer = LyapunovOuterLoop(params=outer)
         self.inner = KoopmanLQR(model=model, params=lqr)
-        self._note_reverse()
+        self.note_reverse_authority()
         self.pose_filter = PoseFilter(params=cascade.pose_filter)
         self.goal = (0.0, 0.0, 0.0)
         self._failsafe = False
@@ -389,10 +389,10 @@ class CascadeController:
             self._event(t, "riccati_failed", {"reason": str(exc)})
             return False
         self._event(t, "model_swap", {"version": version if version is not None else "new"})
-        self._note_reverse()
+        self.note_reverse_authority()
         return True
 
-    def _note_reverse(self) -> None:
+    def note_reverse_authority(self) -> None:
         """Drive ahead only when the model in use gives the thrusters little astern thrust
         (outer-loop addition 13, ``OuterLoopParams.reverse_ratio_min``)."""
         self.outer.forward_only = self.inner.reverse_ratio < self.outer.params.reverse_ratio_min

@@ -1396,6 +1396,7 @@ class C3DSupervisor:
         self._job = None
         if self.cascade.inner.model is not self._nominal_fast:
             self.cascade.inner.set_model(self._nominal_fast)
+            self.cascade.note_reverse_authority()
         self.cascade.reset(goal=goal)
         self._dkr = self._nominal
         self._version = 0
