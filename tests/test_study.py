@@ -278,3 +278,32 @@ def test_controller_factories_route_each_controller_to_its_factory():
                 (("mine", "a:b"), ("mine", "a:c"))):
         with pytest.raises(C3DInputError, match="controller_factories"):
             StudyConfig(tests=TESTS, controllers=("pid", "mine"), seeds=(0,), controller_factories=bad)
+
+
+def test_a_factory_modules_unavailable_hook_is_heard_and_its_failure_is_one_line(tmp_path, monkeypatch):
+    """An added controller's module may say which tests its controller cannot run
+    (``unavailable``): those pairs are listed as not run with its reason; a hook that raises
+    stops the study in one line naming it, before any run."""
+    from dataclasses import replace
+
+    (tmp_path / "hook_mod.py").write_text(
+        "from c3d_asv.control.pid import PIDController\n"
+        "def make(name, *, scenario, plant, seed, quick):\n"
+        "    return PIDController()\n"
+        "def unavailable(name, *, scenario):\n"
+        "    if scenario.name == 'motor':\n"
+        "        return 'needs both motors'\n"
+        "    if scenario.name == 'motor_rudder':\n"
+        "        raise RuntimeError('cannot tell')\n"
+        "    return None\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    config = StudyConfig(tests=("nominal", "motor"), controllers=("mine",), controller_factories=(("mine", "hook_mod:make"),),
+                         seeds=(0,), duration_s=5.0, artefact_seeds=(), quick=True)
+    out = run_study(config, out_dir=tmp_path / "a", progress=False, report=False)
+    assert [(r["test"], r["controller"]) for r in out.runs] == [("nominal", "mine")] and out.failures == []
+    assert out.not_run == [{"test": "motor", "controller": "mine", "seeds": [0], "reason": "needs both motors"}]
+    config = replace(config, tests=("nominal", "motor_rudder"))
+    with pytest.raises(C3DInputError) as exc:
+        run_study(config, out_dir=tmp_path / "b", progress=False, report=False)
+    assert str(exc.value) == "study: hook_mod.unavailable('mine', scenario='motor_rudder') raised RuntimeError: cannot tell"
+    assert not (tmp_path / "b" / "runs").exists()

@@ -425,7 +425,7 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
         passes a digest of the scenario file). With it, the step test and the random walk are
         recorded once per process and reused by later calls with the same key, class,
         ``training`` and control period: a plant written in Python takes seconds to drive for
-        the 645 s they last (4.4 s for ``docs/examples/own_boat.py``), where one run of the
+        the 645 s they last (about 4.5 s for ``docs/examples/own_boat.py``), where one run of the
         study takes 0.4 s. Without it the plant is driven at every call.
 
     Returns

@@ -731,7 +731,12 @@ def _unavailable_pairs(config: StudyConfig, *, scenarios: Sequence[Scenario]) ->
         if hook is None:
             continue
         for sc in scenarios:
-            why = hook(ctrl, scenario=sc)
+            try:
+                why = hook(ctrl, scenario=sc)
+            except Exception as exc:  # noqa: BLE001 - the user's code: its failure is reported in one line
+                module = config.factory_of(ctrl).partition(":")[0]
+                raise C3DInputError(f"study: {module}.unavailable({ctrl!r}, scenario={sc.name!r}) raised "
+                                    f"{type(exc).__name__}: {exc}") from None
             if why:
                 out[(sc.name, ctrl)] = str(why)
     return out
