@@ -260,3 +260,50 @@ def test_a_vessel_without_astern_thrust_turns_while_making_way_and_reaches_a_goa
         assert m["final_mean_distance_error_m"] < 6.0, (name, m["final_mean_distance_error_m"])
     wamv = make_controller("oracle", plant=Simulator())
     assert wamv.inner.reverse_ratio > 0.3 and not wamv.outer.forward_only
+
+
+def test_a_plant_that_states_a_learning_key_is_driven_for_its_data_once_on_disk(monkeypatch, tmp_path):
+    """A plant that wraps a slow simulator or runs in real time may state learning_key: its step
+    test's delay and random walk are then kept in the cache folder under that key, and a later
+    call (another process, another c3d run) does not drive it again; another key, or a damaged
+    entry, records again; a key that is not a short string is one line."""
+    import importlib
+    import json as _json
+
+    import c3d_asv.koopman as koopman
+    from c3d_asv.control.supervisor import NominalTraining, plant_nominal_model
+
+    monkeypatch.syspath_prepend(str(EXAMPLE.parent))
+    boat = importlib.import_module("own_boat").OwnBoat
+    calls = []
+    real = koopman.collect
+
+    def counting(plant, commands, **kw):
+        calls.append(len(commands))
+        return real(plant, commands, **kw)
+
+    monkeypatch.setattr(koopman, "collect", counting)
+    training = NominalTraining(duration_s=120.0)
+    cache = tmp_path / "cache"
+
+    def learn(key):
+        plant = boat(damaged=False)
+        plant.learning_key = key
+        return plant_nominal_model(plant=plant, training=training, cache_dir=cache)
+
+    first = learn("own-boat v1")
+    again = learn("own-boat v1")
+    assert calls == [1200]
+    assert again[2] == first[2] and np.array_equal(again[1].nu, first[1].nu)
+    assert again[0].input_delay_steps == first[0].input_delay_steps
+    learn("own-boat v2")
+    assert calls == [1200] * 2
+    stored = sorted(cache.glob("plant-data-*.npz"))
+    assert len(stored) == 2 and all(_json.loads(p.with_suffix(".json").read_text())["input_delay_s"] > 0
+                                    for p in stored)
+    for p in stored:
+        p.write_bytes(b"not a file")
+    learn("own-boat v1")
+    assert calls == [1200] * 3
+    with pytest.raises(ScenarioError, match="OwnBoat.learning_key must be a non-empty printable string"):
+        learn("")

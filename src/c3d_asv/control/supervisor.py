@@ -393,6 +393,43 @@ _PLANT_DATA: OrderedDict[tuple, tuple[Any, Any]] = OrderedDict()
 _PLANT_DATA_SIZE = 8
 
 
+def _stored_plant_data(plant, *, training: NominalTraining, control_dt: float, cache_dir, use_cache: bool):
+    """``(path, (stated delay, data) or None)`` of a plant's learning data on disk, if the plant
+    states a ``learning_key`` (see :func:`plant_nominal_model`); None if it states none."""
+    key = getattr(plant, "learning_key", None)
+    if key is None or not use_cache:
+        return None
+    if not isinstance(key, str) or not key or len(key) > 200 or not key.isprintable():
+        raise ScenarioError(f"vessel.plant: {type(plant).__qualname__}.learning_key must be a non-empty printable "
+                            f"string of at most 200 characters, got {key!r}")
+    digest = _digest({"format": _CACHE_FORMAT, "code": source_digest(("koopman", "excitation")),
+                      "plant": f"{type(plant).__module__}.{type(plant).__qualname__}", "learning_key": key,
+                      "training": repr(training), "control_dt": repr(control_dt)})
+    path = _cache_file(f"plant-data-{digest}.npz", cache_dir)
+    from c3d_asv.koopman import TransitionSet
+
+    try:
+        data = TransitionSet.load(path)
+        delay = json.loads(path.with_suffix(".json").read_text(encoding="utf-8"))
+        stated = _IdentifiedDelay(input_delay_s=float(delay["input_delay_s"]),
+                                  thrust_lag_s=float(delay["thrust_lag_s"]))
+        if not (math.isfinite(stated.input_delay_s) and math.isfinite(stated.thrust_lag_s)):
+            raise ValueError("not finite")
+    except (C3DInputError, OSError, ValueError, KeyError, TypeError):
+        return path, None   # none yet, or a damaged entry: recorded again
+    return path, (stated, data)
+
+
+def _store_plant_data(path: Path, *, stated, data) -> None:
+    """Keep a plant's learning data (and its stated or identified delay) at ``path``."""
+    from c3d_asv.io import atomic_write_json
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path.with_suffix(".json"), {"input_delay_s": float(stated.input_delay_s),
+                                                  "thrust_lag_s": float(getattr(stated, "thrust_lag_s", 0.0) or 0.0)})
+    data.save(path)
+
+
 def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
                         cache_dir: str | os.PathLike | None = None, use_cache: bool = True,
                         plant_key: str | None = None):
@@ -428,6 +465,15 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
         the 645 s they last (about 4.5 s for ``docs/examples/own_boat.py``), where one run of the
         study takes 0.4 s. Without it the plant is driven at every call.
 
+    Notes
+    -----
+    A plant may state ``learning_key``, a string (at most 200 characters) that its author
+    changes whenever its dynamics change (e.g. a version and its parameters). Its learning
+    data are then also kept on disk, in the cache folder, under that key, its class, ``training``
+    and the project's learning code: a plant that wraps a slow simulator or runs in real time
+    is driven once, not at every ``c3d run`` (645 s of its time each). Without it nothing is
+    stored, since the project cannot see a change to the plant's code.
+
     Returns
     -------
     (DeepKoopman, TransitionSet, str)
@@ -443,9 +489,13 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
 
     control_dt = float(plant.control_dt)
     memo = None if plant_key is None else (str(plant_key), type(plant), repr(training), repr(control_dt))
+    stored = _stored_plant_data(plant, training=training, control_dt=control_dt, cache_dir=cache_dir,
+                                use_cache=use_cache)
     if memo is not None and memo in _PLANT_DATA:
         _PLANT_DATA.move_to_end(memo)
         stated, data = _PLANT_DATA[memo]
+    elif stored is not None and stored[1] is not None:
+        stated, data = stored[1]
     else:
         stated = plant
         if getattr(plant, "input_delay_s", None) is None:
@@ -461,6 +511,8 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
             _PLANT_DATA[memo] = (stated, data)
             while len(_PLANT_DATA) > _PLANT_DATA_SIZE:
                 _PLANT_DATA.popitem(last=False)
+        if stored is not None and len(data) >= 100:
+            _store_plant_data(stored[0], stated=stated, data=data)
     dkr_params, _ = training.resolved(vessel=stated, control_dt=control_dt)
     if len(data) < 100:
         raise ScenarioError(f"vessel.plant: its random walk of {training.duration_s:g} s gave {len(data)} finite "
