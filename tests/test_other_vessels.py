@@ -204,8 +204,9 @@ def test_a_plant_of_your_own_is_driven_for_its_learning_data_once_per_process(mo
     cache = tmp_path / "cache"
 
     def learn(key):
-        return plant_nominal_model(plant=scenario.make_plant(changes=False), training=training, cache_dir=cache,
-                                   plant_key=key)
+        plant = scenario.make_plant(changes=False)
+        plant.learning_key = None            # nothing kept on disk: this is the memo of one process
+        return plant_nominal_model(plant=plant, training=training, cache_dir=cache, plant_key=key)
 
     first = learn("boat-a")
     again = learn("boat-a")

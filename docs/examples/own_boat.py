@@ -61,6 +61,10 @@ class OwnBoat:
         self.gust_std = float(gust_std_mps)
         self.damaged, self.damage_at_s, self.damage_loss = bool(damaged), float(damage_at_s), float(damage_loss)
         self.change_times_s = [self.damage_at_s] if self.damaged else []
+        # optional: names these dynamics, so the project keeps the boat's learning data on disk
+        # (change the version whenever the equations below change)
+        self.learning_key = (f"own_boat 1: wind {wind_mps:g} m/s toward {wind_toward_deg:g} deg, gusts "
+                             f"{gust_std_mps:g}, damaged {self.damaged} at {damage_at_s:g} s by {damage_loss:g}")
         self.reset(seed=0)
 
     # -- Plant contract -------------------------------------------------------------------
