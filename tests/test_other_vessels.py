@@ -182,17 +182,17 @@ def test_a_study_lists_the_oracle_on_a_plant_of_your_own_as_not_run(monkeypatch,
                   out_dir=tmp_path / "oracle_only", progress=False)
 
 
-def test_a_plant_of_your_own_is_driven_for_its_learning_data_once_per_process(monkeypatch, tmp_path):
-    """With a key naming the nominal plant, the second controller built for it reuses the step
-    test and random walk recorded for the first (the same model, the plant not driven again);
-    another key, or none, drives the plant again."""
+def _own_boat_learner(monkeypatch, tmp_path):
+    """``(learn, calls)``: ``learn(*, plant_key=None, learning_key)`` runs ``plant_nominal_model``
+    (120 s of data, cache folder ``tmp_path/cache``) on the undamaged docs/examples boat with that
+    ``learning_key``; ``calls`` lists the length of every data collection it drove."""
     import c3d_asv.koopman as koopman
     from c3d_asv.control.supervisor import NominalTraining, plant_nominal_model
     from c3d_asv.experiments.scenario import load_scenario
 
     monkeypatch.syspath_prepend(str(EXAMPLE.parent))
     scenario = load_scenario(EXAMPLE.parent / "own_boat.toml")
-    calls = []
+    calls: list[int] = []
     real = koopman.collect
 
     def counting(plant, commands, **kw):
@@ -201,12 +201,23 @@ def test_a_plant_of_your_own_is_driven_for_its_learning_data_once_per_process(mo
 
     monkeypatch.setattr(koopman, "collect", counting)
     training = NominalTraining(duration_s=120.0)
-    cache = tmp_path / "cache"
 
-    def learn(key):
+    def learn(*, plant_key=None, learning_key):
         plant = scenario.make_plant(changes=False)
-        plant.learning_key = None            # nothing kept on disk: this is the memo of one process
-        return plant_nominal_model(plant=plant, training=training, cache_dir=cache, plant_key=key)
+        plant.learning_key = learning_key
+        return plant_nominal_model(plant=plant, training=training, cache_dir=tmp_path / "cache", plant_key=plant_key)
+
+    return learn, calls
+
+
+def test_a_plant_of_your_own_is_driven_for_its_learning_data_once_per_process(monkeypatch, tmp_path):
+    """With a key naming the nominal plant, the second controller built for it reuses the step
+    test and random walk recorded for the first (the same model, the plant not driven again);
+    another key, or none, drives the plant again."""
+    learner, calls = _own_boat_learner(monkeypatch, tmp_path)
+
+    def learn(key):                          # no learning_key: nothing kept on disk, the memo alone
+        return learner(plant_key=key, learning_key=None)
 
     first = learn("boat-a")
     again = learn("boat-a")
@@ -268,29 +279,13 @@ def test_a_plant_that_states_a_learning_key_is_driven_for_its_data_once_on_disk(
     test's delay and random walk are then kept in the cache folder under that key, and a later
     call (another process, another c3d run) does not drive it again; another key, or a damaged
     entry, records again; a key that is not a short string is one line."""
-    import importlib
     import json as _json
 
-    import c3d_asv.koopman as koopman
-    from c3d_asv.control.supervisor import NominalTraining, plant_nominal_model
-
-    monkeypatch.syspath_prepend(str(EXAMPLE.parent))
-    boat = importlib.import_module("own_boat").OwnBoat
-    calls = []
-    real = koopman.collect
-
-    def counting(plant, commands, **kw):
-        calls.append(len(commands))
-        return real(plant, commands, **kw)
-
-    monkeypatch.setattr(koopman, "collect", counting)
-    training = NominalTraining(duration_s=120.0)
+    learner, calls = _own_boat_learner(monkeypatch, tmp_path)
     cache = tmp_path / "cache"
 
     def learn(key):
-        plant = boat(damaged=False)
-        plant.learning_key = key
-        return plant_nominal_model(plant=plant, training=training, cache_dir=cache)
+        return learner(learning_key=key)
 
     first = learn("own-boat v1")
     again = learn("own-boat v1")

@@ -393,6 +393,22 @@ _PLANT_DATA: OrderedDict[tuple, tuple[Any, Any]] = OrderedDict()
 _PLANT_DATA_SIZE = 8
 
 
+def _record_plant_data(plant, *, training: NominalTraining, control_dt: float):
+    """Drive ``plant`` for its learning data: ``(stated or identified delay, TransitionSet)``."""
+    from c3d_asv.excitation import RandomWalk
+    from c3d_asv.koopman import collect
+
+    if getattr(plant, "input_delay_s", None) is None:
+        stated = _IdentifiedDelay(input_delay_s=_identified_delay_s(plant))
+    else:
+        stated = _IdentifiedDelay(input_delay_s=float(plant.input_delay_s),
+                                  thrust_lag_s=float(getattr(plant, "thrust_lag_s", 0.0) or 0.0))
+    _, rw = training.resolved(vessel=stated, control_dt=control_dt)
+    n = int(round(training.duration_s / control_dt))
+    cmds = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
+    return stated, collect(plant, cmds, seed=training.seed)
+
+
 def _stored_plant_data(plant, *, training: NominalTraining, control_dt: float, cache_dir, use_cache: bool):
     """``(path, (stated delay, data) or None)`` of a plant's learning data on disk, if the plant
     states a ``learning_key`` (see :func:`plant_nominal_model`); None if it states none."""
@@ -484,35 +500,24 @@ def plant_nominal_model(*, plant, training: NominalTraining = NominalTraining(),
     ScenarioError
         The plant gave fewer than 100 finite transitions.
     """
-    from c3d_asv.excitation import RandomWalk
-    from c3d_asv.koopman import collect
-
     control_dt = float(plant.control_dt)
     memo = None if plant_key is None else (str(plant_key), type(plant), repr(training), repr(control_dt))
-    stored = _stored_plant_data(plant, training=training, control_dt=control_dt, cache_dir=cache_dir,
-                                use_cache=use_cache)
     if memo is not None and memo in _PLANT_DATA:
         _PLANT_DATA.move_to_end(memo)
         stated, data = _PLANT_DATA[memo]
-    elif stored is not None and stored[1] is not None:
-        stated, data = stored[1]
     else:
-        stated = plant
-        if getattr(plant, "input_delay_s", None) is None:
-            stated = _IdentifiedDelay(input_delay_s=_identified_delay_s(plant))
+        stored = _stored_plant_data(plant, training=training, control_dt=control_dt, cache_dir=cache_dir,
+                                    use_cache=use_cache)
+        if stored is not None and stored[1] is not None:
+            stated, data = stored[1]
         else:
-            stated = _IdentifiedDelay(input_delay_s=float(plant.input_delay_s),
-                                      thrust_lag_s=float(getattr(plant, "thrust_lag_s", 0.0) or 0.0))
-        _, rw = training.resolved(vessel=stated, control_dt=control_dt)
-        n = int(round(training.duration_s / control_dt))
-        cmds = RandomWalk(rw).generate(n_steps=n, control_dt=control_dt, seed=training.seed)
-        data = collect(plant, cmds, seed=training.seed)
+            stated, data = _record_plant_data(plant, training=training, control_dt=control_dt)
+            if stored is not None and len(data) >= 100:
+                _store_plant_data(stored[0], stated=stated, data=data)
         if memo is not None:
             _PLANT_DATA[memo] = (stated, data)
             while len(_PLANT_DATA) > _PLANT_DATA_SIZE:
                 _PLANT_DATA.popitem(last=False)
-        if stored is not None and len(data) >= 100:
-            _store_plant_data(stored[0], stated=stated, data=data)
     dkr_params, _ = training.resolved(vessel=stated, control_dt=control_dt)
     if len(data) < 100:
         raise ScenarioError(f"vessel.plant: its random walk of {training.duration_s:g} s gave {len(data)} finite "

@@ -79,7 +79,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     outcome = run_study(config, out_dir=args.out, executor=executor, progress=not args.no_progress)
     passed = sum(1 for g in _goals(outcome) if g["pass"] is True)
     failed = sum(1 for g in _goals(outcome) if g["pass"] is False)
-    skipped = sum(len(x["seeds"]) for x in outcome.not_run)
+    skipped = outcome.runs_not_made
     print(f"{outcome.computed} runs computed, {outcome.reused} reused, {len(outcome.failures)} failed"
           + (f", {skipped} not run (report.md says why)" if skipped else "")
           + f" in {outcome.total_wall_s:.1f} s; goals: {passed} pass, {failed} fail", file=sys.stderr)

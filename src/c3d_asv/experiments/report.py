@@ -519,7 +519,7 @@ def build_results(config, outcome, *, scenarios, workers: int, total_wall_s: flo
             "computed": outcome.computed,
             "reused": outcome.reused,
             "failed": len(outcome.failures),
-            "not_run": sum(len(x["seeds"]) for x in getattr(outcome, "not_run", [])),
+            "not_run": outcome.runs_not_made,
             "planned": len(tests) * len(config.controllers) * len(config.seeds),
             "workers": int(workers),
             "cores": available_cores(),
@@ -528,7 +528,7 @@ def build_results(config, outcome, *, scenarios, workers: int, total_wall_s: flo
         "summary": summary,
         "runs": list(outcome.runs),
         "failures": list(outcome.failures),
-        "not_run": list(getattr(outcome, "not_run", [])),
+        "not_run": list(outcome.not_run),
         "problems": run_problems(outcome.runs, outcome.failures, detecting=config.detecting_controllers),
     }
     refresh_assessment(results, goals=goals, claims=claims)

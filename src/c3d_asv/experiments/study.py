@@ -296,6 +296,11 @@ class StudyOutcome:
     figure_problems: list[str] = field(default_factory=list)
     not_run: list[dict[str, Any]] = field(default_factory=list)
 
+    @property
+    def runs_not_made(self) -> int:
+        """Runs of ``not_run``: its pairs times their seeds."""
+        return sum(len(x["seeds"]) for x in self.not_run)
+
 
 def run_dir(out_dir: str | Path, *, test: str, controller: str, seed: int) -> Path:
     """``out_dir/runs/TEST/CONTROLLER/seed_N``."""
