@@ -14,6 +14,7 @@ from c3d_asv.detection.evaluation import (
     evaluate,
     excited_stream,
     matched_filter_delay,
+    matched_filter_reference,
     run_stream,
     scenario_changes,
     station_keeping_stream,
@@ -94,6 +95,38 @@ def test_matched_filter_reference_is_faster_for_larger_changes():
     rudder = matched_filter_delay(seed=7, kind="rudder", change_time_s=5.0, duration_s=20.0)
     huge = matched_filter_delay(seed=7, kind="rudder", change_time_s=5.0, duration_s=20.0, snr=1e9)
     assert 0.0 < rudder < 10.0 and math.isinf(huge)
+
+
+def _pid_run(scenario, *, seed=3, duration_s=20.0):
+    from c3d_asv.experiments.run import run_scenario
+    from c3d_asv.experiments.study import build_controller
+
+    plant = scenario.make_plant()
+    ctl = build_controller("pid", scenario=scenario, plant=plant, seed=seed)
+    return run_scenario(scenario, ctl, seed=seed, duration_s=duration_s, plant=plant)
+
+
+def test_matched_filter_reference_on_a_runs_commands_is_sooner_for_a_larger_change():
+    import dataclasses
+
+    from c3d_asv.experiments.scenario import load_scenario
+
+    sc = load_scenario("motor")  # starboard motor efficiency 0.8 at t = 2 s
+    res = _pid_run(sc)
+    d = res.metrics["matched_filter_delay_s"]
+    assert d == matched_filter_reference(scenario=sc, seed=3, commands=res.commands, true_nu=res.true_nu,
+                                         times=res.t)
+    assert 0.0 < d < 10.0
+    assert math.isinf(matched_filter_reference(scenario=sc, seed=3, commands=res.commands, true_nu=res.true_nu,
+                                               times=res.t, snr=1e9))
+    worse = dataclasses.replace(sc, changes=tuple(dataclasses.replace(c, factor=0.4) for c in sc.changes))
+    res_worse = _pid_run(worse)
+    assert 0.0 < res_worse.metrics["matched_filter_delay_s"] < d
+    # a run that the replay does not reproduce before the change has no reference, nor has a run without change
+    moved = res.true_nu.copy()
+    moved[5] += 0.01
+    assert matched_filter_reference(scenario=sc, seed=3, commands=res.commands, true_nu=moved, times=res.t) is None
+    assert _pid_run(load_scenario("nominal"), duration_s=5.0).metrics["matched_filter_delay_s"] is None
 
 
 def test_station_keeping_stream_records_commands_and_tracking_error():

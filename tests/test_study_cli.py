@@ -92,6 +92,11 @@ def test_quick_study_json_schema(quick):
     # the motor change happens during the run: c3d's detector sees it (a delay, or a listed miss)
     motor = res["summary"]["motor"]["c3d"]
     assert motor["detection_delay_s"]["n"] == 1 or motor["missed_detections"] == 1
+    # the matched-filter reference: for every controller's run with the change, none without
+    for c in CONTROLLERS:
+        assert res["summary"]["motor"][c]["matched_filter_delay_s"]["n"] == 1
+        assert 0.0 < res["summary"]["motor"][c]["matched_filter_delay_s"]["mean"] < 20.0
+        assert res["summary"]["nominal"][c]["matched_filter_delay_s"]["n"] == 0
     assert res["timing"]["computed"] == 8 and res["timing"]["reused"] == 0
 
 

@@ -46,6 +46,7 @@ __all__ = [
     "EvaluationSummary",
     "nominal_model_controller",
     "matched_filter_delay",
+    "matched_filter_reference",
 ]
 
 #: Change kinds evaluated, and the vessel change class each maps to.
@@ -459,9 +460,82 @@ def matched_filter_delay(*, seed: int, kind: str, change_time_s: float, duration
             rows[k] = plant.truth.nu
             times[k] = plant.truth.t
         truths.append(rows)
-    sigma = np.array([sc.sensors.velocity_std_mps, sc.sensors.velocity_std_mps, sc.sensors.yaw_rate_std_radps])
+    return _snr_delay(truths[0], truths[1], times, sensors=sc.sensors, change_time_s=change_time_s, snr=snr)
+
+
+def _snr_delay(nominal_nu: np.ndarray, changed_nu: np.ndarray, times: np.ndarray, *, sensors,
+               change_time_s: float, snr: float) -> float:
+    """Seconds from ``change_time_s`` until the matched filter's SNR reaches ``snr`` (``inf``: never)."""
+    sigma = np.array([sensors.velocity_std_mps, sensors.velocity_std_mps, sensors.yaw_rate_std_radps])
     sigma = np.where(sigma > 0, sigma, 1e-12)
-    dev = (truths[1] - truths[0]) / sigma
+    dev = (changed_nu - nominal_nu) / sigma
     cum = np.sqrt(np.cumsum(np.sum(dev * dev, axis=1)))
     hit = np.nonzero(cum >= snr)[0]
     return float(times[hit[0]] - change_time_s) if hit.size else math.inf
+
+
+def matched_filter_reference(*, scenario, seed: int, commands: np.ndarray, true_nu: np.ndarray,
+                             times: np.ndarray, snr: float = 5.0, weather_seed: int | None = None) -> float | None:
+    """The delay of an ideal detector that knows the change, on a run's own commands.
+
+    A run of ``scenario`` (built-in simulator) with ``seed`` applied ``commands[k]`` from
+    ``times[k]`` and its vessel's true velocities were ``true_nu[k]``. The same commands are
+    replayed, from the same seed, on the vessel as launched (the scenario's changes at
+    ``t <= 0`` kept, those during the run left out, no sensor fault); the true velocities
+    then differ by :math:`\delta_k`, zero until the first change during the run. As in
+    :func:`matched_filter_delay`, a matched filter for that known signature, on measurements
+    with the scenario's sensor noise, has the SNR
+    :math:`\sqrt{\sum_{j \le k} \|\delta_j / \sigma\|^2}`; the returned delay is the time
+    from the first change during the run until it reaches ``snr``. A detector that does not
+    know the change (nor the gusts and waves the replay shares with the run) cannot be
+    expected to be faster without false alarms: the figure says how much of a detection delay
+    the data themselves impose, for the commands the controller chose. Later changes add to
+    the divergence.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run's scenario; its vessel must be the built-in simulator.
+    seed : int
+        The run's seed.
+    commands : ndarray (K, 2)
+        Commands applied from each of ``times``, in [-1, 1].
+    true_nu : ndarray (K, 3)
+        The run's true body velocities at ``times``, m/s and rad/s.
+    times : ndarray (K,)
+        Sample times, s.
+    snr : float
+        Signal-to-noise ratio at which the filter decides (5: about what a false-alarm rate
+        below one per hour at 10 Hz requires).
+    weather_seed : int, optional
+        The run's plant's ``weather_seed`` (a fleet's vessels share one).
+
+    Returns
+    -------
+    float or None
+        Seconds after the first change during the run (``inf`` if the SNR is not reached before
+        the run ends); None when the scenario has no change during the run, its vessel is a
+        plant of one's own, or the replay does not reproduce the run before the change (a plant
+        whose noise depends on the commands' history).
+    """
+    sc = scenario
+    times = np.asarray(times, dtype=float)
+    if sc.params is None or times.size == 0:
+        return None
+    during = [c.time_s for c in sc.changes if 0.0 < c.time_s <= times[-1]]
+    if not during:
+        return None
+    first = min(during)
+    launched = dataclasses.replace(sc, changes=tuple(c for c in sc.changes if c.time_s <= 0.0))
+    plant = launched.make_plant(faults=False, weather_seed=weather_seed)
+    plant.reset(seed=int(seed), initial_pose=sc.initial_pose)
+    nominal = np.empty((times.size, 3))
+    for k in range(times.size):
+        nominal[k] = plant.truth.nu
+        if k + 1 < times.size:
+            plant.step(np.asarray(commands[k], dtype=float))
+    before = times < first - 1e-9
+    if before.any() and float(np.max(np.abs(nominal[before] - np.asarray(true_nu)[before]))) > 1e-9:
+        return None
+    return _snr_delay(nominal, np.asarray(true_nu, dtype=float), times, sensors=sc.sensors,
+                      change_time_s=first, snr=snr)

@@ -29,6 +29,12 @@
   ``repeat_detections``: detections of a change already detected, with no model swap in
   between (the refit was rejected or never ran, so the model in use still predates the
   change): true alarms, not counted as false ones.
+
+A run (:class:`~c3d_asv.experiments.run.Episode`) adds ``matched_filter_delay_s`` (beyond the
+paper): for a change during a run on the built-in simulator, how soon an ideal detector that
+knows the change could see it on the run's own commands, s
+(:func:`~c3d_asv.detection.evaluation.matched_filter_reference`; None without such a change or
+if not seen before the run ends).
 """
 
 from __future__ import annotations

@@ -9,6 +9,10 @@ whose run produced it (``sem`` is the standard error of the mean, ``std(ddof=1) 
   ``std_heading_error_deg`` (deg): the paper's metrics (60 s from the first time within 2 m;
   for a controller that swaps models, after the last swap);
 - ``detection_delay_s`` (s): first detection after a change, for runs that detected one;
+- ``matched_filter_delay_s`` (s): for runs with a change during the run on the built-in
+  simulator, how soon an ideal detector that knows the change could see it on the run's own
+  commands (:func:`~c3d_asv.detection.evaluation.matched_filter_reference`): the part of a
+  detection delay that the data themselves impose;
 - ``vrx_pose_error``: VRX's station-keeping score;
 - ``final_mean_distance_error_m`` (m), ``final_mean_heading_error_deg`` (deg): the errors over
   the last scoring window (60 s) of each run, the same interval for every controller (beyond
@@ -62,6 +66,7 @@ STATISTICS: tuple[str, ...] = (
     "mean_heading_error_deg",
     "std_heading_error_deg",
     "detection_delay_s",
+    "matched_filter_delay_s",
     "vrx_pose_error",
     "final_mean_distance_error_m",
     "final_mean_heading_error_deg",
@@ -340,14 +345,19 @@ def evaluate_goals(results: dict[str, Any], *, goals: StudyGoals = StudyGoals(),
         if not members or c not in results["config"]["controllers"]:
             rows.append(_row(goal, "n/a", None, "not in this study"))
             continue
-        parts, ok = [], True
+        parts, refs, ok = [], [], True
         for t in members:
             e = summary[t][c]
             d = e["detection_delay_s"]["mean"]
             missed = e.get("missed_detections") or 0
             parts.append(f"{t} {_f(d, ' s')}" + (f" ({missed} missed)" if missed else ""))
             ok = ok and d is not None and d <= lim and not missed
-        rows.append(_row(goal, "; ".join(parts), ok))
+            ref = (e.get("matched_filter_delay_s") or {}).get("mean")
+            if ref is not None:
+                refs.append(f"{t} {_f(ref, ' s')}")
+        note = ("for reference, a matched filter that knows the change, on the same runs' commands: "
+                + "; ".join(refs)) if refs else ""
+        rows.append(_row(goal, "; ".join(parts), ok, note))
     # false alarms on the tests without change
     members = [t for t in unchanged_tests if t in tests]
     goal = f"no false alarm of `{c}` in {', '.join(members) or 'the unchanged tests'} across all seeds"

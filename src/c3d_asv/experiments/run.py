@@ -188,10 +188,26 @@ class Episode:
             duration_s=self.duration,
             wall_s=self._wall,
             invalid_commands=self._invalid,
+            matched_filter_delay_s=self._matched_filter_delay(),
             events=[{"t": e.t, "kind": e.kind, "detail": e.detail} for e in events],
         )
         return RunResult(metrics, self._t, self._te, self._tn, self._me, self._mn, self._cmds,
                          self._status, events)
+
+
+    def _matched_filter_delay(self) -> float | None:
+        """How soon an ideal detector that knows the change could see it on this run's commands, s
+        (:func:`~c3d_asv.detection.evaluation.matched_filter_reference`; None without a change during
+        the run or for a plant of one's own; ``inf`` is None too)."""
+        if self.scenario.plant_path is not None:
+            return None
+        from c3d_asv.detection.evaluation import matched_filter_reference
+
+        k = self._k
+        d = matched_filter_reference(scenario=self.scenario, seed=self.seed, commands=self._cmds[:k],
+                                     true_nu=self._tn[:k], times=self._t[:k],
+                                     weather_seed=getattr(self.plant, "weather_seed", None))
+        return d if d is not None and math.isfinite(d) else None
 
 
 def _log_csv(result: RunResult) -> str:
