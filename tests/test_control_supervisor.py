@@ -213,7 +213,8 @@ def test_factory_builds_every_controller(nominal):
 @pytest.mark.parametrize("field, value", [("excitation_s", 0.0), ("holdout_fraction", 0.9),
                                           ("excitation_mode", "sine"), ("rehearsal_s", ()),
                                           ("deterministic", 1), ("accept_horizon", 0),
-                                          ("probation_s", -1.0), ("probation_margin", math.nan)])
+                                          ("probation_s", -1.0), ("probation_margin", math.nan),
+                                          ("probation_progress_min", 1.5)])
 def test_supervisor_params_validation(field, value):
     with pytest.raises(ScenarioError, match=f"supervisor.{field}"):
         SupervisorParams(**{field: value})
@@ -644,6 +645,52 @@ def test_probation_puts_the_old_model_back_if_the_new_one_predicts_the_vessel_wo
     else:
         assert ends[0].kind == "probation_passed", d
         assert ctl.cascade.inner.model is new and ctl.model_version == 1
+
+
+@pytest.mark.parametrize("mirrored, progress_min, reverted", [(True, 0.5, True), (True, 0.0, False),
+                                                              (False, 0.5, False)])
+def test_probation_puts_the_old_model_back_if_the_vessel_makes_no_way_toward_the_goal(nominal, mirrored,
+                                                                                     progress_min, reverted):
+    """On the simulator, a model that takes each thruster for the other (its LQR turns the vessel
+    the wrong way) on the way to a goal 60 m off makes the vessel turn about instead of making
+    way: with ``probation_progress_min`` the old model is back when the probation ends, even
+    though the prediction test (margin made huge here) would keep it; without it, or with the
+    true model, the new model stays, and the way made is in the event."""
+    _, _, cache = nominal
+    model, data = nominal_model(vessel=wamv16(), training=NominalTraining(), cache_dir=cache)
+    sup = replace(SupervisorParams(), detector=QUIET, probation_s=30.0, relearn_s=40.0, probation_margin=1e6,
+                  probation_progress_min=progress_min)
+    ctl = C3DSupervisor(model=model, nominal_data=data, supervisor=sup)
+    nominal_fast = ctl.cascade.inner.model
+    other = copy.deepcopy(model)
+    if mirrored:
+        n = nominal_fast.r - 2 * nominal_fast.input_delay_steps   # rows of g(nu) (the rest: past inputs)
+        cols = np.arange(nominal_fast.r - n)
+        swap = cols + 1 - 2 * (cols % 2)   # (port, starboard) of every delay slot swapped
+        other._A[:n, n:] = other._A[:n, n:][:, swap]
+        other._B[:n] = other._B[:n][:, ::-1]
+    sim = Simulator()
+    obs = sim.reset(seed=4)
+    ctl.reset(goal=(60.0, 0.0, 0.0))
+    for k in range(400):
+        if k == 80:
+            assert ctl.install_model(other, reason="test")
+        a = ctl.command(obs)
+        assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+        obs = sim.step(a)
+    ends = [e for e in ctl.events if e.kind.startswith("probation_")]
+    assert len(ends) == 1, ends
+    d = ends[0].detail
+    if progress_min > 0:
+        assert d["asked_m"] > 6.0 and d["stalled"] is reverted, d
+    if reverted:
+        assert ends[0].kind == "probation_failed" and d["made_m"] < 0.5 * d["asked_m"], d
+        assert ctl.cascade.inner.model is nominal_fast and ctl.model_version == 0
+    else:
+        assert ends[0].kind == "probation_passed", d
+        assert ctl.model_version == 1
+    if not mirrored:
+        assert d["made_m"] > 0.8 * d["asked_m"], d
 
 
 def test_install_model_refuses_while_relearning_is_under_way_and_anything_but_a_fitted_model(nominal):

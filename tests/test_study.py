@@ -228,8 +228,16 @@ def test_problem_list_names_each_kind_of_trouble():
          "invalid_commands": 3},
         {"test": "a", "controller": "pid", "seed": 0, "reason": None, "change_times_s": [2.0],
          "duration_s": 100.0, "detection_delay_s": None, "false_alarms": 0, "retrains": [], "events": []},
+        {"test": "b", "controller": "c3d", "seed": 1, "reason": None, "change_times_s": [2.0],
+         "duration_s": 100.0, "detection_delay_s": 1.0, "false_alarms": 0, "retrains": [],
+         "events": [{"t": 60.0, "kind": "probation_failed",
+                     "detail": {"old_error": 0.5, "new_error": 0.6, "made_m": 3.25, "asked_m": 9.9, "stalled": True}}]},
     ]
     rows = run_problems(runs, [], detecting=("c3d",))
+    stalled = [r["problem"] for r in rows if r["test"] == "b"]
+    assert stalled == ["1 new model(s) put back after the probation (the vessel made 3.2 m of the 9.9 m toward "
+                       "the goal that the far mode asked)"]
+    rows = [r for r in rows if r["test"] == "a"]
     assert {r["kind"] for r in rows} == {"not_scored", "invalid_commands", "false_alarm", "missed_detection",
                                          "retrain_rejected", "failsafe", "riccati_failed",
                                          "slow_velocity_sensor", "model_put_back"}

@@ -1218,6 +1218,23 @@ class SupervisorParams:
         control step.
     probation_margin : float
         See ``probation_s`` (>= 0; 20 s of closed-loop data give a noisy error).
+    probation_progress_min : float
+        The probation also judges the closed loop the new model gives (beyond the paper): if
+        the outer loop was in the far mode for at least 90 % of the probation and asked for a
+        real approach (the sum of its surge demands' magnitudes times the control period, at
+        least a quarter of ``u_max`` times ``probation_s``: the far mode asks astern when the
+        goal lies astern, which also closes the distance), the vessel must have closed its measured
+        distance to the goal by at least this fraction of that sum, else the old model is put
+        back (``probation_failed`` with ``made_m`` and ``asked_m``); dimensionless, in [0, 1]
+        (0: off). A prediction error over closed-loop data can miss an LQR that the new
+        model's input map makes swing the thrusters from stop to stop: the vessel then turns
+        about its course and makes little way. Measured on random vessels
+        (``benchmarks/sweep.py`` files 60-89, seeds 0-1, the 28 probations judged there): a
+        tracking closed loop makes 0.73-1.15 of the way asked (a bent thruster, a beam wind),
+        while the three refits that never brought their 41-44 kg boats within 2 m of a goal
+        80-115 m away (C3D nominal reached all three) made -0.08, 0.33 and 0.57 of it, their
+        commands at a stop 86-99 % of the time. 0.5 ("at least half the way asked") puts
+        back the first two; the closest tracking loop keeps a margin of 0.23.
     detector : DetectorParams or None
         Change point detector settings (``None``: defaults).
     """
@@ -1244,6 +1261,7 @@ class SupervisorParams:
     bumpless_transfer: bool = False
     probation_s: float = 20.0
     probation_margin: float = 0.5
+    probation_progress_min: float = 0.5
     detector: Any = None
 
     def __post_init__(self) -> None:
@@ -1259,6 +1277,9 @@ class SupervisorParams:
             raise ScenarioError("supervisor.excitation_s and supervisor.retrain_budget_s: must be > 0")
         if not (0.0 < self.holdout_fraction <= 0.5):
             raise ScenarioError(f"supervisor.holdout_fraction: must be in (0, 0.5], got {self.holdout_fraction!r}")
+        v = self.probation_progress_min
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):
+            raise ScenarioError(f"supervisor.probation_progress_min: must be a number in [0, 1], got {v!r}")
         if self.accept_margin >= 1.0:
             raise ScenarioError(f"supervisor.accept_margin: must be < 1, got {self.accept_margin!r}")
         for name in ("accept_horizon", "max_retrains", "excitation_seed"):
@@ -1283,14 +1304,38 @@ class SupervisorParams:
                                 f"got {self.excitation_mode!r}")
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Probation:
-    """A swapped-in model on probation: when it ends (s), and the model it replaced."""
+    """A swapped-in model on probation: when it ends (s), the model it replaced, and the way
+    the vessel made meanwhile (``SupervisorParams.probation_progress_min``)."""
 
     ends_s: float
     fast: Any
     dkr: Any
     version: int
+    periods: int = 0
+    far_periods: int = 0
+    asked_m: float = 0.0
+    first_d_m: float = math.nan
+    last_d_m: float = math.nan
+
+    def note(self, status: dict[str, Any], dt: float) -> None:
+        """Count one control period of the cascade's :meth:`~CascadeController.status`; ``dt`` s."""
+        u_ref, mode, d_g = status.get("u_ref"), status.get("mode"), status.get("d_g")
+        self.periods += 1
+        if mode != "far":
+            return
+        try:
+            u_ref, d_g = float(u_ref), float(d_g)
+        except (TypeError, ValueError):
+            return
+        if not (math.isfinite(u_ref) and math.isfinite(d_g)):
+            return
+        self.far_periods += 1
+        self.asked_m += abs(u_ref) * dt
+        if not math.isfinite(self.first_d_m):
+            self.first_d_m = d_g
+        self.last_d_m = d_g
 
 
 @dataclass
@@ -1502,8 +1547,11 @@ class C3DSupervisor:
         if self.state == EXCITING and t - self._exc_start >= self.params.excitation_s - 1e-9:
             self._end_excitation(t, nu, fresh)
         a = self._thrust(obs, t, problem, record)
-        if self._probation is not None and t >= self._probation.ends_s - 1e-9:
-            self._end_probation(t)
+        if self._probation is not None:
+            if self.state != EXCITING and problem is None:
+                self._probation.note(self.cascade.status(), self.control_dt)
+            if t >= self._probation.ends_s - 1e-9:
+                self._end_probation(t)
         plain = isinstance(a, np.ndarray) and a.shape == (2,) and a.dtype == np.float64
         a0, a1 = a.tolist() if plain else (float(a[0]), float(a[1]))
         if not (-1.0 <= a0 <= 1.0 and -1.0 <= a1 <= 1.0):  # (NaN too)
@@ -2045,12 +2093,27 @@ class C3DSupervisor:
         except (C3DInputError, ArithmeticError, ValueError):
             return  # data it cannot judge on: the new model stays
         detail = {"version": self._version, "samples": len(data), "old_error": old_err, "new_error": new_err}
-        if not new_err > (1.0 + self.params.probation_margin) * old_err:
+        stalled = self._stalled(pb)
+        if stalled is not None:
+            detail.update(stalled)
+        if not new_err > (1.0 + self.params.probation_margin) * old_err and not (stalled or {}).get("stalled"):
             self._event(t, "probation_passed", detail)
             return
         self._event(t, "probation_failed", detail)
         self._use_model(t, pb.fast, pb.dkr, pb.version)
         self._take_cascade_events()
+
+    def _stalled(self, pb: _Probation) -> dict[str, Any] | None:
+        """The way made in the probation, if it can be judged (``probation_progress_min``):
+        ``{"made_m", "asked_m", "stalled"}``, else None."""
+        lo = self.params.probation_progress_min
+        if lo <= 0.0 or pb.periods == 0 or pb.far_periods < 0.9 * pb.periods:
+            return None
+        u_max = float(getattr(getattr(self.cascade.outer, "params", None), "u_max", math.nan))
+        if not (math.isfinite(u_max) and pb.asked_m >= 0.25 * u_max * self.params.probation_s):
+            return None
+        made = pb.first_d_m - pb.last_d_m
+        return {"made_m": made, "asked_m": pb.asked_m, "stalled": bool(made < lo * pb.asked_m)}
 
     def _end_relearning(self) -> None:
         if self._probation is not None:   # a relearning shorter than the probation ends it

@@ -229,9 +229,8 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
             add(r, "retrain_rejected", f"{len(rejected)} retrain(s) rejected ({why})")
         put_back = [e for e in r.get("events") or [] if e.get("kind") == "probation_failed"]
         if put_back:
-            ratios = ", ".join(_ratio(e.get("detail") or {}) for e in put_back)
-            add(r, "model_put_back", f"{len(put_back)} new model(s) put back after the probation "
-                                     f"(its prediction error {ratios} the old model's)")
+            why = ", ".join(_put_back_why(e.get("detail") or {}) for e in put_back)
+            add(r, "model_put_back", f"{len(put_back)} new model(s) put back after the probation ({why})")
         kinds: dict[str, int] = {}
         for e in r.get("events") or []:
             if e.get("kind") in ("riccati_failed", "failsafe", "slow_velocity_sensor"):
@@ -240,6 +239,17 @@ def run_problems(runs: Sequence[dict[str, Any]], failures: Sequence[dict[str, An
             add(r, kind, f"{n} {kind} event(s)")
     rows.sort(key=lambda x: (str(x["test"]), str(x["controller"]), int(x["seed"] or 0)))
     return rows
+
+
+def _put_back_why(detail: dict[str, Any]) -> str:
+    """Why a probation put the old model back: the way the vessel made, or the prediction errors."""
+    if detail.get("stalled"):
+        try:
+            return (f"the vessel made {float(detail['made_m']):.1f} m of the {float(detail['asked_m']):.1f} m "
+                    f"toward the goal that the far mode asked")
+        except (KeyError, TypeError, ValueError):
+            return "the vessel made too little way toward the goal"
+    return f"its prediction error {_ratio(detail)} the old model's"
 
 
 def _ratio(detail: dict[str, Any]) -> str:
