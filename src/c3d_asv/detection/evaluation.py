@@ -482,10 +482,10 @@ def matched_filter_reference(*, scenario, seed: int, commands: np.ndarray, true_
     ``times[k]`` and its vessel's true velocities were ``true_nu[k]``. The same commands are
     replayed, from the same seed, on the vessel as launched (the scenario's changes at
     ``t <= 0`` kept, those during the run left out, no sensor fault); the true velocities
-    then differ by :math:`\delta_k`, zero until the first change during the run. As in
+    then differ by :math:`\\delta_k`, zero until the first change during the run. As in
     :func:`matched_filter_delay`, a matched filter for that known signature, on measurements
     with the scenario's sensor noise, has the SNR
-    :math:`\sqrt{\sum_{j \le k} \|\delta_j / \sigma\|^2}`; the returned delay is the time
+    :math:`\\sqrt{\\sum_{j \\le k} \\|\\delta_j / \\sigma\\|^2}`; the returned delay is the time
     from the first change during the run until it reaches ``snr``. A detector that does not
     know the change (nor the gusts and waves the replay shares with the run) cannot be
     expected to be faster without false alarms: the figure says how much of a detection delay

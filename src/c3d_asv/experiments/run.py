@@ -194,7 +194,6 @@ class Episode:
         return RunResult(metrics, self._t, self._te, self._tn, self._me, self._mn, self._cmds,
                          self._status, events)
 
-
     def _matched_filter_delay(self) -> float | None:
         """How soon an ideal detector that knows the change could see it on this run's commands, s
         (:func:`~c3d_asv.detection.evaluation.matched_filter_reference`; None without a change during
