@@ -604,6 +604,24 @@ def test_the_detectors_delay_candidates_reach_the_vessels_delay_at_any_loop_rate
     assert chosen[0.05] > 6 * 0.05  # beyond what six periods reach at 20 Hz
 
 
+def _drive_installing(ctl, model, *, goal, install_at: int, steps: int, seed: int = 4):
+    """Run ``ctl`` on the simulator, installing ``model`` at period ``install_at``; every command
+    finite and in range. Returns the cascade's model, the model version and the last two event
+    kinds right after the installation."""
+    sim = Simulator()
+    obs = sim.reset(seed=seed)
+    ctl.reset(goal=goal)
+    installed = None
+    for k in range(steps):
+        if k == install_at:
+            assert ctl.install_model(model, reason="test") and ctl.model is model
+            installed = (ctl.cascade.inner.model, ctl.model_version, [e.kind for e in ctl.events[-2:]])
+        a = ctl.command(obs)
+        assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+        obs = sim.step(a)
+    return installed
+
+
 @pytest.mark.parametrize("input_gain, reverted", [(0.2, True), (1.0, False)])
 def test_probation_puts_the_old_model_back_if_the_new_one_predicts_the_vessel_worse(nominal, input_gain,
                                                                                    reverted):
@@ -620,19 +638,10 @@ def test_probation_puts_the_old_model_back_if_the_new_one_predicts_the_vessel_wo
     n = nominal_fast.r - 2 * nominal_fast.input_delay_steps   # rows of g(nu) (the rest: past inputs)
     wrong._A[:n, n:] *= input_gain
     wrong._B[:n] *= input_gain
-    sim = Simulator()
-    obs = sim.reset(seed=4)
-    ctl.reset(goal=(10.0, 5.0, 0.4))
-    for k in range(400):
-        if k == 100:
-            assert ctl.install_model(wrong, reason="test")
-            new = ctl.cascade.inner.model
-            assert new is not nominal_fast and ctl.model_version == 1 and ctl.model is wrong
-            np.testing.assert_allclose(new.B[:n], input_gain * nominal_fast.B[:n])
-            assert [e.kind for e in ctl.events[-2:]] == ["model_installed", "model_swap"]
-        a = ctl.command(obs)
-        assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
-        obs = sim.step(a)
+    new, version, kinds = _drive_installing(ctl, wrong, goal=(10.0, 5.0, 0.4), install_at=100, steps=400)
+    assert new is not nominal_fast and version == 1
+    np.testing.assert_allclose(new.B[:n], input_gain * nominal_fast.B[:n])
+    assert kinds == ["model_installed", "model_swap"]
     ends = [e for e in ctl.events if e.kind.startswith("probation_")]
     assert len(ends) == 1 and math.isclose(ends[0].t, 10.0 + 15.0, abs_tol=0.11), ends
     d = ends[0].detail
@@ -669,15 +678,7 @@ def test_probation_puts_the_old_model_back_if_the_vessel_makes_no_way_toward_the
         swap = cols + 1 - 2 * (cols % 2)   # (port, starboard) of every delay slot swapped
         other._A[:n, n:] = other._A[:n, n:][:, swap]
         other._B[:n] = other._B[:n][:, ::-1]
-    sim = Simulator()
-    obs = sim.reset(seed=4)
-    ctl.reset(goal=(60.0, 0.0, 0.0))
-    for k in range(400):
-        if k == 80:
-            assert ctl.install_model(other, reason="test")
-        a = ctl.command(obs)
-        assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
-        obs = sim.step(a)
+    _drive_installing(ctl, other, goal=(60.0, 0.0, 0.0), install_at=80, steps=400)
     ends = [e for e in ctl.events if e.kind.startswith("probation_")]
     assert len(ends) == 1, ends
     d = ends[0].detail

@@ -1321,15 +1321,9 @@ class _Probation:
 
     def note(self, status: dict[str, Any], dt: float) -> None:
         """Count one control period of the cascade's :meth:`~CascadeController.status`; ``dt`` s."""
-        u_ref, mode, d_g = status.get("u_ref"), status.get("mode"), status.get("d_g")
         self.periods += 1
-        if mode != "far":
-            return
-        try:
-            u_ref, d_g = float(u_ref), float(d_g)
-        except (TypeError, ValueError):
-            return
-        if not (math.isfinite(u_ref) and math.isfinite(d_g)):
+        u_ref, d_g = float(status["u_ref"]), float(status["d_g"])
+        if status["mode"] != "far" or not (math.isfinite(u_ref) and math.isfinite(d_g)):
             return
         self.far_periods += 1
         self.asked_m += abs(u_ref) * dt
@@ -2109,8 +2103,7 @@ class C3DSupervisor:
         lo = self.params.probation_progress_min
         if lo <= 0.0 or pb.periods == 0 or pb.far_periods < 0.9 * pb.periods:
             return None
-        u_max = float(getattr(getattr(self.cascade.outer, "params", None), "u_max", math.nan))
-        if not (math.isfinite(u_max) and pb.asked_m >= 0.25 * u_max * self.params.probation_s):
+        if pb.asked_m < 0.25 * self.cascade.outer.params.u_max * self.params.probation_s:
             return None
         made = pb.first_d_m - pb.last_d_m
         return {"made_m": made, "asked_m": pb.asked_m, "stalled": bool(made < lo * pb.asked_m)}
